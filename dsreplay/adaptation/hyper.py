@@ -1,0 +1,105 @@
+"""Hyper-parameters of the adaptation law (Sec. II-C, Sec. IV), validated, with units."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+from dsreplay.errors import ConfigError
+
+CostForm = Literal["per-sample", "mean-error"]
+
+UNITS = {
+    "epsilon": "1 (adaptation rate)",
+    "h": "normalised units (raw units when normalize = false)",
+    "window": "s",
+    "samples": "count",
+    "dt": "s",
+    "force_threshold": "N",
+    "normalize": "bool",
+    "cost": "per-sample | mean-error",
+}
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """The law's settings. Defaults are the paper's polishing settings (Sec. III-A).
+
+    Attributes:
+        epsilon: adaptation rate epsilon of Eq. 7.
+        h: finite-difference step of Eq. 6, in normalised units u when ``normalize``.
+        window: the time span Delta t_s [s] covered by the K samples of Eq. 4. The samples
+            lie at t - k * window / K, k = 0..K-1. (Eq. 4 as printed spaces them by Delta t_s;
+            the paper's settings, Sec. IV and the authors' implementation treat Delta t_s as
+            the span, and so does dsreplay.)
+        samples: K, the number of samples of Eq. 4 (K = 1: the instantaneous error).
+        dt: update period Delta t of Eq. 7 [s].
+        force_threshold: adapt only while ||F_ext|| exceeds it [N] (Sec. III).
+        normalize: take the step in u = (theta - min) / (max - min), clamped to [0, 1] (the
+            authors' implementation); ``False`` works in raw units (clamped to the bounds).
+        cost: ``"per-sample"``: J = mean_k 1/2 ||e_k||^2 (what the authors' implementation
+            differentiates); ``"mean-error"``: J = 1/2 ||mean_k e_k||^2 (Eqs. 4-5 as printed).
+    """
+
+    epsilon: float = 0.1
+    h: float = 0.01
+    window: float = 5.0
+    samples: int = 10
+    dt: float = 0.05
+    force_threshold: float = 10.0
+    normalize: bool = True
+    cost: CostForm = "per-sample"
+
+    def __post_init__(self) -> None:
+        def num(name: str, positive: bool = True, allow_zero: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ConfigError(f"adaptation.{name}", f"must be a finite number, got {v!r}")
+            if positive and (v < 0 or (v == 0 and not allow_zero)):
+                need = "must be >= 0" if allow_zero else "must be > 0"
+                raise ConfigError(f"adaptation.{name}", f"{need}, got {v!r}")
+
+        num("epsilon")
+        num("h")
+        num("dt")
+        num("force_threshold", allow_zero=True)
+        num("window", positive=False)
+        if isinstance(self.samples, bool) or not isinstance(self.samples, int):
+            raise ConfigError("adaptation.samples", f"must be an integer, got {self.samples!r}")
+        if self.samples < 1:
+            raise ConfigError("adaptation.samples", f"K must be >= 1, got {self.samples}")
+        if self.window < 0 and self.samples > 1:
+            raise ConfigError("adaptation.window", f"must be >= 0 with K > 1, got {self.window}")
+        if self.samples > 1 and self.window == 0:
+            raise ConfigError("adaptation.window", "must be > 0 with K > 1 (the K samples "
+                              "would all coincide)")
+        if not isinstance(self.normalize, bool):
+            raise ConfigError("adaptation.normalize", f"must be true or false, got "
+                              f"{self.normalize!r}")
+        if self.cost not in ("per-sample", "mean-error"):
+            raise ConfigError("adaptation.cost", f"must be 'per-sample' or 'mean-error', got "
+                              f"{self.cost!r}")
+
+    @property
+    def spacing(self) -> float:
+        """Time between consecutive window samples, window / K [s]."""
+        return self.window / self.samples if self.samples > 1 else 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], prefix: str = "adaptation") -> Hyperparameters:
+        known = {f.name for f in fields(cls)}
+        for key in values:
+            if key not in known:
+                raise ConfigError(f"{prefix}.{key}", f"unknown key; expected one of "
+                                  f"{', '.join(sorted(known))}")
+        vals = dict(values)
+        if isinstance(vals.get("samples"), float) and float(vals["samples"]).is_integer():
+            vals["samples"] = int(vals["samples"])
+        return cls(**vals)
+
+    def replace(self, **changes: Any) -> Hyperparameters:
+        return Hyperparameters.from_dict({**self.as_dict(), **changes})

@@ -1,0 +1,114 @@
+"""Polishing: a polar limit cycle reshaped by translation, scaling and rotation (Sec. II-B-1).
+
+In the normalised frame z = T(Theta) x = diag(1/a, 1/b) R(phi)^T (x - c) the base DS is the
+polar limit cycle r' = -convergence_rate (r - r0), angle' = omega; Eq. 3 maps it back:
+f(x; Theta) = R(phi) diag(a, b) fhat(T(Theta) x). The limit cycle is the ellipse with centre
+c = (cx, cy), semi-axes r0*a and r0*b (radius r0 = 1 by default), rotated by phi.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dsreplay.ds.base import Array, DynamicalSystem, limit_norm
+
+
+def base_limit_cycle(z1: Array, z2: Array, omega: float, rate: float,
+                     radius: float) -> tuple[Array, Array]:
+    """fhat(z): r' = -rate (r - r0), angle' = omega, in Cartesian form.
+
+    z' = -rate (1 - r0 / r) z + omega [-z2, z1]. Complex-safe; r is floored at 1e-12.
+    """
+    r = np.sqrt(z1 * z1 + z2 * z2)
+    r = np.where(np.real(r) < 1e-12, 1e-12, r)
+    k = -rate * (1.0 - radius / r)
+    return k * z1 - omega * z2, k * z2 + omega * z1
+
+
+@dataclass(frozen=True)
+class PolishingDS(DynamicalSystem):
+    """Eq. 3 applied to the polar limit cycle; Theta = (cx, cy, a, b, phi).
+
+    Constants: ``omega`` [rad/s], ``convergence_rate`` [1/s] (the paper's alpha of the radial
+    dynamics), ``radius`` r0 (dimensionless; semi-axes are r0*a, r0*b), ``velocity_limit``
+    [m/s] (norm clipping of f; 0.2 m/s in the paper).
+    """
+
+    omega: float = 1.5
+    convergence_rate: float = 2.0
+    radius: float = 1.0
+    velocity_limit: float = 0.2
+
+    name: ClassVar[str] = "polishing"
+    param_names: ClassVar[tuple[str, ...]] = ("cx", "cy", "a", "b", "phi")  # type: ignore[misc]
+    dim: ClassVar[int] = 2  # type: ignore[misc]
+
+    def __call__(self, x: Array, theta: Array) -> Array:
+        """Eq. 3: f(x; Theta) = R(phi) diag(a, b) fhat(diag(1/a, 1/b) R(phi)^T (x - c))."""
+        cx, cy, a, b, phi = (theta[..., i] for i in range(5))
+        dx = x[..., 0] - cx
+        dy = x[..., 1] - cy
+        c, s = np.cos(phi), np.sin(phi)
+        z1 = (c * dx + s * dy) / a
+        z2 = (c * dy - s * dx) / b
+        w1, w2 = base_limit_cycle(z1, z2, self.omega, self.convergence_rate, self.radius)
+        v1, v2 = a * w1, b * w2
+        v = np.stack((c * v1 - s * v2, s * v1 + c * v2), axis=-1)
+        return limit_norm(v, self.velocity_limit)
+
+    def canonical(self, theta: ArrayLike) -> NDArray[np.float64]:
+        """Canonical (a >= b, phi in (-pi/2, pi/2]); f is unchanged by the map.
+
+        The field is invariant under (a, b, phi) -> (b, a, phi + pi/2) and phi -> phi + pi.
+        """
+        th = np.asarray(theta, dtype=np.float64).copy()
+        cx, cy, a, b, phi = th[..., 0], th[..., 1], th[..., 2], th[..., 3], th[..., 4]
+        swap = b > a
+        a2 = np.where(swap, b, a)
+        b2 = np.where(swap, a, b)
+        phi2 = np.where(swap, phi + np.pi / 2, phi)
+        phi2 = np.pi / 2 - np.mod(np.pi / 2 - phi2, np.pi)  # into (-pi/2, pi/2]
+        return np.stack((cx, cy, a2, b2, phi2), axis=-1)
+
+    def constants(self) -> dict[str, float]:
+        return {"omega": self.omega, "convergence_rate": self.convergence_rate,
+                "radius": self.radius, "velocity_limit": self.velocity_limit}
+
+    def limit_cycle(self, theta: ArrayLike, n: int = 200) -> NDArray[np.float64]:
+        """(n, 2) points of the limit cycle (the ellipse) for plotting."""
+        cx, cy, a, b, phi = np.asarray(theta, dtype=np.float64)[:5]
+        s = np.linspace(0.0, 2.0 * np.pi, n)
+        u = np.stack((self.radius * a * np.cos(s), self.radius * b * np.sin(s)), axis=-1)
+        c, si = np.cos(phi), np.sin(phi)
+        rot = np.array([[c, -si], [si, c]])
+        return np.asarray(u @ rot.T + np.array([cx, cy]), dtype=np.float64)
+
+    def quadratic_form(self, theta: ArrayLike) -> NDArray[np.float64]:
+        """Q with (x - c)^T Q (x - c) = 1 on the limit cycle: R diag(1/(r0 a)^2, 1/(r0 b)^2) R^T."""
+        _, _, a, b, phi = np.asarray(theta, dtype=np.float64)[:5]
+        c, s = np.cos(phi), np.sin(phi)
+        rot = np.array([[c, -s], [s, c]])
+        d = np.diag([1.0 / (self.radius * a) ** 2, 1.0 / (self.radius * b) ** 2])
+        return np.asarray(rot @ d @ rot.T, dtype=np.float64)
+
+
+def ellipse_errors(theta: ArrayLike, truth: ArrayLike) -> dict[str, float]:
+    """Compare two ellipses by centre and canonical semi-axes/orientation, not raw parameters.
+
+    Returns ``centre`` (distance between centres [m]), ``axes`` (max |a - a*|, |b - b*| after
+    canonicalisation [m]) and ``phi`` (orientation difference modulo pi [rad]; meaningless when
+    the ellipse is nearly a circle).
+    """
+    ds = PolishingDS()
+    t = ds.canonical(theta)
+    s = ds.canonical(truth)
+    dphi = float(np.abs(np.angle(np.exp(2j * (t[4] - s[4])))) / 2)
+    return {
+        "centre": float(np.hypot(t[0] - s[0], t[1] - s[1])),
+        "axes": float(max(abs(t[2] - s[2]), abs(t[3] - s[3]))),
+        "phi": dphi,
+    }

@@ -1,0 +1,214 @@
+"""A kinematic interaction simulator: Eq. 8 integrated exactly, with online adaptation.
+
+The robot follows xdot_r = (1 - alpha(t)) f(x; Theta(t)) + alpha(t) f(x; Theta*) + eta,
+where alpha(t) ramps smoothly to ``alpha`` during the human's intervals and is 0 elsewhere;
+Theta(t) adapts online with the law (Eqs. 4-7) from the noisy measurements, as on a robot.
+During the intervals the human presses harder than the force gate. A "hold still" human
+instead clamps the robot in place (xdot_r = 0), which excites at most m directions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsreplay.adaptation.hyper import Hyperparameters
+from dsreplay.adaptation.online import OnlineAdapter
+from dsreplay.ds.base import Task
+from dsreplay.ds.params import Parameters
+from dsreplay.errors import ConfigError
+from dsreplay.streams.series import AXIS_NAMES, Streams
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Interaction:
+    """One interval of human guidance toward ``theta_star`` (the whole Theta, p values)."""
+
+    t_start: float
+    t_end: float
+    theta_star: tuple[float, ...]
+    alpha: float = 1.0
+    hold_still: bool = False
+
+
+@dataclass(frozen=True)
+class KinematicConfig:
+    """Settings of :func:`simulate_kinematic`.
+
+    Attributes:
+        duration: simulated time [s]; rate: sampling and control rate [Hz].
+        interactions: the human's intervals and intents.
+        hyper, params: the robot's online law and its Theta(0).
+        adapt: run the law online (closed loop, as in the paper's experiments).
+        x0: initial position on the DS axes (default: a point near the DS's attractor set).
+        plane: the fixed coordinates of the axes the DS does not use (e.g. table height z).
+        position_noise: std of the logged position [m]; velocity_noise: of the logged
+            velocity [m/s]; force_noise: std of the logged force [N].
+        press: the human's pressing force during interactions [N]; k_h: gain of the force
+            that pushes toward the intended velocity [N s/m]; ramp: onset/offset time [s].
+    """
+
+    duration: float = 60.0
+    rate: float = 500.0
+    interactions: tuple[Interaction, ...] = ()
+    hyper: Hyperparameters = field(default_factory=Hyperparameters)
+    params: Parameters | None = None
+    adapt: bool = True
+    x0: tuple[float, ...] | None = None
+    plane: tuple[float, float, float] = (0.0, 0.0, 0.10)
+    position_noise: float = 0.0002
+    velocity_noise: float = 0.002
+    force_noise: float = 0.3
+    press: float = 15.0
+    k_h: float = 150.0
+    ramp: float = 0.3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.duration > 0:
+            raise ConfigError("sim.duration", f"must be > 0, got {self.duration}")
+        if not self.rate > 0:
+            raise ConfigError("sim.rate", f"must be > 0, got {self.rate}")
+        for i, it in enumerate(self.interactions):
+            if not 0 <= it.t_start < it.t_end:
+                raise ConfigError(f"sim.interactions[{i}]", f"bad interval {it.t_start}-"
+                                  f"{it.t_end}")
+            if not 0 <= it.alpha <= 1:
+                raise ConfigError(f"sim.interactions[{i}].alpha", "must lie in [0, 1]")
+
+
+@dataclass(frozen=True)
+class KinematicLog:
+    """The simulated streams and the ground truth behind them."""
+
+    streams: Streams
+    theta_online: FloatArray  # (N, p) the robot's Theta at each sample
+    mode_online: NDArray[np.int64]  # (N,)
+    blend: FloatArray  # (N,) alpha(t)
+    truth: dict[str, Any]
+
+
+def _blend(t: float, cfg: KinematicConfig) -> tuple[float, Interaction | None]:
+    for it in cfg.interactions:
+        if it.t_start <= t <= it.t_end:
+            r = min(1.0, (t - it.t_start) / cfg.ramp, (it.t_end - t) / cfg.ramp)
+            ramp = 0.5 - 0.5 * np.cos(np.pi * max(0.0, r))
+            return it.alpha * float(ramp), it
+    return 0.0, None
+
+
+def default_start(task: Task, params: Parameters) -> FloatArray:
+    """A start point: on the initial limit cycle (polishing) or at the first target."""
+    mode = task.modes[task.cycle[0]]
+    th = params.init[list(mode.index)]
+    if task.settings.get("ds") == "polishing":
+        cx, cy, a, _, phi = th
+        r = float(mode.ds.constants().get("radius", 1.0))
+        return np.array([cx + r * a * np.cos(phi), cy + r * a * np.sin(phi)])
+    return np.asarray(th, dtype=np.float64).copy()
+
+
+def simulate_kinematic(task: Task, cfg: KinematicConfig,
+                       progress: Callable[[float], None] | None = None) -> KinematicLog:
+    """Integrate Eq. 8 at ``cfg.rate`` with the law adapting online; returns streams + truth."""
+    params = cfg.params or task.parameters
+    rng = np.random.default_rng(cfg.seed)
+    n = int(round(cfg.duration * cfg.rate)) + 1
+    dt = 1.0 / cfg.rate
+    t = np.arange(n) * dt
+    m = task.dim
+    axis_idx = [AXIS_NAMES.index(a) for a in task.axes]
+    x = np.asarray(cfg.x0, dtype=np.float64) if cfg.x0 is not None else default_start(
+        task, params)
+    if x.shape != (m,):
+        raise ConfigError("sim.x0", f"needs {m} values on axes {task.axes}")
+    adapter = OnlineAdapter(task, cfg.hyper, params)
+    pos = np.empty((n, m))
+    vel = np.empty((n, m))
+    force = np.zeros((n, 3))
+    theta_log = np.empty((n, params.p))
+    mode_log = np.empty(n, dtype=np.int64)
+    blend = np.zeros(n)
+    pos_noise = rng.normal(0.0, cfg.position_noise, (n, m))
+    vel_noise = rng.normal(0.0, cfg.velocity_noise, (n, m))
+    f_noise = rng.normal(0.0, cfg.force_noise, (n, 3))
+    held: FloatArray | None = None
+    down = np.zeros(3)
+    down[2] = -1.0
+    for i in range(n):
+        a, it = _blend(t[i], cfg)
+        theta = adapter.theta
+        mode = adapter.mode
+        f_robot = task.velocity(x, theta, mode)
+        if it is not None and it.hold_still:
+            held = x.copy() if held is None else held
+            v = np.zeros(m)
+            x = held
+            push = -f_robot
+        elif it is not None:
+            held = None
+            f_star = task.velocity(x, np.asarray(it.theta_star), mode)
+            v = (1.0 - a) * f_robot + a * f_star
+            push = f_star - f_robot
+        else:
+            held = None
+            v = f_robot
+            push = np.zeros(m)
+        pos[i] = x
+        vel[i] = v
+        theta_log[i] = theta
+        mode_log[i] = mode
+        blend[i] = a
+        if it is not None:
+            on = a / it.alpha if it.alpha > 0 else 1.0
+            f3 = np.zeros(3)
+            f3[axis_idx] = cfg.k_h * push
+            force[i] = on * (f3 + cfg.press * down)
+        xm = pos[i] + pos_noise[i]
+        vm = vel[i] + vel_noise[i]
+        fn = force[i] + f_noise[i]
+        if cfg.adapt:
+            adapter.push(float(t[i]), xm, vm, float(np.linalg.norm(fn)))
+        x = x + v * dt
+        if progress is not None and i % 5000 == 0:
+            progress(i / n)
+    position = np.tile(np.asarray(cfg.plane, dtype=np.float64), (n, 1))
+    velocity = np.zeros((n, 3))
+    position[:, axis_idx] = pos + pos_noise
+    velocity[:, axis_idx] = vel + vel_noise
+    wrench = np.zeros((n, 6))
+    wrench[:, :3] = force + f_noise
+    truth = ground_truth(task, cfg, params)
+    streams = Streams(t=t, position=position, wrench=wrench, velocity=velocity,
+                      axes=task.axes, extras={"theta": theta_log, "mode": mode_log},
+                      info={"source": "dsreplay.sim.kinematic"})
+    return KinematicLog(streams, theta_log, mode_log, blend, truth)
+
+
+def ground_truth(task: Task, cfg: KinematicConfig, params: Parameters) -> dict[str, Any]:
+    """The truth as stored in logs: ``{"segments": [{"t_start", "t_end", "theta_star"}]}``."""
+    return {
+        "param_names": list(params.names),
+        "segments": [
+            {"t_start": it.t_start, "t_end": it.t_end, "theta_star": list(it.theta_star),
+             "alpha": it.alpha, "hold_still": it.hold_still}
+            for it in cfg.interactions
+        ],
+        "theta0": params.init.tolist(),
+        "simulator": "kinematic",
+        "rate": cfg.rate,
+        "seed": cfg.seed,
+    }
+
+
+def interactions(spans: Sequence[tuple[float, float]], theta_star: Sequence[float],
+                 alpha: float = 1.0, hold_still: bool = False) -> tuple[Interaction, ...]:
+    """The same intent over several intervals."""
+    return tuple(Interaction(a, b, tuple(float(v) for v in theta_star), alpha, hold_still)
+                 for a, b in spans)
