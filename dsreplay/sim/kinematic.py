@@ -28,13 +28,19 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Interaction:
-    """One interval of human guidance toward ``theta_star`` (the whole Theta, p values)."""
+    """One interval of human guidance toward ``theta_star`` (the whole Theta, p values).
+
+    With ``mode`` set (e.g. ``"pick"``), the human waits within the interval until the robot
+    runs that DS and then engages (as in the paper's Fig. 5: the human pulls the robot while it
+    reaches for the picking target); pressing blocks the switch to the next DS.
+    """
 
     t_start: float
     t_end: float
     theta_star: tuple[float, ...]
     alpha: float = 1.0
     hold_still: bool = False
+    mode: str | None = None
 
 
 @dataclass(frozen=True)
@@ -50,7 +56,8 @@ class KinematicConfig:
         plane: the fixed coordinates of the axes the DS does not use (e.g. table height z).
         position_noise: std of the logged position [m]; velocity_noise: of the logged
             velocity [m/s]; force_noise: std of the logged force [N].
-        press: the human's pressing force during interactions [N]; k_h: gain of the force
+        press: the human's pressing force during interactions (down, and at least this
+            much in total) [N]; k_h: gain of the force
             that pushes toward the intended velocity [N s/m]; ramp: onset/offset time [s].
     """
 
@@ -94,13 +101,17 @@ class KinematicLog:
     truth: dict[str, Any]
 
 
-def _blend(t: float, cfg: KinematicConfig) -> tuple[float, Interaction | None]:
+def _active_interaction(t: float, cfg: KinematicConfig, mode_name: str) -> Interaction | None:
     for it in cfg.interactions:
-        if it.t_start <= t <= it.t_end:
-            r = min(1.0, (t - it.t_start) / cfg.ramp, (it.t_end - t) / cfg.ramp)
-            ramp = 0.5 - 0.5 * np.cos(np.pi * max(0.0, r))
-            return it.alpha * float(ramp), it
-    return 0.0, None
+        if it.t_start <= t <= it.t_end and (it.mode is None or it.mode == mode_name):
+            return it
+    return None
+
+
+def _ramp(t: float, engaged_at: float, it: Interaction, ramp: float) -> float:
+    """Smooth onset/offset (raised cosine over ``ramp`` seconds), times alpha."""
+    r = min(1.0, (t - engaged_at) / ramp, (it.t_end - t) / ramp)
+    return it.alpha * float(0.5 - 0.5 * np.cos(np.pi * max(0.0, r)))
 
 
 def default_start(task: Task, params: Parameters) -> FloatArray:
@@ -141,10 +152,17 @@ def simulate_kinematic(task: Task, cfg: KinematicConfig,
     held: FloatArray | None = None
     down = np.zeros(3)
     down[2] = -1.0
+    engaged: Interaction | None = None
+    engaged_at = 0.0
     for i in range(n):
-        a, it = _blend(t[i], cfg)
         theta = adapter.theta
         mode = adapter.mode
+        it = _active_interaction(float(t[i]), cfg, task.modes[mode].name)
+        if it is None and engaged is not None and t[i] <= engaged.t_end:
+            it = engaged  # keep holding on while the DS switches under the human's hands
+        if it is not engaged:
+            engaged, engaged_at = it, float(t[i])
+        a = _ramp(float(t[i]), engaged_at, it, cfg.ramp) if it is not None else 0.0
         f_robot = task.velocity(x, theta, mode)
         if it is not None and it.hold_still:
             held = x.copy() if held is None else held
@@ -169,7 +187,11 @@ def simulate_kinematic(task: Task, cfg: KinematicConfig,
             on = a / it.alpha if it.alpha > 0 else 1.0
             f3 = np.zeros(3)
             f3[axis_idx] = cfg.k_h * push
-            force[i] = on * (f3 + cfg.press * down)
+            f3 = f3 + cfg.press * down
+            norm = float(np.linalg.norm(f3))
+            if 0 < norm < cfg.press:  # the human keeps a grip of at least `press` N
+                f3 *= cfg.press / norm
+            force[i] = on * f3
         xm = pos[i] + pos_noise[i]
         vm = vel[i] + vel_noise[i]
         fn = force[i] + f_noise[i]
@@ -197,7 +219,7 @@ def ground_truth(task: Task, cfg: KinematicConfig, params: Parameters) -> dict[s
         "param_names": list(params.names),
         "segments": [
             {"t_start": it.t_start, "t_end": it.t_end, "theta_star": list(it.theta_star),
-             "alpha": it.alpha, "hold_still": it.hold_still}
+             "alpha": it.alpha, "hold_still": it.hold_still, "mode": it.mode}
             for it in cfg.interactions
         ],
         "theta0": params.init.tolist(),
@@ -208,7 +230,8 @@ def ground_truth(task: Task, cfg: KinematicConfig, params: Parameters) -> dict[s
 
 
 def interactions(spans: Sequence[tuple[float, float]], theta_star: Sequence[float],
-                 alpha: float = 1.0, hold_still: bool = False) -> tuple[Interaction, ...]:
+                 alpha: float = 1.0, hold_still: bool = False,
+                 mode: str | None = None) -> tuple[Interaction, ...]:
     """The same intent over several intervals."""
-    return tuple(Interaction(a, b, tuple(float(v) for v in theta_star), alpha, hold_still)
-                 for a, b in spans)
+    return tuple(Interaction(a, b, tuple(float(v) for v in theta_star), alpha, hold_still,
+                             mode) for a, b in spans)

@@ -1,0 +1,128 @@
+"""Persistent excitation (Eqs. 11-13) and the convergence rate Eq. 12 predicts.
+
+Eq. 13 asks that the Gram matrix int_t^{t+T} S^T S dtau be larger than delta I. dsreplay
+integrates the law's information matrix (S^T S for the ``mean-error`` cost, the per-sample
+Gauss-Newton matrix mean_k J_k^T J_k for ``per-sample``; identical for K = 1) over the update
+times, in the coordinates the law steps in (normalised u by default), and reports the time
+average G = (1/T) int S^T S dtau: its eigenvalues are rates [1/s] once multiplied by epsilon.
+Directions with eigenvalue <= delta are *not excited*: the law cannot learn them there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PEReport:
+    """The PE verdict over one interval.
+
+    Attributes:
+        satisfied: lambda_min(G) > delta over the parameters considered.
+        rank: number of eigenvalues above delta; ``size``: parameters considered.
+        min_eigenvalue, condition: of G (condition = lambda_max / lambda_min, inf if singular).
+        delta: the threshold used (absolute; ``rel_tol * lambda_max`` unless given).
+        unexcited: the eigen-directions at or below delta, each with its eigenvalue, its
+            components by parameter name and a short label of the dominant parameters.
+        eigenvalues: all eigenvalues of G (ascending).
+        predicted_rates: epsilon * alpha * eigenvalues (Eq. 12) [1/s].
+    """
+
+    satisfied: bool
+    rank: int
+    size: int
+    min_eigenvalue: float
+    condition: float
+    delta: float
+    unexcited: list[dict[str, Any]]
+    eigenvalues: list[float]
+    predicted_rates: list[float] = field(default_factory=list)
+    params: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "satisfied": self.satisfied, "rank": self.rank, "size": self.size,
+            "min_eigenvalue": self.min_eigenvalue, "condition": self.condition,
+            "delta": self.delta, "unexcited": self.unexcited,
+            "eigenvalues": self.eigenvalues, "predicted_rates": self.predicted_rates,
+            "params": self.params,
+        }
+
+
+def gram(t: FloatArray, info: FloatArray, t0: float, t1: float) -> tuple[FloatArray, float]:
+    """Eq. 13: (int_{t0}^{t1} S^T S dtau, T) as a sum over the update times in [t0, t1]."""
+    sel = (t >= t0) & (t <= t1)
+    if sel.sum() == 0:
+        p = info.shape[-1]
+        return np.zeros((p, p)), 0.0
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    return np.asarray(info[sel].sum(axis=0) * dt, dtype=np.float64), float(sel.sum() * dt)
+
+
+def direction_label(vec: FloatArray, names: list[str], keep: float = 0.3) -> str:
+    """'0.71 cx - 0.70 a': the components above ``keep`` of the largest."""
+    v = vec / (np.max(np.abs(vec)) or 1.0)
+    v = v * np.sign(v[np.argmax(np.abs(v))])
+    n = vec / (np.linalg.norm(vec) or 1.0)
+    n = n * np.sign(n[np.argmax(np.abs(n))])
+    parts = [f"{n[i]:+.2f} {names[i]}" for i in np.argsort(-np.abs(v)) if abs(v[i]) >= keep]
+    return " ".join(parts).lstrip("+")
+
+
+def pe_report(G: FloatArray, names: list[str], *, delta: float | None = None,
+              rel_tol: float = 1e-3, epsilon: float = 1.0, alpha: float = 1.0) -> PEReport:
+    """PE verdict for the time-averaged Gram ``G`` over the parameters ``names``."""
+    p = len(names)
+    if p == 0:
+        return PEReport(False, 0, 0, 0.0, float("inf"), 0.0, [], [], [], [])
+    Gs = 0.5 * (G + G.T)
+    w, V = np.linalg.eigh(Gs)
+    lam_max = float(max(w[-1], 0.0))
+    d = float(delta) if delta is not None else rel_tol * lam_max
+    if lam_max == 0.0 and delta is None:
+        d = 0.0
+    rank = int(np.sum(w > d))
+    lam_min = float(w[0])
+    cond = float(lam_max / lam_min) if lam_min > 0 else float("inf")
+    unexcited = [
+        {"eigenvalue": float(w[i]),
+         "direction": {names[j]: float(V[j, i]) for j in range(p)},
+         "label": direction_label(V[:, i], names)}
+        for i in range(p) if w[i] <= d
+    ]
+    return PEReport(
+        satisfied=bool(rank == p and lam_max > 0), rank=rank, size=p, min_eigenvalue=lam_min,
+        condition=cond, delta=d, unexcited=unexcited, eigenvalues=[float(x) for x in w],
+        predicted_rates=[float(epsilon * alpha * max(x, 0.0)) for x in w], params=list(names),
+    )
+
+
+def sliding_pe(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], window: float,
+               rel_tol: float = 1e-3) -> dict[str, FloatArray]:
+    """Eq. 13 over sliding windows of ``window`` seconds ending at each update.
+
+    Returns ``t``, ``min_eigenvalue``, ``max_eigenvalue`` and ``rank`` of the time-averaged
+    Gram over the parameters ``cols``.
+    """
+    U = t.size
+    if U == 0 or cols.size == 0:
+        z = np.zeros(U)
+        return {"t": t, "min_eigenvalue": z, "max_eigenvalue": z, "rank": z}
+    sub = info[:, cols][:, :, cols]
+    c = np.concatenate([np.zeros((1, cols.size, cols.size)), np.cumsum(sub, axis=0)])
+    dt = float(np.median(np.diff(t))) if U > 1 else 1.0
+    lag = max(1, int(round(window / dt)))
+    hi = np.arange(1, U + 1)
+    lo = np.maximum(0, hi - lag)
+    G = (c[hi] - c[lo]) / (hi - lo)[:, None, None]
+    w = np.linalg.eigvalsh(0.5 * (G + np.swapaxes(G, 1, 2)))
+    top = np.maximum(w[:, -1], 0.0)
+    rank = np.sum(w > (rel_tol * top)[:, None], axis=1) * (top > 0)
+    return {"t": t, "min_eigenvalue": w[:, 0], "max_eigenvalue": w[:, -1],
+            "rank": rank.astype(np.float64)}
