@@ -1,0 +1,209 @@
+"""Exact time-varying Kalman filter and RTS smoother, compiled with numba.
+
+The same recursions as filterpy's ``KalmanFilter.predict``/``update`` (Joseph form) and
+``KalmanFilter.rts_smoother``, specialised to a scalar measurement ``H = [1, 0, ..., 0]`` and
+an n-integrator chain (n <= 4) whose F(dt) and Q(dt) are rebuilt from every dt (see
+:mod:`dsreplay.velocity._model`). A NaN measurement is a missing sample: predict only.
+
+Used for irregular sampling, for the exact head of the steady-state path (until the Riccati
+recursion has converged to the DARE solution) and for the likelihood in noise estimation.
+``tests/test_velocity.py`` checks it against filterpy.
+
+Callers pass time in units of the nominal sample interval (see ``_model.scaling``), which is
+the same model in better-conditioned units.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+
+_FACT = np.array([1.0, 1.0, 2.0, 6.0, 24.0, 120.0, 720.0, 5040.0])
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def _fill_fq(F: Any, Q: Any, n: int, dt: float, q: float) -> None:
+    for i in range(n):
+        for j in range(n):
+            F[i, j] = dt ** (j - i) / _FACT[j - i] if j >= i else 0.0
+            p = 2 * n - 1 - i - j
+            Q[i, j] = q * dt**p / (_FACT[n - 1 - i] * _FACT[n - 1 - j] * p)
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def _solve_into(A: Any, B: Any, X: Any, n: int) -> None:
+    """X = A^-1 B (n x n), Gaussian elimination with partial pivoting on copies."""
+    M = A.copy()
+    R = B.copy()
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(M[r, c]) > abs(M[piv, c]):
+                piv = r
+        if piv != c:
+            for j in range(n):
+                M[c, j], M[piv, j] = M[piv, j], M[c, j]
+                R[c, j], R[piv, j] = R[piv, j], R[c, j]
+        for r in range(c + 1, n):
+            f = M[r, c] / M[c, c]
+            for j in range(c, n):
+                M[r, j] -= f * M[c, j]
+            for j in range(n):
+                R[r, j] -= f * R[c, j]
+    for c in range(n - 1, -1, -1):
+        for j in range(n):
+            s = R[c, j]
+            for k in range(c + 1, n):
+                s -= M[c, k] * X[k, j]
+            X[c, j] = s / M[c, c]
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,  # noqa: PLR0917
+               want_gain: bool) -> Any:
+    """Time-varying Kalman filter over z (N,), predict -> update at every sample.
+
+    Step 0 has no prediction (x0, P0 is the prior at the first sample); step k >= 1 predicts
+    with F(dt[k]), Q(dt[k]). Returns ``(xf (N, n), G (N, n, n), loglik, P_last)`` where xf are
+    the posterior means, ``G[k] = P_k|k F_{k+1}^T (P_{k+1|k})^-1`` the RTS gains
+    (only if ``want_gain``; G[N-1] = 0), loglik the Gaussian log-likelihood of the innovations
+    and P_last the final posterior covariance.
+    """
+    N = z.shape[0]
+    xf = np.empty((N, n))
+    G = np.zeros((N if want_gain else 1, n, n))
+    x = x0.copy()
+    P = P0.copy()
+    F = np.empty((n, n))
+    Q = np.empty((n, n))
+    FP = np.empty((n, n))
+    Pn = np.empty((n, n))
+    X = np.empty((n, n))
+    xn = np.empty(n)
+    K = np.empty(n)
+    p0 = np.empty(n)
+    loglik = 0.0
+    for k in range(N):
+        if k > 0:
+            _fill_fq(F, Q, n, dt[k], q)
+            for i in range(n):
+                s = 0.0
+                for j in range(n):
+                    s += F[i, j] * x[j]
+                xn[i] = s
+                for j in range(n):
+                    s = 0.0
+                    for m in range(n):
+                        s += F[i, m] * P[m, j]
+                    FP[i, j] = s
+            for i in range(n):
+                for j in range(n):
+                    s = Q[i, j]
+                    for m in range(n):
+                        s += FP[i, m] * F[j, m]
+                    Pn[i, j] = s
+            for i in range(n):
+                for j in range(i):
+                    a = 0.5 * (Pn[i, j] + Pn[j, i])
+                    Pn[i, j] = a
+                    Pn[j, i] = a
+            if want_gain:
+                # G_{k-1}^T = (P_{k|k-1})^-1 F P_{k-1|k-1}
+                _solve_into(Pn, FP, X, n)
+                for i in range(n):
+                    for j in range(n):
+                        G[k - 1, i, j] = X[j, i]
+            for i in range(n):
+                x[i] = xn[i]
+                for j in range(n):
+                    P[i, j] = Pn[i, j]
+        zk = z[k]
+        if np.isfinite(zk):
+            y = zk - x[0]
+            S = P[0, 0] + r
+            for i in range(n):
+                p0[i] = P[i, 0]
+                K[i] = p0[i] / S
+            for i in range(n):
+                x[i] += K[i] * y
+            # Joseph form (I-KH) P (I-KH)^T + K R K^T for H = e_0
+            for i in range(n):
+                for j in range(n):
+                    P[i, j] = P[i, j] - K[i] * p0[j] - p0[i] * K[j] + K[i] * K[j] * S
+            loglik += -0.5 * (np.log(2.0 * np.pi * S) + y * y / S)
+        for i in range(n):
+            xf[k, i] = x[i]
+    return xf, G, loglik, P
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,  # noqa: PLR0917
+                 stop: int) -> Any:
+    """RTS backward pass ``xs_k = xf_k + G_k (xs_{k+1} - F(dt[k+1]) xf_k)``.
+
+    Runs for k = stop-1 .. 0 with ``xs[stop] = x_end`` (stop = N-1 and x_end = xf[N-1] for a
+    plain smoother). Returns xs (stop + 1, n).
+    """
+    xs = np.empty((stop + 1, n))
+    for i in range(n):
+        xs[stop, i] = x_end[i]
+    F = np.empty((n, n))
+    Q = np.empty((n, n))
+    d = np.empty(n)
+    for k in range(stop - 1, -1, -1):
+        _fill_fq(F, Q, n, dt[k + 1], 0.0)
+        for i in range(n):
+            s = xs[k + 1, i]
+            for j in range(n):
+                s -= F[i, j] * xf[k, j]
+            d[i] = s
+        for i in range(n):
+            s = xf[k, i]
+            for j in range(n):
+                s += G[k, i, j] * d[j]
+            xs[k, i] = s
+    return xs
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,  # noqa: PLR0917
+                   P_ss: Any, tol: float, max_steps: int) -> int:
+    """Steps of the (data-free) covariance recursion until the prior equals the DARE solution.
+
+    Returns the first k with ``|P_k|k-1 - P_ss|_ij <= tol sqrt(P_ss,ii P_ss,jj)`` for all i, j
+    (k = 0 is the prior P0), or ``max_steps`` if that does not happen before.
+    """
+    P = P0.copy()
+    F = np.empty((n, n))
+    Q = np.empty((n, n))
+    FP = np.empty((n, n))
+    _fill_fq(F, Q, n, dt, q)
+    for k in range(max_steps):
+        ok = True
+        for i in range(n):
+            for j in range(n):
+                if abs(P[i, j] - P_ss[i, j]) > tol * np.sqrt(P_ss[i, i] * P_ss[j, j]):
+                    ok = False
+        if ok:
+            return k
+        S = P[0, 0] + r
+        # posterior (Joseph-equivalent for H = e_0): P - P[:,0] P[0,:] / S
+        col = P[:, 0].copy()
+        for i in range(n):
+            for j in range(n):
+                P[i, j] = P[i, j] - col[i] * col[j] / S
+        for i in range(n):
+            for j in range(n):
+                s = 0.0
+                for m in range(n):
+                    s += F[i, m] * P[m, j]
+                FP[i, j] = s
+        for i in range(n):
+            for j in range(n):
+                s = Q[i, j]
+                for m in range(n):
+                    s += FP[i, m] * F[j, m]
+                P[i, j] = s
+    return max_steps

@@ -1,0 +1,271 @@
+"""Public entry points: estimate_velocity, filter_velocity, fill_velocity."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dsreplay.errors import ConfigError, DataError
+from dsreplay.streams import Streams
+from dsreplay.velocity.config import MeasuredModelName, VelocityConfig
+from dsreplay.velocity.core import AxisRun, Sampling, run_axis
+from dsreplay.velocity.noise import estimate_noise
+
+FloatArray = NDArray[np.float64]
+
+_N_STATES = {"cv": 2, "ca": 3}
+_N_STATES_MEASURED = {"rw": 1, "cv": 2}
+#: Fewest finite samples per axis: the number of states plus two.
+MIN_EXTRA_SAMPLES = 2
+#: Fewest samples for estimate_noise=True.
+MIN_SAMPLES_NOISE = 32
+#: Key of the provenance dict :func:`fill_velocity` stores in ``Streams.info``.
+INFO_KEY = "velocity_estimation"
+
+
+@dataclass(frozen=True)
+class VelocityEstimate:
+    """A velocity estimate and how it was obtained.
+
+    Attributes:
+        velocity: (N, d) velocity [m/s].
+        acceleration: (N, d) [m/s^2] when the model has an acceleration state (position model
+            ``"ca"``, measured-velocity model ``"cv"``), else None.
+        position: (N, d) filtered/smoothed position [m] (None for :func:`filter_velocity`).
+        measurement_std: (d,) sigma_m used per axis (estimated or from the config).
+        process_std: (d,) sigma_w used per axis.
+        velocity_std: (d,) the model's steady-state std of the velocity estimate at dt_nominal
+            [m/s] (posterior for the filter, smoothed for the smoother).
+        model, method: as configured (``model`` is ``"rw"``/``"cv"`` for a measured velocity).
+        path: ``"steady-state"``, ``"time-varying"`` or ``"filterpy"`` (``"mixed"`` if the
+            axes differ, see ``axis_paths``).
+        axis_paths: path per axis.
+        noise_estimated: sigma_m and sigma_w were estimated from the data.
+        transient: largest number of samples run by the exact loop before the steady-state
+            recursions took over (N when the whole record ran time-varying or in filterpy).
+        dt_nominal: median sample interval [s]; jitter: max |dt/dt_mean - 1|.
+        source: ``"position"`` or ``"measured velocity"``.
+    """
+
+    velocity: FloatArray
+    acceleration: FloatArray | None
+    position: FloatArray | None
+    measurement_std: FloatArray
+    process_std: FloatArray
+    velocity_std: FloatArray
+    model: str
+    method: str
+    path: str
+    axis_paths: tuple[str, ...]
+    noise_estimated: bool
+    transient: int
+    dt_nominal: float
+    jitter: float
+    source: str
+
+    def info(self) -> dict[str, Any]:
+        """JSON-friendly provenance (what :func:`fill_velocity` records in ``Streams.info``)."""
+        return {
+            "source": self.source,
+            "model": self.model,
+            "method": self.method,
+            "path": self.path,
+            "axis_paths": list(self.axis_paths),
+            "measurement_std": [float(v) for v in self.measurement_std],
+            "process_std": [float(v) for v in self.process_std],
+            "velocity_std": [float(v) for v in self.velocity_std],
+            "noise_estimated": self.noise_estimated,
+            "transient_samples": self.transient,
+            "dt_nominal": self.dt_nominal,
+            "jitter": self.jitter,
+        }
+
+
+def _check_config(config: object) -> VelocityConfig:
+    if not isinstance(config, VelocityConfig):
+        raise ConfigError("velocity", f"expected a VelocityConfig, got {type(config).__name__}")
+    return config
+
+
+def _check_inputs(t: ArrayLike, values: ArrayLike, what: str,
+                  min_samples: int) -> tuple[FloatArray, FloatArray]:
+    tt = np.asarray(t, dtype=np.float64)
+    zz = np.asarray(values, dtype=np.float64)
+    if tt.ndim != 1:
+        raise DataError(f"t must be 1-D, got shape {tt.shape}")
+    if zz.ndim == 1:
+        zz = zz[:, None]
+    if zz.ndim != 2 or zz.shape[0] != tt.shape[0]:
+        raise DataError(f"{what} must have shape (N,) or (N, d) with N = len(t) = {len(tt)}, "
+                        f"got {zz.shape}")
+    if zz.shape[1] == 0:
+        raise DataError(f"{what} has no axis")
+    if tt.shape[0] < min_samples:
+        raise DataError(f"need at least {min_samples} samples to estimate a velocity, "
+                        f"got {tt.shape[0]}")
+    if not np.all(np.isfinite(tt)):
+        raise DataError("t has non-finite values")
+    if not np.all(np.diff(tt) > 0):
+        raise DataError("t must be strictly increasing")
+    if np.any(np.isinf(zz)):
+        raise DataError(f"{what} has infinite values (NaN marks a missing sample)")
+    short = np.isfinite(zz).sum(axis=0) < min_samples
+    if short.any():
+        raise DataError(f"{what} axis {int(np.argmax(short))} has fewer than {min_samples} "
+                        "finite samples")
+    return tt, np.ascontiguousarray(zz)
+
+
+def _run(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: float,
+         config: VelocityConfig, derivative_offset: int
+         ) -> tuple[list[AxisRun], FloatArray, FloatArray, bool, Sampling]:
+    sampling = Sampling.of(t)
+    d = z.shape[1]
+    if config.estimate_noise:
+        if len(t) < MIN_SAMPLES_NOISE:
+            raise DataError(f"estimate_noise needs at least {MIN_SAMPLES_NOISE} samples, "
+                            f"got {len(t)}")
+        est = estimate_noise(t, z, n, sampling.dt_nom, derivative_offset)
+        sm, sw = est.measurement_std, est.process_std
+    else:
+        sm, sw = np.full(d, sigma_m), np.full(d, sigma_w)
+    smooth = config.method == "smoother"
+    runs = [run_axis(t, z[:, j], n=n, sigma_m=float(sm[j]), sigma_w=float(sw[j]),
+                     sampling=sampling, smooth=smooth, fast=config.fast,
+                     regular_tol=config.regular_tol, derivative_offset=derivative_offset)
+            for j in range(d)]
+    return runs, sm, sw, config.estimate_noise, sampling
+
+
+def _assemble(runs: list[AxisRun], state: int, smooth: bool) -> FloatArray:
+    cols = [(r.smoothed if smooth and r.smoothed is not None else r.filtered)[:, state]
+            for r in runs]
+    return np.ascontiguousarray(np.stack(cols, axis=1))
+
+
+def _estimate(runs: list[AxisRun], *, sm: FloatArray, sw: FloatArray, estimated: bool,
+              sampling: Sampling, model: str, method: str, n: int, velocity_state: int,
+              source: str) -> VelocityEstimate:
+    smooth = method == "smoother"
+    paths = tuple(r.path for r in runs)
+    vstd = np.array([(r.std_smoother if smooth else r.std_filter)[velocity_state] for r in runs])
+    return VelocityEstimate(
+        velocity=_assemble(runs, velocity_state, smooth),
+        acceleration=_assemble(runs, velocity_state + 1, smooth) if velocity_state + 1 < n
+        else None,
+        position=_assemble(runs, 0, smooth) if velocity_state == 1 else None,
+        measurement_std=np.asarray(sm, dtype=np.float64),
+        process_std=np.asarray(sw, dtype=np.float64),
+        velocity_std=vstd,
+        model=model, method=method,
+        path=paths[0] if len(set(paths)) == 1 else "mixed",
+        axis_paths=paths,
+        noise_estimated=estimated,
+        transient=max(r.transient for r in runs),
+        dt_nominal=sampling.dt_nom, jitter=sampling.jitter, source=source)
+
+
+def estimate_velocity(t: ArrayLike, position: ArrayLike,
+                      config: VelocityConfig | None = None) -> VelocityEstimate:
+    """Estimate the velocity from a sampled position with a CV or CA Kalman filter/smoother.
+
+    Each column of ``position`` is filtered independently (state ``[p, v]`` or ``[p, v, a]``,
+    see :mod:`dsreplay.velocity._model`), by the steady-state path when sampling is regular,
+    the exact time-varying loop when not, or filterpy when ``config.fast`` is False.
+
+    Args:
+        t: (N,) sample times [s], strictly increasing.
+        position: (N,) or (N, d) positions [m]; NaN marks a missing sample.
+        config: settings (default :class:`VelocityConfig()`).
+
+    Raises:
+        DataError: too few samples (fewer than states + 2 finite ones per axis), bad shapes,
+            non-increasing t, infinite values.
+        ConfigError: ``config`` is not a VelocityConfig.
+    """
+    cfg = _check_config(VelocityConfig() if config is None else config)
+    n = _N_STATES[cfg.model]
+    tt, zz = _check_inputs(t, position, "position", n + MIN_EXTRA_SAMPLES)
+    runs, sm, sw, est, sampling = _run(tt, zz, n=n, sigma_m=cfg.measurement_std,
+                                       sigma_w=cfg.process_std_value, config=cfg,
+                                       derivative_offset=0)
+    return _estimate(runs, sm=sm, sw=sw, estimated=est, sampling=sampling, model=cfg.model,
+                     method=cfg.method, n=n, velocity_state=1, source="position")
+
+
+def filter_velocity(t: ArrayLike, velocity: ArrayLike, config: VelocityConfig | None = None, *,
+                    model: MeasuredModelName | None = None,
+                    measurement_std: float | None = None,
+                    process_std: float | None = None) -> VelocityEstimate:
+    """Filter/smooth a measured velocity with a model of the velocity itself.
+
+    ``model="rw"``: state ``x = [v]``, ``F = 1``, ``Q = q dt`` (random walk, white
+    acceleration); ``model="cv"``: ``x = [v, a]``, white jerk, also returns the acceleration.
+    ``H = [1, ...]``, ``R = measurement_std^2`` [(m/s)^2]. The keyword arguments override
+    ``config.measured_model``, ``measured_std`` and ``measured_process_std``; ``method``,
+    ``fast``, ``regular_tol`` and ``estimate_noise`` come from ``config``.
+
+    Args:
+        t: (N,) sample times [s]; velocity: (N,) or (N, d) measured velocity [m/s].
+    """
+    cfg = _check_config(VelocityConfig() if config is None else config)
+    changes: dict[str, Any] = {}
+    if model is not None:
+        changes["measured_model"] = model
+    if measurement_std is not None:
+        changes["measured_std"] = measurement_std
+    if process_std is not None:
+        changes["measured_process_std"] = process_std
+    if changes:
+        cfg = replace(cfg, **changes)
+    n = _N_STATES_MEASURED[cfg.measured_model]
+    tt, vv = _check_inputs(t, velocity, "velocity", n + MIN_EXTRA_SAMPLES)
+    runs, sm, sw, est, sampling = _run(tt, vv, n=n, sigma_m=cfg.measured_std,
+                                       sigma_w=cfg.measured_process_std_value, config=cfg,
+                                       derivative_offset=1)
+    return _estimate(runs, sm=sm, sw=sw, estimated=est, sampling=sampling,
+                     model=cfg.measured_model, method=cfg.method, n=n, velocity_state=0,
+                     source="measured velocity")
+
+
+def fill_velocity(streams: Streams, config: VelocityConfig | None = None) -> Streams:
+    """Streams with ``velocity`` filled in; what was done goes to ``info["velocity_estimation"]``.
+
+    * No measured velocity, or ``config.replace_measured``: the velocity is estimated from the
+      position (all three axes, :func:`estimate_velocity`).
+    * A measured velocity is otherwise kept as ``velocity``.
+    * A measured velocity is always copied to ``extras["velocity_raw"]``; with
+      ``config.filter_measured`` its filtered version (:func:`filter_velocity`) is stored in
+      ``extras["velocity_filtered"]``.
+
+    A position axis without any finite sample gets a NaN velocity (recorded in the info).
+    """
+    cfg = _check_config(VelocityConfig() if config is None else config)
+    measured = streams.velocity
+    extras = dict(streams.extras)
+    info: dict[str, Any] = {"measured_velocity": measured is not None}
+    if measured is not None:
+        extras["velocity_raw"] = np.array(measured, dtype=np.float64)
+        if cfg.filter_measured:
+            fv = filter_velocity(streams.t, measured, cfg)
+            extras["velocity_filtered"] = fv.velocity
+            info["filtered_measured"] = fv.info()
+    if measured is None or cfg.replace_measured:
+        pos = np.asarray(streams.position, dtype=np.float64)
+        usable = [j for j in range(pos.shape[1]) if np.isfinite(pos[:, j]).any()]
+        if not usable:
+            raise DataError("no position axis has a finite sample: cannot estimate a velocity")
+        est = estimate_velocity(streams.t, pos[:, usable], cfg)
+        velocity = np.full(pos.shape, np.nan)
+        velocity[:, usable] = est.velocity
+        info.update(est.info())
+        info["axes_estimated"] = usable
+        info["replaced_measured"] = measured is not None
+    else:
+        velocity = np.array(measured, dtype=np.float64)
+        info["source"] = "measured"
+    out = streams.with_velocity(velocity, **{INFO_KEY: info})
+    return replace(out, extras=extras)

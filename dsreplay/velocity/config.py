@@ -1,0 +1,138 @@
+"""Validated settings of the velocity layer."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any, Literal
+
+from dsreplay.errors import ConfigError
+
+ModelName = Literal["cv", "ca"]
+MethodName = Literal["smoother", "filter"]
+MeasuredModelName = Literal["rw", "cv"]
+
+#: Default process_std per model (see :class:`VelocityConfig`).
+DEFAULT_PROCESS_STD: dict[str, float] = {"cv": 1.5, "ca": 50.0}
+#: Default measured_process_std per measured_model (see :class:`VelocityConfig`).
+DEFAULT_MEASURED_PROCESS_STD: dict[str, float] = {"rw": 2.0, "cv": 50.0}
+
+_PREFIX = "velocity"
+
+
+@dataclass(frozen=True)
+class VelocityConfig:
+    """How the velocity xdot_r is estimated from the position x_r (or a measured one filtered).
+
+    Estimation from the position, per axis, independent filters (the axes of a Cartesian
+    end-effector trajectory are treated as uncorrelated, which is exact for the model since F,
+    Q, H, R are block diagonal by axis):
+
+    Attributes:
+        model: ``"cv"`` constant velocity, state ``x = [p, v]``, white acceleration; or
+            ``"ca"`` constant acceleration, ``x = [p, v, a]``, white jerk (also returns a).
+        method: ``"smoother"`` (offline RTS, default) or ``"filter"`` (causal, what an online
+            controller could have had; lags the motion).
+        measurement_std: sigma_m, std of the position noise [m]; R = sigma_m^2.
+        process_std: sigma_w, std of the white driving noise over one nominal sample interval,
+            [m/s^2] for CV, [m/s^3] for CA; ``None`` = :data:`DEFAULT_PROCESS_STD`
+            (CV 1.5 m/s^2, CA 50 m/s^3). The spectral density is ``q = sigma_w^2 dt_nom``.
+        estimate_noise: estimate sigma_m (robust scale of 3rd differences) and sigma_w
+            (maximum likelihood) from the data, per axis, instead of the two values above.
+        fast: use the steady-state path (DARE + linear recursive filters) when sampling is
+            regular and the exact compiled loop when it is not; ``False`` forces filterpy.
+        regular_tol: sampling counts as regular when every ``|dt_k / dt_mean - 1|`` is at most
+            this; the steady-state path then uses dt_mean. Dropped samples make a log irregular.
+        replace_measured: in :func:`fill_velocity`, replace a measured velocity with the
+            estimate from the position (the measured one is kept in ``extras["velocity_raw"]``).
+        filter_measured: in :func:`fill_velocity`, also store a filtered measured velocity in
+            ``extras["velocity_filtered"]`` (see :func:`filter_velocity`).
+        measured_model: model of a measured velocity: ``"rw"`` random walk ``x = [v]``
+            (white acceleration) or ``"cv"`` ``x = [v, a]`` (white jerk).
+        measured_std: std of a measured velocity's noise [m/s].
+        measured_process_std: sigma_w of the measured-velocity model, [m/s^2] for rw,
+            [m/s^3] for cv; ``None`` = :data:`DEFAULT_MEASURED_PROCESS_STD`.
+
+    Invalid values raise :class:`~dsreplay.errors.ConfigError` naming the field, e.g.
+    ``"velocity.measurement_std"``.
+    """
+
+    model: ModelName = "cv"
+    method: MethodName = "smoother"
+    measurement_std: float = 5e-4
+    process_std: float | None = None
+    estimate_noise: bool = False
+    fast: bool = True
+    regular_tol: float = 1e-3
+    replace_measured: bool = False
+    filter_measured: bool = False
+    measured_model: MeasuredModelName = "cv"
+    measured_std: float = 5e-3
+    measured_process_std: float | None = None
+
+    def __post_init__(self) -> None:
+        _choice("model", self.model, ("cv", "ca"))
+        _choice("method", self.method, ("smoother", "filter"))
+        _choice("measured_model", self.measured_model, ("rw", "cv"))
+        _positive("measurement_std", self.measurement_std)
+        _positive("measured_std", self.measured_std)
+        if self.process_std is not None:
+            _positive("process_std", self.process_std)
+        if self.measured_process_std is not None:
+            _positive("measured_process_std", self.measured_process_std)
+        for name in ("estimate_noise", "fast", "replace_measured", "filter_measured"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{_PREFIX}.{name}",
+                                  f"must be true or false, got {getattr(self, name)!r}")
+        _number("regular_tol", self.regular_tol)
+        if not 0.0 <= self.regular_tol <= 0.1:
+            raise ConfigError(f"{_PREFIX}.regular_tol",
+                              f"must be in [0, 0.1], got {self.regular_tol!r}")
+
+    @property
+    def process_std_value(self) -> float:
+        """sigma_w actually used for the position model (default resolved)."""
+        if self.process_std is not None:
+            return float(self.process_std)
+        return DEFAULT_PROCESS_STD[self.model]
+
+    @property
+    def measured_process_std_value(self) -> float:
+        """sigma_w actually used for the measured-velocity model (default resolved)."""
+        if self.measured_process_std is not None:
+            return float(self.measured_process_std)
+        return DEFAULT_MEASURED_PROCESS_STD[self.measured_model]
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any]) -> VelocityConfig:
+        """Build from a ``[velocity]`` config table; unknown keys raise ConfigError."""
+        names = {f.name for f in fields(cls)}
+        for key in mapping:
+            if key not in names:
+                raise ConfigError(f"{_PREFIX}.{key}",
+                                  f"unknown key (known: {', '.join(sorted(names))})")
+        values = dict(mapping)
+        for key in ("measurement_std", "process_std", "regular_tol", "measured_std",
+                    "measured_process_std"):
+            v = values.get(key)
+            if isinstance(v, int) and not isinstance(v, bool):
+                values[key] = float(v)
+        return cls(**values)
+
+
+def _choice(name: str, value: object, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{_PREFIX}.{name}", f"must be one of {allowed}, got {value!r}")
+
+
+def _number(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{_PREFIX}.{name}", f"must be a finite number, got {value!r}")
+
+
+def _positive(name: str, value: object) -> None:
+    _number(name, value)
+    assert isinstance(value, (int, float))
+    if value <= 0:
+        raise ConfigError(f"{_PREFIX}.{name}", f"must be > 0, got {value!r}")
