@@ -27,7 +27,8 @@ class AnalysisConfig:
     Attributes:
         merge_gap, min_duration: segment hysteresis [s].
         settle_tolerance: convergence band in normalised units; settle_hold [s].
-        pe_delta: absolute delta of Eq. 13 (None: ``pe_rel_tol`` times lambda_max).
+        pe_delta: absolute delta of Eq. 13 (None: ``pe_rel_tol`` times lambda_max: a
+            direction excited 100x less than the strongest converges 100x slower).
         pe_window: sliding-window length for the PE series [s] (None: the law's window, at
             least 1 s).
         alpha: ``"fit"`` or a fixed blend rate for the batch estimate (Eq. 8).
@@ -40,7 +41,7 @@ class AnalysisConfig:
     settle_tolerance: float = 0.02
     settle_hold: float = 1.0
     pe_delta: float | None = None
-    pe_rel_tol: float = 1e-3
+    pe_rel_tol: float = 1e-2
     pe_window: float | None = None
     alpha: float | str = "fit"
     robot_theta: str = "auto"

@@ -76,7 +76,7 @@ def direction_label(vec: FloatArray, names: list[str], keep: float = 0.3) -> str
 
 
 def pe_report(G: FloatArray, names: list[str], *, delta: float | None = None,
-              rel_tol: float = 1e-3, epsilon: float = 1.0, alpha: float = 1.0) -> PEReport:
+              rel_tol: float = 1e-2, epsilon: float = 1.0, alpha: float = 1.0) -> PEReport:
     """PE verdict for the time-averaged Gram ``G`` over the parameters ``names``."""
     p = len(names)
     if p == 0:
@@ -104,7 +104,7 @@ def pe_report(G: FloatArray, names: list[str], *, delta: float | None = None,
 
 
 def sliding_pe(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], window: float,
-               rel_tol: float = 1e-3) -> dict[str, FloatArray]:
+               rel_tol: float = 1e-2) -> dict[str, FloatArray]:
     """Eq. 13 over sliding windows of ``window`` seconds ending at each update.
 
     Returns ``t``, ``min_eigenvalue``, ``max_eigenvalue`` and ``rank`` of the time-averaged

@@ -73,7 +73,7 @@ class Parameters:
         try:
             return self.names.index(name)
         except ValueError:
-            raise ConfigError(self.prefix, f"unknown parameter {name!r}; known: "
+            raise ConfigError(f"{self.prefix}.{name}", f"unknown parameter; known: "
                               f"{', '.join(self.names)}") from None
 
     def normalize(self, theta: FloatArray) -> FloatArray:

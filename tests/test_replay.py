@@ -1,0 +1,161 @@
+"""Replay over kinematic logs: fast == reference == online, recovery of Theta*, gating."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import POLISH_STAR, pickplace_star
+from dsreplay.adaptation import Hyperparameters, replay
+from dsreplay.ds import ellipse_errors, make_task
+from dsreplay.errors import ConfigError, DataError
+from dsreplay.sim.kinematic import KinematicConfig, KinematicLog, interactions, simulate_kinematic
+from dsreplay.streams import Streams
+
+
+def _short(log: KinematicLog, seconds: float) -> Streams:
+    s = log.streams
+    n = int(seconds * 500)
+    return Streams(s.t[:n], s.position[:n], s.wrench[:n], s.velocity[:n], s.axes)  # type: ignore[index]
+
+
+@pytest.mark.parametrize("cost", ["per-sample", "mean-error"])
+@pytest.mark.parametrize("normalize", [True, False])
+def test_fast_kernel_matches_reference_polishing(polishing_log: KinematicLog, cost: str,
+                                                 normalize: bool) -> None:
+    task = make_task("polishing")
+    hyper = Hyperparameters(epsilon=1.0 if normalize else 0.2, cost=cost,  # type: ignore[arg-type]
+                            normalize=normalize)
+    s = _short(polishing_log, 20.0)
+    fast = replay(task, s, hyper, engine="fast")
+    ref = replay(task, s, hyper, engine="reference")
+    assert fast.engine == "fast" and ref.engine == "reference"
+    assert np.max(np.abs(fast.theta - ref.theta0)) > 1e-3  # it really adapted
+    for name in ("theta", "error", "cost", "grad", "S", "info"):
+        assert np.allclose(getattr(fast, name), getattr(ref, name), rtol=1e-9, atol=1e-12), name
+    assert np.array_equal(fast.gate, ref.gate)
+
+
+def test_fast_kernel_matches_reference_pickplace(pickplace_log: KinematicLog) -> None:
+    task = make_task("pickplace")
+    hyper = Hyperparameters(epsilon=5.0, samples=1, window=0.0)
+    fast = replay(task, pickplace_log.streams, hyper, engine="fast")
+    ref = replay(task, pickplace_log.streams, hyper, engine="reference")
+    assert np.array_equal(fast.mode, ref.mode)
+    assert len(np.unique(fast.mode)) == 3
+    assert np.allclose(fast.theta, ref.theta, rtol=1e-9, atol=1e-12)
+    assert np.allclose(fast.info, ref.info, rtol=1e-9, atol=1e-12)  # type: ignore[arg-type]
+
+
+def test_replay_reproduces_the_online_law(polishing_log: KinematicLog) -> None:
+    task = make_task("polishing")
+    r = replay(task, polishing_log.streams, Hyperparameters(epsilon=1.0))
+    # the log holds the Theta in force at each sample, before that tick's update
+    online = r.theta_at(polishing_log.streams.t - 1e-6)
+    assert np.max(np.abs(online - polishing_log.theta_online)) < 1e-9
+
+
+def test_polishing_recovers_intent(polishing_log: KinematicLog) -> None:
+    from dsreplay.analysis import analyze
+
+    task = make_task("polishing")
+    r = replay(task, polishing_log.streams, Hyperparameters(epsilon=1.0))
+    err = ellipse_errors(r.theta_final, POLISH_STAR)
+    assert err["centre"] < 0.01 and err["axes"] < 0.01
+    an = analyze(task, polishing_log.streams, r)
+    assert len(an.segments) == 1
+    seg = an.segments[0]
+    assert seg.segment.t_start == pytest.approx(5.0, abs=0.5)
+    assert seg.segment.t_end == pytest.approx(65.0, abs=0.5)
+    assert seg.convergence.converged
+    assert seg.estimate is not None
+    batch = ellipse_errors(seg.estimate.theta_star, POLISH_STAR)
+    assert batch["centre"] <= max(err["centre"], 1e-3) and batch["axes"] <= max(err["axes"], 1e-3)
+    assert batch["centre"] < 0.002 and batch["axes"] < 0.002
+    assert np.all(seg.estimate.theta_star_ci < 0.01)
+    # the truth lies within a few confidence half-widths (CI from the Jacobian)
+    assert np.all(np.abs(seg.estimate.theta_star - POLISH_STAR) < 5 * seg.estimate.theta_star_ci
+                  + 1e-4)
+    assert seg.pe.satisfied and seg.pe.rank == 5
+
+
+def test_pickplace_recovers_targets_and_only_active_ds_adapts(
+        pickplace_log: KinematicLog) -> None:
+    from dsreplay.analysis import analyze
+
+    task = make_task("pickplace")
+    star = pickplace_star()
+    r = replay(task, pickplace_log.streams, Hyperparameters(epsilon=5.0, samples=1, window=0.0))
+    assert np.linalg.norm(r.theta_final[0:3] - star[0:3]) < 0.01
+    assert np.linalg.norm(r.theta_final[6:9] - star[6:9]) < 0.01
+    assert np.array_equal(r.theta_final[3:6], r.theta0[3:6])  # the fixed via point
+    # only the active DS adapts: while pick is active, place does not move and vice versa
+    d = np.diff(np.vstack([r.theta0, r.theta]), axis=0)
+    pick_active = r.mode == 0
+    place_active = r.mode == 2
+    assert np.all(d[pick_active][:, 6:9] == 0) and np.all(d[place_active][:, 0:3] == 0)
+    assert np.abs(d[pick_active][:, 0:3]).sum() > 0 and np.abs(d[place_active][:, 6:9]).sum() > 0
+    an = analyze(task, pickplace_log.streams, r)
+    assert [s.adapted for s in an.segments] == [["pick.x", "pick.y", "pick.z"],
+                                               ["place.x", "place.y", "place.z"]]
+    for seg, sl in zip(an.segments, (slice(0, 3), slice(6, 9)), strict=True):
+        assert seg.estimate is not None
+        online_err = np.linalg.norm(seg.theta_end[sl] - star[sl])
+        batch_err = np.linalg.norm(seg.estimate.theta_star[sl] - star[sl])
+        assert batch_err < 0.01 and batch_err <= max(online_err, 1e-3)
+        assert seg.pe.satisfied  # 3 targets, 3-D error: PE is easy (Sec. IV)
+
+
+def test_gate_off_theta_does_not_move(polishing_log: KinematicLog) -> None:
+    task = make_task("polishing")
+    r = replay(task, polishing_log.streams, Hyperparameters(epsilon=1.0, force_threshold=1e6))
+    assert not r.gate.any()
+    assert np.array_equal(r.theta, np.tile(r.theta0, (r.t.size, 1)))
+
+
+def test_hold_still_is_not_persistently_exciting() -> None:
+    from dsreplay.analysis import analyze
+
+    task = make_task("polishing")
+    # a window shorter than the hold: every window sample sees the same, held, position
+    # (a 5 s window would reach back into the motion before the hold and excite more)
+    hyper = Hyperparameters(epsilon=0.1, window=0.5, samples=5)
+    cfg = KinematicConfig(duration=30.0, hyper=hyper, seed=3,
+                          interactions=interactions([(5.0, 25.0)], POLISH_STAR, hold_still=True))
+    log = simulate_kinematic(task, cfg)
+    r = replay(task, log.streams, hyper)
+    an = analyze(task, log.streams, r)
+    assert len(an.segments) == 1
+    pe = an.segments[0].pe
+    assert not pe.satisfied
+    assert pe.rank <= 2 and pe.size == 5
+    assert len(pe.unexcited) >= 3
+    for d in pe.unexcited:
+        assert set(d["direction"]) == {"cx", "cy", "a", "b", "phi"}
+        assert d["label"]
+    # the excited directions come from the m = 2 error dimensions only
+    assert pe.eigenvalues[-1] > 100 * max(pe.eigenvalues[:3])
+
+
+def test_cost_forms_differ_but_both_adapt(polishing_log: KinematicLog) -> None:
+    task = make_task("polishing")
+    s = _short(polishing_log, 30.0)
+    a = replay(task, s, Hyperparameters(epsilon=1.0, cost="per-sample"))
+    b = replay(task, s, Hyperparameters(epsilon=1.0, cost="mean-error"))
+    assert not np.allclose(a.theta_final, b.theta_final)
+    e0 = ellipse_errors(a.theta0, POLISH_STAR)["centre"]
+    assert ellipse_errors(a.theta_final, POLISH_STAR)["centre"] < e0
+    assert ellipse_errors(b.theta_final, POLISH_STAR)["centre"] < e0
+
+
+def test_replay_input_errors(polishing_log: KinematicLog) -> None:
+    task = make_task("polishing")
+    s = polishing_log.streams
+    novel = Streams(s.t, s.position, s.wrench, None, s.axes)
+    with pytest.raises(DataError, match="velocity"):
+        replay(task, novel, Hyperparameters())
+    tiny = Streams(s.t[:5], s.position[:5], s.wrench[:5], s.velocity[:5], s.axes)  # type: ignore[index]
+    with pytest.raises(DataError, match="shorter than one update"):
+        replay(task, tiny, Hyperparameters())
+    with pytest.raises(ConfigError, match="axes"):
+        replay(make_task("pickplace"), s, Hyperparameters())
