@@ -32,3 +32,7 @@ class LogError(DsreplayError):
 
 class StreamSelectionError(LogError):
     """Streams cannot be chosen without a guess: ambiguous or missing topics."""
+
+
+class DivergenceError(DataError):
+    """The adaptation law produced non-finite parameters (step or rate too large)."""

@@ -159,3 +159,26 @@ def test_replay_input_errors(polishing_log: KinematicLog) -> None:
         replay(task, tiny, Hyperparameters())
     with pytest.raises(ConfigError, match="axes"):
         replay(make_task("pickplace"), s, Hyperparameters())
+
+
+def test_window_kernel_matches_np_interp(polishing_log: KinematicLog) -> None:
+    from dsreplay.adaptation import make_windows
+    from dsreplay.adaptation.replay import make_windows_reference
+
+    s = polishing_log.streams
+    jitter = Streams(s.t + np.random.default_rng(0).uniform(0, 1e-3, s.n), s.position,
+                     s.wrench, s.velocity, s.axes)
+    for hyper in (Hyperparameters(), Hyperparameters(window=0.0, samples=1, dt=0.033)):
+        a = make_windows(jitter, hyper)
+        b = make_windows_reference(jitter, hyper)
+        for name in ("t", "x", "v", "force"):
+            assert np.allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-12), name
+
+
+def test_divergence_is_a_clear_error(polishing_log: KinematicLog) -> None:
+    from dsreplay.errors import DivergenceError
+
+    task = make_task("polishing")
+    hyper = Hyperparameters(epsilon=1.0, h=0.1, normalize=False)  # a - h = 0: 1/a blows up
+    with pytest.raises(DivergenceError, match=r"adaptation\.h"):
+        replay(task, _short(polishing_log, 10.0), hyper)

@@ -17,55 +17,62 @@ from numba import njit
 POLISHING = 0
 ATTRACTOR = 1
 
+#: LLVM fast-math flags without nnan/ninf, so NaN and inf still behave as in numpy.
+FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-@njit(cache=True, fastmath=False, inline="always")
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
 def _prep(kind: int, th: Any, pre: Any) -> None:
+    """Per parameter set: cos/sin of phi and the inverse semi-axes (polishing)."""
     if kind == POLISHING:
         pre[0] = math.cos(th[4])
         pre[1] = math.sin(th[4])
+        pre[2] = 1.0 / th[2]
+        pre[3] = 1.0 / th[3]
 
 
-@njit(cache=True, fastmath=False, inline="always")
-def _eval(kind: int, c: Any, x: Any, th: Any, pre: Any, out: Any) -> None:
-    """f(x; th) of Eq. 3 (polishing) or xdot = -kp (x - xbar) (attractor), norm-clipped."""
-    m = out.shape[0]
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
+def _eval(kind: int, c: Any, X: Any, u: int, k: int, th: Any, pre: Any, F: Any,
+          j: int) -> None:
+    """F[k, j] = f(X[u, k]; th): Eq. 3 (polishing) or -kp (x - xbar) (attractor), clipped."""
+    m = F.shape[2]
     if kind == POLISHING:
         co = pre[0]
         si = pre[1]
-        a = th[2]
-        b = th[3]
-        dx = x[0] - th[0]
-        dy = x[1] - th[1]
-        z1 = (co * dx + si * dy) / a
-        z2 = (co * dy - si * dx) / b
+        dx = X[u, k, 0] - th[0]
+        dy = X[u, k, 1] - th[1]
+        z1 = (co * dx + si * dy) * pre[2]
+        z2 = (co * dy - si * dx) * pre[3]
         r = math.sqrt(z1 * z1 + z2 * z2)
         if r < 1e-12:
             r = 1e-12
-        k = -c[1] * (1.0 - c[2] / r)
-        v1 = a * (k * z1 - c[0] * z2)
-        v2 = b * (k * z2 + c[0] * z1)
+        kk = -c[1] * (1.0 - c[2] / r)
+        v1 = th[2] * (kk * z1 - c[0] * z2)
+        v2 = th[3] * (kk * z2 + c[0] * z1)
         o0 = co * v1 - si * v2
         o1 = si * v1 + co * v2
-        n = math.sqrt(o0 * o0 + o1 * o1)
+        n2 = o0 * o0 + o1 * o1
         lim = c[3]
-        if n > lim:
-            o0 = o0 * (lim / n)
-            o1 = o1 * (lim / n)
-        out[0] = o0
-        out[1] = o1
+        if n2 > lim * lim:
+            sc = lim / math.sqrt(n2)
+            o0 *= sc
+            o1 *= sc
+        F[k, j, 0] = o0
+        F[k, j, 1] = o1
     else:
         s2 = 0.0
         for i in range(m):
-            out[i] = -c[0] * (x[i] - th[i])
-            s2 += out[i] * out[i]
-        n = math.sqrt(s2)
+            v = -c[0] * (X[u, k, i] - th[i])
+            F[k, j, i] = v
+            s2 += v * v
         lim = c[1]
-        if n > lim:
+        if s2 > lim * lim:
+            sc = lim / math.sqrt(s2)
             for i in range(m):
-                out[i] = out[i] * (lim / n)
+                F[k, j, i] *= sc
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any,
                   theta0: Any, lower: Any, upper: Any, scale: Any, adapt: Any,
                   mode_index: Any, cycle: Any, switching: int, switch_radius: float,
@@ -79,14 +86,13 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
     theta = theta0.copy()
     th = np.empty(pm)
     pre = np.empty(4)
-    f0 = np.empty((K, m))
-    fp = np.empty(m)
-    fm = np.empty(m)
+    F = np.empty((K, 2 * pm + 1, m))
     D = np.empty((K, pm, m))
     E = np.empty((K, m))
     loc = np.empty(pm, dtype=np.int64)
     step = step0
     ncycle = cycle.shape[0]
+    inv2h = 1.0 / (2.0 * h)
     for u in range(U):
         mode = cycle[step] if logged_modes.shape[0] == 0 else logged_modes[u]
         idx = mode_index[mode]
@@ -96,11 +102,10 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
             if adapt[idx[j]]:
                 loc[q] = j
                 q += 1
+        # all 2q+1 parameter sets at all K window points (Eq. 6)
         _prep(kind, th, pre)
         for k in range(K):
-            _eval(kind, consts, Xw[u, k], th, pre, f0[k])
-            for i in range(m):
-                E[k, i] = f0[k, i] - Vw[u, k, i]
+            _eval(kind, consts, Xw, u, k, th, pre, F, 0)
         for jj in range(q):
             j = loc[jj]
             base = th[j]
@@ -108,18 +113,17 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
             th[j] = base + d
             _prep(kind, th, pre)
             for k in range(K):
-                _eval(kind, consts, Xw[u, k], th, pre, fp)
-                for i in range(m):
-                    D[k, jj, i] = fp[i]
+                _eval(kind, consts, Xw, u, k, th, pre, F, 1 + 2 * jj)
             th[j] = base - d
             _prep(kind, th, pre)
             for k in range(K):
-                _eval(kind, consts, Xw[u, k], th, pre, fm)
-                for i in range(m):
-                    D[k, jj, i] = (D[k, jj, i] - fm[i]) / (2.0 * h)
+                _eval(kind, consts, Xw, u, k, th, pre, F, 2 + 2 * jj)
             th[j] = base
-        _prep(kind, th, pre)
-        # Eq. 4 mean error and the cost
+        for k in range(K):
+            for i in range(m):
+                E[k, i] = F[k, 0, i] - Vw[u, k, i]  # Eq. 4
+                for jj in range(q):
+                    D[k, jj, i] = (F[k, 1 + 2 * jj, i] - F[k, 2 + 2 * jj, i]) * inv2h
         cost = 0.0
         for i in range(m):
             s = 0.0
@@ -136,9 +140,7 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
                 cost += err_out[u, i] * err_out[u, i]
             cost = 0.5 * cost
         cost_out[u] = cost
-        for jj in range(pm):
-            grad_out[u, idx[jj]] = 0.0
-        for jj in range(q):
+        for jj in range(q):  # Eq. 5
             col = idx[loc[jj]]
             g = 0.0
             if per_sample:
@@ -161,7 +163,7 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
         if keep_info:
             for a in range(q):
                 ca = idx[loc[a]]
-                for b in range(q):
+                for b in range(a, q):
                     cb = idx[loc[b]]
                     s = 0.0
                     if per_sample:
@@ -173,7 +175,8 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
                         for i in range(m):
                             s += S_out[u, i, ca] * S_out[u, i, cb]
                     info_out[u, ca, cb] = s
-        if gate[u]:
+                    info_out[u, cb, ca] = s
+        if gate[u]:  # Eq. 7
             for jj in range(q):
                 col = idx[loc[jj]]
                 v = theta[col] - epsilon * grad_out[u, col] * dt * scale[col]
@@ -206,3 +209,36 @@ def kernel_constants(kind: int, constants: dict[str, float]) -> np.ndarray[Any, 
     else:
         keys = ("kp", "velocity_limit")
     return np.array([constants[k] for k in keys], dtype=np.float64)
+
+
+@njit(cache=True, error_model="numpy")
+def windows_kernel(t: Any, P: Any, V: Any, W: Any, axes: Any, tu: Any, offsets: Any,
+                   Xw: Any, Vw: Any, fnow: Any) -> None:
+    """Linear interpolation of x_r, xdot_r at t_u + offsets[k] (clamped at both ends, as
+    ``np.interp``) and of ||F|| at t_u, walking one pointer per offset (O(N K + U K))."""
+    N = t.shape[0]
+    U = tu.shape[0]
+    K = offsets.shape[0]
+    m = axes.shape[0]
+    for k in range(K + 1):
+        j = 0
+        for u in range(U):
+            q = tu[u] + (offsets[k] if k < K else 0.0)
+            if q <= t[0]:
+                lo, hi, w = 0, 0, 0.0
+            elif q >= t[N - 1]:
+                lo, hi, w = N - 1, N - 1, 0.0
+            else:
+                while j < N - 2 and t[j + 1] <= q:
+                    j += 1
+                lo, hi = j, j + 1
+                w = (q - t[lo]) / (t[hi] - t[lo])
+            if k < K:
+                for i in range(m):
+                    a = axes[i]
+                    Xw[u, k, i] = P[lo, a] * (1.0 - w) + P[hi, a] * w
+                    Vw[u, k, i] = V[lo, a] * (1.0 - w) + V[hi, a] * w
+            else:
+                f_lo = math.sqrt(W[lo, 0] ** 2 + W[lo, 1] ** 2 + W[lo, 2] ** 2)
+                f_hi = math.sqrt(W[hi, 0] ** 2 + W[hi, 1] ** 2 + W[hi, 2] ** 2)
+                fnow[u] = f_lo * (1.0 - w) + f_hi * w

@@ -15,12 +15,12 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from dsreplay.adaptation._fast import kernel_constants, kind_of, replay_kernel
+from dsreplay.adaptation._fast import kernel_constants, kind_of, replay_kernel, windows_kernel
 from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.adaptation.law import coordinate_scale, law_step, sample_offsets
 from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
-from dsreplay.errors import ConfigError, DataError
+from dsreplay.errors import ConfigError, DataError, DivergenceError
 from dsreplay.streams.series import Streams
 
 FloatArray = NDArray[np.float64]
@@ -54,12 +54,11 @@ def update_times(t: FloatArray, dt: float) -> FloatArray:
     return np.asarray(t[0] + dt * np.arange(1, n + 1), dtype=np.float64)
 
 
-def _interp_columns(tq: FloatArray, t: FloatArray, y: FloatArray) -> FloatArray:
+def interp_columns(tq: FloatArray, t: FloatArray, *ys: FloatArray) -> list[FloatArray]:
+    """``np.interp`` of every column of each ``y`` (N, d) at times ``tq`` (any shape)."""
     flat = tq.ravel()
-    out = np.empty((flat.size, y.shape[1]))
-    for j in range(y.shape[1]):
-        out[:, j] = np.interp(flat, t, y[:, j])
-    return out.reshape((*tq.shape, y.shape[1]))
+    return [np.stack([np.interp(flat, t, y[:, j]) for j in range(y.shape[1])], axis=-1)
+            .reshape((*tq.shape, y.shape[1])) for y in ys]
 
 
 def make_windows(streams: Streams, hyper: Hyperparameters) -> Windows:
@@ -69,11 +68,24 @@ def make_windows(streams: Streams, hyper: Hyperparameters) -> Windows:
     if tu.size == 0:
         raise DataError(f"the log lasts {streams.duration:.3f} s, shorter than one update "
                         f"period dt = {hyper.dt} s")
-    tq = tu[:, None] + sample_offsets(hyper)[None, :]
-    x = _interp_columns(tq, t, streams.x)
-    v = _interp_columns(tq, t, streams.xdot)
-    force = np.interp(tu, t, streams.force_norm)
+    if streams.velocity is None:
+        raise DataError("streams carry no velocity; estimate it first (dsreplay.velocity)")
+    U, K, m = tu.size, hyper.samples, len(streams.axes)
+    x, v, force = np.empty((U, K, m)), np.empty((U, K, m)), np.empty(U)
+    wrench = np.nan_to_num(streams.wrench[:, :3])
+    windows_kernel(t, np.ascontiguousarray(streams.position), np.ascontiguousarray(
+        streams.velocity), np.ascontiguousarray(wrench), np.array(streams.axis_index,
+        dtype=np.int64), tu, sample_offsets(hyper), x, v, force)
     return Windows(tu, x, v, force)
+
+
+def make_windows_reference(streams: Streams, hyper: Hyperparameters) -> Windows:
+    """:func:`make_windows` with ``np.interp`` (the reference the kernel is tested against)."""
+    t = streams.t
+    tu = update_times(t, hyper.dt)
+    tq = tu[:, None] + sample_offsets(hyper)[None, :]
+    x, v = interp_columns(tq, t, streams.x, streams.xdot)
+    return Windows(tu, x, v, np.interp(tu, t, streams.force_norm))
 
 
 @dataclass(frozen=True)
@@ -174,6 +186,13 @@ def replay(task: Task, streams: Streams, hyper: Hyperparameters,
     else:
         out = _replay_reference(task, w, params, hyper, scale, keep_info, modes, initial_step)
     theta, err, cost, mode, grad, S, info = out
+    bad = ~np.isfinite(theta).all(axis=1)
+    if bad.any():
+        u = int(np.argmax(bad))
+        raise DivergenceError(
+            f"the law produced non-finite parameters at t = {w.t[u] - streams.t[0]:.2f} s "
+            f"(h = {hyper.h} or epsilon = {hyper.epsilon} too large for the parameter "
+            "bounds?); reduce adaptation.h / adaptation.epsilon or use normalize = true")
     return ReplayResult(
         t=w.t - streams.t[0], theta=theta, theta0=params.init.copy(), error=err, cost=cost,
         gate=w.force > hyper.force_threshold, mode=mode, grad=grad, S=S,
