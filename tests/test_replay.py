@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import POLISH_STAR, pickplace_star
+
 from dsreplay.adaptation import Hyperparameters, replay
 from dsreplay.ds import ellipse_errors, make_task
 from dsreplay.errors import ConfigError, DataError

@@ -44,8 +44,7 @@ def _eval(kind: int, c: Any, X: Any, u: int, k: int, th: Any, pre: Any, F: Any,
         z1 = (co * dx + si * dy) * pre[2]
         z2 = (co * dy - si * dx) * pre[3]
         r = math.sqrt(z1 * z1 + z2 * z2)
-        if r < 1e-12:
-            r = 1e-12
+        r = max(r, 1e-12)
         kk = -c[1] * (1.0 - c[2] / r)
         v1 = th[2] * (kk * z1 - c[0] * z2)
         v2 = th[3] * (kk * z2 + c[0] * z1)
@@ -204,6 +203,7 @@ def kind_of(settings: dict[str, Any]) -> int | None:
 
 
 def kernel_constants(kind: int, constants: dict[str, float]) -> np.ndarray[Any, Any]:
+    keys: tuple[str, ...]
     if kind == POLISHING:
         keys = ("omega", "convergence_rate", "radius", "velocity_limit")
     else:

@@ -117,7 +117,7 @@ def sliding_pe(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], window:
     sub = info[:, cols][:, :, cols]
     c = np.concatenate([np.zeros((1, cols.size, cols.size)), np.cumsum(sub, axis=0)])
     dt = float(np.median(np.diff(t))) if U > 1 else 1.0
-    lag = max(1, int(round(window / dt)))
+    lag = max(1, round(window / dt))
     hi = np.arange(1, U + 1)
     lo = np.maximum(0, hi - lag)
     G = (c[hi] - c[lo]) / (hi - lo)[:, None, None]

@@ -5,8 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numpy as np
-
 from dsreplay.ds.base import Array, DynamicalSystem, limit_norm
 
 

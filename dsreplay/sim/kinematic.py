@@ -130,9 +130,9 @@ def simulate_kinematic(task: Task, cfg: KinematicConfig,
     """Integrate Eq. 8 at ``cfg.rate`` with the law adapting online; returns streams + truth."""
     params = cfg.params or task.parameters
     rng = np.random.default_rng(cfg.seed)
-    n = int(round(cfg.duration * cfg.rate)) + 1
+    n = round(cfg.duration * cfg.rate) + 1
     dt = 1.0 / cfg.rate
-    t = np.arange(n) * dt
+    t = np.arange(n, dtype=np.float64) * dt
     m = task.dim
     axis_idx = [AXIS_NAMES.index(a) for a in task.axes]
     x = np.asarray(cfg.x0, dtype=np.float64) if cfg.x0 is not None else default_start(
