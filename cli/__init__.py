@@ -1,0 +1,1 @@
+"""The typer front end of dsreplay (thin: all work happens in the library)."""

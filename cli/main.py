@@ -1,0 +1,227 @@
+"""``dsreplay``: fit, inspect, simulate, sweep, report, view."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from dsreplay.errors import DsreplayError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Replay and analyse physical-interaction adaptation of parameterized "
+                       "dynamical systems on recorded logs.")
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _fail(message: str) -> None:
+    typer.echo(f"dsreplay: error: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
+def friendly(fn: F) -> F:
+    """Turn dsreplay's own errors into one line on stderr and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except DsreplayError as exc:
+            _fail(str(exc))
+        except KeyboardInterrupt:
+            typer.echo("dsreplay: interrupted; nothing half-written was left behind", err=True)
+            raise typer.Exit(code=130) from None
+        return None
+
+    return wrapper  # type: ignore[return-value]
+
+
+class Progress:
+    """Stage messages on stderr (quiet with --quiet)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.last = ""
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if self.quiet or stage == self.last:
+            return
+        self.last = stage
+        typer.echo(f"[{fraction * 100:3.0f}%] {stage}", err=True)
+
+
+def _fmt_vec(names: list[str], values: list[float] | None, ci: list[Any] | None = None) -> str:
+    if values is None:
+        return "-"
+    parts = []
+    for i, n in enumerate(names):
+        s = f"{n}={values[i]:.4f}"
+        if ci is not None and ci[i] is not None:
+            s += f"±{ci[i]:.4f}"
+        parts.append(s)
+    return " ".join(parts)
+
+
+def print_summary(results: dict[str, Any], out_dir: Path) -> None:
+    names = results["param_names"]
+    inp = results.get("input", {})
+    typer.echo(f"{inp.get('path', '?')} ({inp.get('format', '?')}): task "
+               f"{results['task']['kind']}, {results['replay']['updates']} updates, "
+               f"{results['replay']['adapting_updates']} adapting")
+    typer.echo(f"theta0      {_fmt_vec(names, results['theta0'])}")
+    typer.echo(f"theta_final {_fmt_vec(names, results['theta_final'])}")
+    segs = results["segments"]
+    typer.echo(f"{len(segs)} interaction segment(s)")
+    for i, s in enumerate(segs):
+        pe = s["pe"]
+        conv = (f"converged after {s['convergence_time']:.1f} s" if s["converged"]
+                else f"not converged ({s['convergence']['reason']})")
+        typer.echo(f"  [{i}] {s['t_start']:.2f}-{s['t_end']:.2f} s, adapting "
+                   f"{','.join(s['adapted']) or 'nothing'}: {conv}")
+        sel = [names.index(n) for n in s["adapted"]]
+        sub = [names[j] for j in sel]
+        if s.get("theta_star"):
+            typer.echo("      theta* " + _fmt_vec(sub, [s["theta_star"][j] for j in sel],
+                                                  [s["theta_star_ci"][j] for j in sel]))
+        typer.echo(f"      PE {'satisfied' if pe['satisfied'] else 'NOT satisfied'}: rank "
+                   f"{pe['rank']}/{pe['size']}, lambda_min {pe['min_eigenvalue']:.3g}"
+                   + (f", unexcited: {'; '.join(u['label'] for u in pe['unexcited'])}"
+                      if pe["unexcited"] else ""))
+        ev = s.get("error_vs_truth")
+        if ev:
+            typer.echo(f"      vs truth: end {json.dumps(_round(ev['theta_end']))}, "
+                       f"batch {json.dumps(_round(ev['theta_star']))}")
+    typer.echo(f"results in {out_dir}/")
+
+
+def _round(d: dict[str, float] | None) -> dict[str, float] | None:
+    return None if d is None else {k: round(v, 4) for k, v in d.items()}
+
+
+def _layers(config: Path | None) -> list[dict[str, Any]]:
+    from dsreplay.fitting import parse_toml
+
+    return [parse_toml(config)] if config is not None else []
+
+
+def _sets(items: list[str] | None, pose: str | None, twist: str | None,
+          wrench: str | None) -> dict[str, Any]:
+    from dsreplay.fitting import parse_set
+    from dsreplay.fitting.config import merge
+
+    sets = parse_set(items or [])
+    topics = {k: v for k, v in (("pose", pose), ("twist", twist), ("wrench", wrench)) if v}
+    if topics:
+        sets = merge(sets, {"streams": topics})
+    return sets
+
+
+ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.",
+                                                exists=True, dir_okay=False)]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a key: "
+                                                  "adaptation.epsilon=0.2 (repeatable).")]
+PoseOpt = Annotated[str | None, typer.Option("--pose-topic", help="Topic of x_r (pose).")]
+TwistOpt = Annotated[str | None, typer.Option("--twist-topic", help="Topic of xdot_r.")]
+WrenchOpt = Annotated[str | None, typer.Option("--wrench-topic", help="Topic of F_ext.")]
+TaskOpt = Annotated[str | None, typer.Option("--task", help="A built-in or registered task "
+                                             "with its defaults (polishing, pickplace).")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")]
+
+
+def default_out(log: Path) -> Path:
+    name = log.name
+    for suffix in (".mcap", ".bag", ".db3", ".csv", ".parquet"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+    return Path("reports") / (name or "log")
+
+
+@app.command()
+@friendly
+def fit(log: Annotated[Path, typer.Argument(help="ROS1 bag, ROS2 bag folder, MCAP, CSV or "
+                                            "Parquet file.")],
+        config: ConfigOpt = None, task: TaskOpt = None,
+        out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder "
+                                                 "(default reports/<log name>/).")] = None,
+        set_: SetOpt = None, pose_topic: PoseOpt = None, twist_topic: TwistOpt = None,
+        wrench_topic: WrenchOpt = None, quiet: QuietOpt = False,
+        no_report: Annotated[bool, typer.Option("--no-report", help="Skip the rerun "
+                                                "recording and the HTML report.")] = False,
+        ) -> None:
+    """Replay the adaptation law over LOG: Theta(t), segments, Theta*, convergence, PE."""
+    from dsreplay.fitting import fit as run_fit
+    from dsreplay.outputs.results import write_results
+
+    if not log.exists():
+        _fail(f"{log}: no such file or folder")
+    out_dir = out or default_out(log)
+    progress = Progress(quiet)
+    fr = run_fit(log, config_layers=_layers(config), task=task,
+                 sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
+                 command=["dsreplay", *sys.argv[1:]], progress=progress)
+    write_results(fr, out_dir)
+    if not no_report:
+        _write_views(fr, out_dir, progress)
+    if not quiet:
+        print_summary(fr.results, out_dir)
+
+
+def _write_views(fr: Any, out_dir: Path, progress: Progress) -> None:
+    try:
+        from dsreplay.outputs.rerun_rec import write_recording
+    except ImportError:
+        write_recording = None
+    try:
+        from dsreplay.outputs.html_report import write_html_report
+    except ImportError:
+        write_html_report = None
+    args = (fr.task, fr.streams, fr.replay, fr.analysis, fr.results)
+    if write_recording is not None:
+        progress("rerun recording", 0.9)
+        write_recording(*args, out_dir / "recording.rrd")
+    if write_html_report is not None:
+        progress("html report", 0.95)
+        write_html_report(*args, out_dir / "report.html")
+
+
+@app.command()
+@friendly
+def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
+            config: ConfigOpt = None, pose_topic: PoseOpt = None, twist_topic: TwistOpt = None,
+            wrench_topic: WrenchOpt = None,
+            as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+            ) -> None:
+    """Topics, types, counts, rates, duration, and the streams fit would use."""
+    from dsreplay.streams.load import inspect_log
+
+    if not log.exists():
+        _fail(f"{log}: no such file or folder")
+    sets = _sets(None, pose_topic, twist_topic, wrench_topic).get("streams", {})
+    cfg_streams = (_layers(config)[0].get("streams", {}) if config else {})
+    info = inspect_log(log, {**cfg_streams, **sets})
+    if as_json:
+        typer.echo(json.dumps(info, indent=2, default=str))
+        return
+    typer.echo(f"{log} ({info.get('format')}), {info.get('duration', 0):.2f} s")
+    for tp in info.get("topics", []):
+        typer.echo(f"  {tp['topic']:<32} {tp['msgtype']:<40} {tp['count']:>9} msgs "
+                   f"{(tp.get('rate') or 0):8.1f} Hz")
+    streams = info.get("streams", {})
+    for k, v in streams.items():
+        typer.echo(f"  {k:<7} -> {v}")
+    for w in info.get("warnings", []):
+        typer.echo(f"  warning: {w}")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Outputs layer: results.json and Parquet, the rerun recording, HTML reports, sweeps."""
