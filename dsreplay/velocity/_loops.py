@@ -61,7 +61,7 @@ def _solve_into(A: Any, B: Any, X: Any, n: int) -> None:
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
-def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,  # noqa: PLR0917
+def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,
                want_gain: bool) -> Any:
     """Time-varying Kalman filter over z (N,), predict -> update at every sample.
 
@@ -139,7 +139,7 @@ def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,  #
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
-def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,  # noqa: PLR0917
+def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,
                  stop: int) -> Any:
     """RTS backward pass ``xs_k = xf_k + G_k (xs_{k+1} - F(dt[k+1]) xf_k)``.
 
@@ -168,7 +168,7 @@ def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,  # noqa: PLR0917
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
-def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,  # noqa: PLR0917
+def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,
                    P_ss: Any, tol: float, max_steps: int) -> int:
     """Steps of the (data-free) covariance recursion until the prior equals the DARE solution.
 
@@ -206,4 +206,11 @@ def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,  # noqa: PLR0
                 for m in range(n):
                     s += FP[i, m] * F[j, m]
                 P[i, j] = s
+        # keep P exactly symmetric: with the Jordan-block F an antisymmetric rounding error is
+        # not damped by the recursion and would accumulate
+        for i in range(n):
+            for j in range(i):
+                a = 0.5 * (P[i, j] + P[j, i])
+                P[i, j] = a
+                P[j, i] = a
     return max_steps

@@ -91,7 +91,7 @@ def _check_config(config: object) -> VelocityConfig:
 
 
 def _check_inputs(t: ArrayLike, values: ArrayLike, what: str,
-                  min_samples: int) -> tuple[FloatArray, FloatArray]:
+                  min_samples: int) -> tuple[FloatArray, FloatArray, Sampling]:
     tt = np.asarray(t, dtype=np.float64)
     zz = np.asarray(values, dtype=np.float64)
     if tt.ndim != 1:
@@ -108,7 +108,8 @@ def _check_inputs(t: ArrayLike, values: ArrayLike, what: str,
                         f"got {tt.shape[0]}")
     if not np.all(np.isfinite(tt)):
         raise DataError("t has non-finite values")
-    if not np.all(np.diff(tt) > 0):
+    dt = np.diff(tt)
+    if not np.all(dt > 0):
         raise DataError("t must be strictly increasing")
     if np.any(np.isinf(zz)):
         raise DataError(f"{what} has infinite values (NaN marks a missing sample)")
@@ -116,13 +117,12 @@ def _check_inputs(t: ArrayLike, values: ArrayLike, what: str,
     if short.any():
         raise DataError(f"{what} axis {int(np.argmax(short))} has fewer than {min_samples} "
                         "finite samples")
-    return tt, np.ascontiguousarray(zz)
+    return tt, np.ascontiguousarray(zz), Sampling.of(tt, dt)
 
 
-def _run(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: float,
-         config: VelocityConfig, derivative_offset: int
-         ) -> tuple[list[AxisRun], FloatArray, FloatArray, bool, Sampling]:
-    sampling = Sampling.of(t)
+def _run(t: FloatArray, z: FloatArray, *, sampling: Sampling, n: int, sigma_m: float,
+         sigma_w: float, config: VelocityConfig, derivative_offset: int
+         ) -> tuple[list[AxisRun], FloatArray, FloatArray, bool]:
     d = z.shape[1]
     if config.estimate_noise:
         if len(t) < MIN_SAMPLES_NOISE:
@@ -137,13 +137,14 @@ def _run(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: float
                      sampling=sampling, smooth=smooth, fast=config.fast,
                      regular_tol=config.regular_tol, derivative_offset=derivative_offset)
             for j in range(d)]
-    return runs, sm, sw, config.estimate_noise, sampling
+    return runs, sm, sw, config.estimate_noise
 
 
 def _assemble(runs: list[AxisRun], state: int, smooth: bool) -> FloatArray:
-    cols = [(r.smoothed if smooth and r.smoothed is not None else r.filtered)[:, state]
-            for r in runs]
-    return np.ascontiguousarray(np.stack(cols, axis=1))
+    out = np.empty((runs[0].filtered.shape[1], len(runs)))
+    for j, r in enumerate(runs):
+        out[:, j] = (r.smoothed if smooth and r.smoothed is not None else r.filtered)[state]
+    return out
 
 
 def _estimate(runs: list[AxisRun], *, sm: FloatArray, sw: FloatArray, estimated: bool,
@@ -188,8 +189,8 @@ def estimate_velocity(t: ArrayLike, position: ArrayLike,
     """
     cfg = _check_config(VelocityConfig() if config is None else config)
     n = _N_STATES[cfg.model]
-    tt, zz = _check_inputs(t, position, "position", n + MIN_EXTRA_SAMPLES)
-    runs, sm, sw, est, sampling = _run(tt, zz, n=n, sigma_m=cfg.measurement_std,
+    tt, zz, sampling = _check_inputs(t, position, "position", n + MIN_EXTRA_SAMPLES)
+    runs, sm, sw, est = _run(tt, zz, sampling=sampling, n=n, sigma_m=cfg.measurement_std,
                                        sigma_w=cfg.process_std_value, config=cfg,
                                        derivative_offset=0)
     return _estimate(runs, sm=sm, sw=sw, estimated=est, sampling=sampling, model=cfg.model,
@@ -222,8 +223,8 @@ def filter_velocity(t: ArrayLike, velocity: ArrayLike, config: VelocityConfig | 
     if changes:
         cfg = replace(cfg, **changes)
     n = _N_STATES_MEASURED[cfg.measured_model]
-    tt, vv = _check_inputs(t, velocity, "velocity", n + MIN_EXTRA_SAMPLES)
-    runs, sm, sw, est, sampling = _run(tt, vv, n=n, sigma_m=cfg.measured_std,
+    tt, vv, sampling = _check_inputs(t, velocity, "velocity", n + MIN_EXTRA_SAMPLES)
+    runs, sm, sw, est = _run(tt, vv, sampling=sampling, n=n, sigma_m=cfg.measured_std,
                                        sigma_w=cfg.measured_process_std_value, config=cfg,
                                        derivative_offset=1)
     return _estimate(runs, sm=sm, sw=sw, estimated=est, sampling=sampling,

@@ -19,6 +19,7 @@ All three compute the same posterior (and RTS-smoothed) means of the model in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +28,12 @@ from dsreplay.errors import DataError
 from dsreplay.velocity import _loops
 from dsreplay.velocity._model import prior, scaling, spectral_density
 from dsreplay.velocity.kalman import filterpy_run
-from dsreplay.velocity.steady import SteadyState, steady_filter, steady_smoother, steady_state
+from dsreplay.velocity.steady import (
+    SteadyState,
+    steady_filter,
+    steady_smoother,
+    steady_state,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -45,8 +51,9 @@ class Sampling:
     jitter: float
 
     @classmethod
-    def of(cls, t: FloatArray) -> Sampling:
-        dt = np.diff(t)
+    def of(cls, t: FloatArray, dt: FloatArray | None = None) -> Sampling:
+        """From the clock t (N,); ``dt = diff(t)`` if already computed."""
+        dt = np.diff(t) if dt is None else dt
         dt_mean = float((t[-1] - t[0]) / (len(t) - 1))
         return cls(dt_nom=float(np.median(dt)), dt_mean=dt_mean,
                    jitter=float(np.max(np.abs(dt / dt_mean - 1.0))))
@@ -54,10 +61,11 @@ class Sampling:
 
 @dataclass(frozen=True)
 class AxisRun:
-    """States of one axis (physical units, (N, n)) and how they were computed.
+    """States of one axis (physical units, rows (n, N)) and how they were computed.
 
     ``std_filter``/``std_smoother`` are the model's steady-state posterior / smoothed state
-    stds at dt_nom (physical units), a summary of the estimate's uncertainty.
+    stds (physical units; at dt_mean for regular sampling, else at dt_nom), a summary of the
+    estimate's uncertainty.
     """
 
     filtered: FloatArray
@@ -70,7 +78,13 @@ class AxisRun:
 
 def steady_at(n: int, q: float, r: float, dt: float) -> tuple[SteadyState, FloatArray]:
     """Steady-state matrices in per-step units for step dt, and the scaling D = diag(dt^i)."""
-    return steady_state(n, q * dt ** (2 * n - 1), r), scaling(n, dt)
+    return _steady_cached(n, q * dt ** (2 * n - 1), r), scaling(n, dt)
+
+
+@lru_cache(maxsize=32)
+def _steady_cached(n: int, q: float, r: float) -> SteadyState:
+    # the axes usually share the noise: solve each DARE once
+    return steady_state(n, q, r)
 
 
 def run_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: float,
@@ -83,48 +97,60 @@ def run_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: f
     r = sigma_m**2
     q = spectral_density(sigma_w, sampling.dt_nom)
     x0, P0 = prior(n, float(z[np.argmax(finite)]), derivative_offset)
-    ss_nom, D_nom = steady_at(n, q, r, sampling.dt_nom)
-    std_f = np.sqrt(np.diag(ss_nom.P_post)) / D_nom
-    std_s = np.sqrt(np.diag(ss_nom.P_smooth)) / D_nom
+    regular = sampling.jitter <= regular_tol
+    dt_ss = sampling.dt_mean if regular else sampling.dt_nom
+    ss, D = steady_at(n, q, r, dt_ss)
+    std_f = np.sqrt(np.diag(ss.P_post)) / D
+    std_s = np.sqrt(np.diag(ss.P_smooth)) / D
 
     if not fast:
         xf, xs = filterpy_run(t, z, n=n, q=q, r=r, x0=x0, P0=P0, smooth=smooth)
-        return AxisRun(xf, xs, "filterpy", len(z), std_f, std_s)
+        xs_rows = None if xs is None else np.ascontiguousarray(xs.T)
+        return AxisRun(np.ascontiguousarray(xf.T), xs_rows, "filterpy", len(z), std_f, std_s)
 
     N = len(z)
-    if sampling.jitter <= regular_tol and bool(finite.all()):
-        ss, D = steady_at(n, q, r, sampling.dt_mean)
+    if regular and bool(finite.all()):
         qs = q * sampling.dt_mean ** (2 * n - 1)
         xt0, Pt0 = D * x0, P0 * np.outer(D, D)
         M = int(_loops.riccati_settle(1.0, n, qs, r, Pt0, ss.P_prior, SETTLE_TOL, N))
         if M < N - 1:
             M = max(M, 1)
             ones = np.ones(M + 1)
-            xh, Gh, _, _ = _loops.kf_forward(ones, z[: M + 1], n, qs, r, xt0, Pt0, smooth)
+            xh, Gh, _, _ = _loops.kf_forward(ones, np.ascontiguousarray(z[: M + 1]), n, qs, r,
+                                             xt0, Pt0, smooth)
+            # the model is invariant to a constant position offset c: filter z - c
             c = float(np.mean(z[M:]))
-            e0 = np.zeros(n)
-            e0[0] = c
-            xf_t = np.empty((N, n))
-            xf_t[:M] = xh[:M]
-            xf_t[M:] = steady_filter(ss, z[M:] - c, xh[M - 1] - e0) + e0
+            zb = z[M:] - c
+            x_prev = xh[M - 1].copy()
+            x_prev[0] -= c
+            xf_t = np.empty((n, N))
+            xf_t[:, :M] = xh[:M].T
+            _, y = steady_filter(ss, zb, x_prev, out=xf_t[:, M:])
             xs_t = None
             if smooth:
-                xs_t = np.empty((N, n))
-                xs_t[M:] = steady_smoother(ss, xf_t[M:] - e0) + e0
-                xs_t[: M + 1] = _loops.rts_backward(ones, xf_t[: M + 1], Gh, n, xs_t[M], M)
-            return AxisRun(xf_t / D, None if xs_t is None else xs_t / D, "steady-state", M,
-                           std_f, std_s)
+                xs_t = np.empty((n, N))
+                steady_smoother(ss, xf_t[:, M:], y, out=xs_t[:, M:])
+                xs_t[0, M:] += c
+                head = np.array(xf_t[:, : M + 1].T, order="C")  # a copy, also for n = 1
+                head[M, 0] += c
+                end = xs_t[:, M].copy()
+                xs_t[:, : M + 1] = _loops.rts_backward(ones, head, Gh, n, end, M).T
+                xs_t /= D[:, None]
+            xf_t[0, M:] += c
+            xf_t /= D[:, None]
+            return AxisRun(xf_t, xs_t, "steady-state", M, std_f, std_s)
 
     # time-varying exact loop, in units of dt_nom
     dtt = np.empty(N)
     dtt[0] = 0.0
     dtt[1:] = np.diff(t) / sampling.dt_nom
     qs = q * sampling.dt_nom ** (2 * n - 1)
+    D_nom = scaling(n, sampling.dt_nom)
     xt0, Pt0 = D_nom * x0, P0 * np.outer(D_nom, D_nom)
-    xf_t, G, _, _ = _loops.kf_forward(dtt, np.ascontiguousarray(z), n, qs, r, xt0, Pt0, smooth)
-    xs_t = _loops.rts_backward(dtt, xf_t, G, n, xf_t[N - 1], N - 1) if smooth else None
-    return AxisRun(xf_t / D_nom, None if xs_t is None else xs_t / D_nom, "time-varying", N,
-                   std_f, std_s)
+    xf_n, G, _, _ = _loops.kf_forward(dtt, np.ascontiguousarray(z), n, qs, r, xt0, Pt0, smooth)
+    xs_n = _loops.rts_backward(dtt, xf_n, G, n, xf_n[N - 1], N - 1) if smooth else None
+    return AxisRun(xf_n.T / D_nom[:, None], None if xs_n is None else xs_n.T / D_nom[:, None],
+                   "time-varying", N, std_f, std_s)
 
 
 def loglik_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: float,

@@ -24,9 +24,16 @@ linear time-invariant recursions::
 
 Each is a vector recursion ``s_k = M s_{k-1} + u_k`` whose transfer function is
 ``(I - M z^-1)^-1 = N(z^-1) / a(z^-1)`` with ``a`` the characteristic polynomial of M and
-``N(z^-1) = sum_m B_m z^-m`` its adjugate, both from the Faddeev-LeVerrier recursion. It runs
-as a short matrix FIR (``B_m``) followed by one all-pole ``scipy.signal.lfilter(1, a)`` per
-state -- vectorised C loops instead of a Python loop per sample.
+``N(z^-1) = sum_m B_m z^-m`` its adjugate, both from the Faddeev-LeVerrier recursion, so every
+state is a ``scipy.signal.lfilter`` (vectorised C loops instead of a Python loop per sample).
+Both passes run in innovations form, which is exact algebra and keeps double precision when
+the poles of A are close to 1 (heavy smoothing at 1 kHz), where a direct-form realisation of
+the state transfer functions loses digits. Forward: the innovations are one lfilter with the
+exact numerator ``(1 - z^-1)^n`` and the states follow from the measurements and innovations
+through the observability matrix (:func:`steady_filter`). Backward: the equivalent modified
+Bryson-Frazier form of the RTS smoother, driven by the scalar innovation, one SISO lfilter
+per state (:func:`steady_smoother`). The RTS form with G is kept as
+:func:`steady_smoother_rts`; the tests check the two agree.
 
 Everything here is in per-step units (dt = 1, states ``[s, s' dt, s'' dt^2]``, see
 ``_model.scaling``), where F has entries ``1/(j-i)!`` and the DARE is well conditioned.
@@ -39,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
-from scipy.signal import lfilter
+from scipy.signal import lfilter, lfiltic
 
 from dsreplay.velocity._model import measurement_matrix, process_noise, transition_matrix
 
@@ -111,33 +118,143 @@ def transfer_polynomials(M: FloatArray) -> tuple[FloatArray, list[FloatArray]]:
     return a, taps
 
 
-def linear_recursion(M: FloatArray, U: FloatArray) -> FloatArray:
-    """``s_k = M s_{k-1} + U_k`` for k = 0 .. L-1 with ``s_{-1} = 0`` (U is (L, n)).
+def siso_numerators(M: FloatArray, b: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """Numerators of ``s_k = M s_{k-1} + b u_k`` from a scalar input u: row i holds the taps of
+    ``s_i = (sum_m (O B_m b)_i z^-m) / a(z^-1) u`` with O = ``out`` (identity by default)."""
+    _, taps = transfer_polynomials(M)
+    O = np.eye(M.shape[0]) if out is None else out
+    return np.stack([O @ B @ b for B in taps], axis=1)
 
-    A nonzero start ``s_{-1}`` is folded in by the caller as ``U_0 += M s_{-1}``.
+
+def _lfilter(b: FloatArray, a: FloatArray, x: FloatArray,
+             zi: FloatArray | None = None) -> FloatArray:
+    if zi is None:
+        return np.asarray(lfilter(b, a, x), dtype=np.float64)
+    y, _ = lfilter(b, a, x, zi=zi)
+    return np.asarray(y, dtype=np.float64)
+
+
+def linear_recursion(M: FloatArray, U: FloatArray) -> FloatArray:
+    """``s_k = M s_{k-1} + U_k`` for k = 0 .. L-1 with ``s_{-1} = 0``; U and s are rows (n, L).
+
+    The matrix FIR ``sum_m B_m U_{k-m}`` runs as n^2 scalar FIR lfilters, then one all-pole
+    lfilter ``1/a`` per row. A nonzero start ``s_{-1}`` is folded in as ``U_0 += M s_{-1}``.
     """
     a, taps = transfer_polynomials(M)
-    v = U @ taps[0].T
-    for m in range(1, len(taps)):
-        v[m:] += U[:-m] @ taps[m].T
-    out = lfilter(np.ones(1), a, np.ascontiguousarray(v.T), axis=-1)
-    return np.ascontiguousarray(np.asarray(out, dtype=np.float64).T)
+    n = M.shape[0]
+    v = np.zeros_like(U)
+    for i in range(n):
+        for j in range(n):
+            tij = np.array([B[i, j] for B in taps])
+            if np.any(tij != 0.0):
+                v[i] += _lfilter(tij, np.ones(1), U[j])
+    return np.asarray(lfilter(np.ones(1), a, v, axis=-1), dtype=np.float64)
 
 
-def steady_filter(ss: SteadyState, z: FloatArray, x_prev: FloatArray) -> FloatArray:
-    """Posterior means ``x_k = A x_{k-1} + K z_k`` for z (L,), from ``x_{-1} = x_prev``."""
-    U = np.outer(z, ss.K)
-    U[0] += ss.A @ x_prev
-    return linear_recursion(ss.A, U)
+def difference_polynomial(n: int) -> FloatArray:
+    """Coefficients of ``det(I - F z^-1) = (1 - z^-1)^n`` (exact integers)."""
+    return np.asarray(np.poly(np.ones(n)), dtype=np.float64)
 
 
-def steady_smoother(ss: SteadyState, xf: FloatArray) -> FloatArray:
-    """Smoothed means ``xs_k = G xs_{k+1} + (I - G F) x_k`` from filtered means xf (L, n).
+def steady_filter(ss: SteadyState, z: FloatArray, x_prev: FloatArray,
+                  out: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """Posterior means ``x_k = A x_{k-1} + K z_k`` (rows (n, L)) and innovations y (L,).
 
-    ``xs_{L-1} = x_{L-1}`` (the smoother starts from the last filtered estimate).
+    Computed in innovations form, which keeps full precision with poles close to 1:
+
+    1. Innovations ``y_k = z_k - H F x_{k-1}``. By the matrix determinant lemma
+       ``1 - z^-1 H F (I - A z^-1)^-1 K = det(I - F z^-1) / det(I - A z^-1)``, so
+       ``a(z^-1) y = (1 - z^-1)^n z`` with ``a`` the characteristic polynomial of A: the n-th
+       difference of z (exact integer taps, small numbers) through one all-pole ``lfilter``.
+       The first n innovations come from the recursion itself (started from
+       ``x_{-1} = x_prev``) and set the filter's initial conditions (``lfiltic``).
+    2. States from z and y, without recursion: ``H x_k = z_k - (1 - K_0) y_k`` and, for j >= 1,
+       ``H F^j x_k = z_{k+j} - y_{k+j} - sum_{i=1}^{j-1} (H F^(j-i) K) y_{k+i}``, so
+       ``x_k = O^-1 [H F^j x_k]_j`` with the observability matrix ``O = [H F^j]_j``; the last
+       n - 1 samples by ``x_k = F x_{k-1} + K y_k``.
+
+    ``out`` (n, L), if given, receives the states.
     """
-    n = xf.shape[1]
+    n = ss.A.shape[0]
+    L = z.shape[0]
+    HF = ss.F[0]
+    y = np.empty(L)
+    xs = np.empty((n, L)) if out is None else out
+    head = L if 2 * n >= L else n
+    x = np.array(x_prev, dtype=np.float64)
+    for k in range(head):
+        y[k] = z[k] - HF @ x
+        x = ss.F @ x + ss.K * y[k]
+        xs[:, k] = x
+    if head == L:
+        return xs, y
+    a, _ = transfer_polynomials(ss.A)
+    # n-th difference first (small numbers), then the all-pole part 1/a
+    zi = lfiltic(np.ones(1), a, y[n - 1::-1])
+    y[n:] = _lfilter(np.ones(1), a, np.diff(z, n=n), zi)
+    # m[j][k] = H F^j x_k for k = 0 .. L-n
+    Lm = L - n + 1
+    powers = [np.linalg.matrix_power(ss.F, j) for j in range(n)]
+    c = [float(Fj[0] @ ss.K) for Fj in powers]
+    O_inv = np.linalg.inv(np.stack([Fj[0] for Fj in powers]))
+    m = [z[:Lm] - (1.0 - ss.K[0]) * y[:Lm]]
+    for j in range(1, n):
+        mj = z[j:j + Lm] - y[j:j + Lm]
+        for i in range(1, j):
+            mj -= c[j - i] * y[i:i + Lm]
+        m.append(mj)
+    for i in range(n):
+        row = xs[i, :Lm]
+        np.multiply(m[0], O_inv[i, 0], out=row)
+        for j in range(1, n):
+            if O_inv[i, j] != 0.0:
+                row += O_inv[i, j] * m[j]
+    x = xs[:, Lm - 1].copy()
+    for k in range(Lm, L):
+        x = ss.F @ x + ss.K * y[k]
+        xs[:, k] = x
+    return xs, y
+
+
+def steady_smoother(ss: SteadyState, xf: FloatArray, y: FloatArray,
+                    out: FloatArray | None = None) -> FloatArray:
+    """RTS-smoothed means (rows (n, L)) from filtered rows xf and innovations y (L,).
+
+    Implemented in the equivalent innovations form (modified Bryson-Frazier, Bierman 1973):
+    with ``lambda_{L-1} = 0`` and, for k = L-1 .. 1,
+
+        lambda_{k-1} = A^T lambda_k - F^T H^T S^-1 y_k,        xs_k = x_k - P+ lambda_k
+
+    which gives the same means as the RTS recursion ``xs_k = x_k + G (xs_{k+1} - F x_k)`` (see
+    :func:`steady_smoother_rts`) but is driven by the scalar innovation, so each state's
+    correction ``(P+ lambda)_i`` is one SISO lfilter over the reversed innovations. ``out``
+    (n, L), if given, receives the result (it may be ``xf`` itself).
+    """
+    n, L = xf.shape
+    a, _ = transfer_polynomials(ss.A.T)
+    b = -ss.F[0] / ss.S
+    num = siso_numerators(ss.A.T, b, out=ss.P_post)
+    r = np.empty(L)
+    r[0] = 0.0
+    r[1:] = y[:0:-1]
+    res = np.empty_like(xf) if out is None else out
+    for i in range(n):
+        np.subtract(xf[i], _lfilter(num[i], a, r)[::-1], out=res[i])
+    return res
+
+
+def steady_smoother_rts(ss: SteadyState, xf: FloatArray) -> FloatArray:
+    """RTS form ``xs_k = G xs_{k+1} + (I - G F) x_k``, ``xs_{L-1} = x_{L-1}``, rows (n, L).
+
+    The vector recursion in reversed time (:func:`linear_recursion`); slower than
+    :func:`steady_smoother` (n^2 FIR filters), kept as its cross-check.
+    """
+    n = xf.shape[0]
     W = np.eye(n) - ss.G @ ss.F
-    U = xf[::-1] @ W.T
-    U[0] = xf[-1]
-    return np.ascontiguousarray(linear_recursion(ss.G, U)[::-1])
+    rev = np.ascontiguousarray(xf[:, ::-1])
+    U = np.zeros_like(rev)
+    for i in range(n):
+        for j in range(n):
+            U[i] += W[i, j] * rev[j]
+    U[:, 0] = xf[:, -1]
+    return np.ascontiguousarray(linear_recursion(ss.G, U)[:, ::-1])
