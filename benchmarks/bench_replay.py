@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from dsreplay.adaptation import Hyperparameters, make_windows, replay
+from dsreplay.adaptation import Hyperparameters, replay, replay_many
 from dsreplay.ds import make_task
 from dsreplay.streams import Streams
 
@@ -61,14 +61,13 @@ def main() -> None:
     # 100 configurations: epsilon x h x cost x force threshold, sharing the windows
     grid = list(itertools.product([0.05, 0.1, 0.2, 0.5, 1.0], [0.005, 0.01, 0.02, 0.05, 0.1],
                                   ["per-sample", "mean-error"], [5.0, 10.0]))
+    hypers = [hyper.replace(epsilon=eps, h=h, cost=cost, force_threshold=thr)
+              for eps, h, cost, thr in grid]
     t0 = time.perf_counter()
-    w = make_windows(log, hyper)
-    finals = []
-    for eps, h, cost, thr in grid:
-        hp = hyper.replace(epsilon=eps, h=h, cost=cost, force_threshold=thr)
-        finals.append(replay(task, log, hp, windows=w, keep_info=False).theta_final)
+    results = replay_many(task, log, hypers)
     many = time.perf_counter() - t0
-    print(f"{len(grid)} configurations over the same hour: {many:.2f} s "
+    failed = sum(not hasattr(r, "theta") for r in results)
+    print(f"{len(grid)} configurations over the same hour ({failed} failed): {many:.2f} s "
           f"(target <= 15 s: {'OK' if many <= 15 else 'MISSED'}; plain loop would take "
           f"~{ref * len(grid) / 60:.0f} min -> {ref * len(grid) / many:.0f}x)")
 

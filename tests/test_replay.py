@@ -182,3 +182,19 @@ def test_divergence_is_a_clear_error(polishing_log: KinematicLog) -> None:
     hyper = Hyperparameters(epsilon=1.0, h=0.1, normalize=False)  # a - h = 0: 1/a blows up
     with pytest.raises(DivergenceError, match=r"adaptation\.h"):
         replay(task, _short(polishing_log, 10.0), hyper)
+
+
+def test_replay_many_matches_single_replays(polishing_log: KinematicLog) -> None:
+    from dsreplay.adaptation import replay_many
+    from dsreplay.errors import DivergenceError
+
+    task = make_task("polishing")
+    s = _short(polishing_log, 15.0)
+    hypers = [Hyperparameters(epsilon=e, samples=k) for e in (0.5, 1.0) for k in (1, 10)]
+    hypers.append(Hyperparameters(epsilon=1.0, h=0.1, normalize=False))  # diverges
+    many = replay_many(task, s, hypers, workers=2)
+    for h, r in zip(hypers[:-1], many[:-1], strict=True):
+        single = replay(task, s, h, keep_info=False)
+        assert not isinstance(r, Exception)
+        assert np.array_equal(r.theta, single.theta)
+    assert isinstance(many[-1], DivergenceError)

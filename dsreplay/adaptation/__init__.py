@@ -3,7 +3,13 @@
 from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.adaptation.law import StepResult, law_step, window_gradient
 from dsreplay.adaptation.online import OnlineAdapter
-from dsreplay.adaptation.replay import ReplayResult, Windows, make_windows, replay
+from dsreplay.adaptation.replay import (
+    ReplayResult,
+    Windows,
+    make_windows,
+    replay,
+    replay_many,
+)
 from dsreplay.ds.params import Parameters
 
 __all__ = [
@@ -16,5 +22,6 @@ __all__ = [
     "law_step",
     "make_windows",
     "replay",
+    "replay_many",
     "window_gradient",
 ]

@@ -32,46 +32,56 @@ def _prep(kind: int, th: Any, pre: Any) -> None:
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
-def _eval(kind: int, c: Any, X: Any, u: int, k: int, th: Any, pre: Any, F: Any,
-          j: int) -> None:
-    """F[k, j] = f(X[u, k]; th): Eq. 3 (polishing) or -kp (x - xbar) (attractor), clipped."""
-    m = F.shape[2]
+def _eval_set(kind: int, c: Any, XT: Any, u: int, th: Any, pre: Any, F: Any, j: int) -> None:
+    """F[:, j, k] = f(x_k; th) for the K window points XT[u, :, k] (one parameter set).
+
+    Eq. 3 (polishing) or -kp (x - xbar) (attractor), norm-clipped; the loop over k has no
+    branches so that it vectorises.
+    """
+    m = XT.shape[1]
+    K = XT.shape[2]
     if kind == POLISHING:
         co = pre[0]
         si = pre[1]
-        dx = X[u, k, 0] - th[0]
-        dy = X[u, k, 1] - th[1]
-        z1 = (co * dx + si * dy) * pre[2]
-        z2 = (co * dy - si * dx) * pre[3]
-        r = math.sqrt(z1 * z1 + z2 * z2)
-        r = max(r, 1e-12)
-        kk = -c[1] * (1.0 - c[2] / r)
-        v1 = th[2] * (kk * z1 - c[0] * z2)
-        v2 = th[3] * (kk * z2 + c[0] * z1)
-        o0 = co * v1 - si * v2
-        o1 = si * v1 + co * v2
-        n2 = o0 * o0 + o1 * o1
+        ia = pre[2]
+        ib = pre[3]
+        a = th[2]
+        b = th[3]
+        cx = th[0]
+        cy = th[1]
+        om = c[0]
+        rate = c[1]
+        r0 = c[2]
         lim = c[3]
-        if n2 > lim * lim:
-            sc = lim / math.sqrt(n2)
-            o0 *= sc
-            o1 *= sc
-        F[k, j, 0] = o0
-        F[k, j, 1] = o1
+        for k in range(K):
+            dx = XT[u, 0, k] - cx
+            dy = XT[u, 1, k] - cy
+            z1 = (co * dx + si * dy) * ia
+            z2 = (co * dy - si * dx) * ib
+            r = max(math.sqrt(z1 * z1 + z2 * z2), 1e-12)
+            kk = -rate * (1.0 - r0 / r)
+            v1 = a * (kk * z1 - om * z2)
+            v2 = b * (kk * z2 + om * z1)
+            o0 = co * v1 - si * v2
+            o1 = si * v1 + co * v2
+            sc = min(1.0, lim / math.sqrt(o0 * o0 + o1 * o1 + 1e-300))
+            F[0, j, k] = o0 * sc
+            F[1, j, k] = o1 * sc
     else:
-        s2 = 0.0
-        for i in range(m):
-            v = -c[0] * (X[u, k, i] - th[i])
-            F[k, j, i] = v
-            s2 += v * v
+        kp = c[0]
         lim = c[1]
-        if s2 > lim * lim:
-            sc = lim / math.sqrt(s2)
+        for k in range(K):
+            s2 = 1e-300
             for i in range(m):
-                F[k, j, i] *= sc
+                v = -kp * (XT[u, i, k] - th[i])
+                F[i, j, k] = v
+                s2 += v * v
+            sc = min(1.0, lim / math.sqrt(s2))
+            for i in range(m):
+                F[i, j, k] *= sc
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", nogil=True)
 def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any,
                   theta0: Any, lower: Any, upper: Any, scale: Any, adapt: Any,
                   mode_index: Any, cycle: Any, switching: int, switch_radius: float,
@@ -81,11 +91,12 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
                   S_out: Any, info_out: Any) -> None:
     """Replay U updates: Xw, Vw (U, K, m) window samples, gate/fnow (U,) at update times."""
     U, K, m = Xw.shape
+    XT = np.ascontiguousarray(Xw.transpose(0, 2, 1))  # (U, m, K): k contiguous
     pm = mode_index.shape[1]
     theta = theta0.copy()
     th = np.empty(pm)
     pre = np.empty(4)
-    F = np.empty((K, 2 * pm + 1, m))
+    F = np.empty((m, 2 * pm + 1, K))
     D = np.empty((K, pm, m))
     E = np.empty((K, m))
     loc = np.empty(pm, dtype=np.int64)
@@ -103,26 +114,23 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
                 q += 1
         # all 2q+1 parameter sets at all K window points (Eq. 6)
         _prep(kind, th, pre)
-        for k in range(K):
-            _eval(kind, consts, Xw, u, k, th, pre, F, 0)
+        _eval_set(kind, consts, XT, u, th, pre, F, 0)
         for jj in range(q):
             j = loc[jj]
             base = th[j]
             d = h * scale[idx[j]]
             th[j] = base + d
             _prep(kind, th, pre)
-            for k in range(K):
-                _eval(kind, consts, Xw, u, k, th, pre, F, 1 + 2 * jj)
+            _eval_set(kind, consts, XT, u, th, pre, F, 1 + 2 * jj)
             th[j] = base - d
             _prep(kind, th, pre)
-            for k in range(K):
-                _eval(kind, consts, Xw, u, k, th, pre, F, 2 + 2 * jj)
+            _eval_set(kind, consts, XT, u, th, pre, F, 2 + 2 * jj)
             th[j] = base
         for k in range(K):
             for i in range(m):
-                E[k, i] = F[k, 0, i] - Vw[u, k, i]  # Eq. 4
+                E[k, i] = F[i, 0, k] - Vw[u, k, i]  # Eq. 4
                 for jj in range(q):
-                    D[k, jj, i] = (F[k, 1 + 2 * jj, i] - F[k, 2 + 2 * jj, i]) * inv2h
+                    D[k, jj, i] = (F[i, 1 + 2 * jj, k] - F[i, 2 + 2 * jj, k]) * inv2h
         cost = 0.0
         for i in range(m):
             s = 0.0

@@ -9,6 +9,9 @@ each update, or follows a logged mode sequence when given.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -20,7 +23,7 @@ from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.adaptation.law import coordinate_scale, law_step, sample_offsets
 from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
-from dsreplay.errors import ConfigError, DataError, DivergenceError
+from dsreplay.errors import ConfigError, DataError, DivergenceError, DsreplayError
 from dsreplay.streams.series import Streams
 
 FloatArray = NDArray[np.float64]
@@ -252,6 +255,41 @@ def _replay_fast(kind: int, task: Task, w: Windows, params: Parameters,
         float(hyper.h), float(hyper.dt), hyper.cost == "per-sample", int(initial_step),
         logged, keep_info, theta_o, err_o, cost_o, mode_o, grad_o, S_o, info_o)
     return out
+
+
+def replay_many(task: Task, streams: Streams, hypers: Sequence[Hyperparameters],
+                params: Parameters | None = None, *, workers: int | None = None,
+                keep_info: bool = False, engine: Engine = "auto",
+                on_done: Callable[[int], None] | None = None,
+                ) -> list[ReplayResult | DsreplayError]:
+    """Replay several hyper-parameter sets over the same streams.
+
+    The window interpolation is shared by sets with equal (window, samples, dt); the compiled
+    kernel releases the GIL, so ``workers`` threads (default: the CPU count) run in parallel.
+    A set whose replay fails gives its :class:`DsreplayError` in place of a result.
+    """
+    cache: dict[tuple[float, int, float], Windows] = {}
+    for h in hypers:
+        key = (h.window, h.samples, h.dt)
+        if key not in cache:
+            cache[key] = make_windows(streams, h)
+
+    def one(i: int) -> ReplayResult | DsreplayError:
+        h = hypers[i]
+        try:
+            return replay(task, streams, h, params, engine=engine, keep_info=keep_info,
+                          windows=cache[(h.window, h.samples, h.dt)])
+        except DsreplayError as exc:
+            return exc
+        finally:
+            if on_done is not None:
+                on_done(i)
+
+    n = workers or os.cpu_count() or 1
+    if n <= 1 or len(hypers) <= 1:
+        return [one(i) for i in range(len(hypers))]
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        return list(pool.map(one, range(len(hypers))))
 
 
 def replay_summary(result: ReplayResult) -> dict[str, Any]:
