@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -99,13 +101,17 @@ def layout(ft: FixedType, encoding: str, frame_len: int = 0) -> Layout:
     return Layout(floats + 8 * ft.nfloat, floats, ft.nfloat, frame_len, ft.stamped, cdr)
 
 
-def strided(buf: U8Array, dtype: str) -> NDArray[np.generic]:
-    """View ``buf`` as ``dtype`` values starting at every byte offset (unaligned, stride 1)."""
-    item = np.dtype(dtype).itemsize
-    n = int(buf.shape[0]) - item + 1
+def strided(buf: U8Array, dtype: str | np.dtype[Any]) -> NDArray[Any]:
+    """View ``buf`` as ``dtype`` items starting at every byte offset (unaligned, stride 1).
+
+    Indexing the view with payload offsets gathers one whole item (e.g. a full message
+    record of a structured dtype) per offset in a single numpy operation.
+    """
+    dt = np.dtype(dtype)
+    n = int(buf.shape[0]) - dt.itemsize + 1
     if n <= 0:
-        return np.zeros(0, dtype=dtype)
-    return np.ndarray(shape=(n,), dtype=dtype, buffer=buf, strides=(1,))
+        return np.zeros(0, dtype=dt)
+    return np.ndarray(shape=(n,), dtype=dt, buffer=buf, strides=(1,))
 
 
 @dataclass(frozen=True)
@@ -127,24 +133,59 @@ def _uniform_size(piece: RawPiece) -> int | None:
     return s0
 
 
-def _rows(piece: RawPiece, offset: int, width: int) -> U8Array:
-    idx = piece.start[:, None] + (offset + np.arange(width, dtype=np.int64))[None, :]
-    return np.asarray(piece.buf[idx], dtype=np.uint8)
+@lru_cache(maxsize=256)
+def record_dtype(ft: FixedType, encoding: str, frame_len: int) -> np.dtype[Any]:
+    """Structured dtype of one whole message of ``ft`` (the layout above)."""
+    lay = layout(ft, encoding, frame_len)
+    cdr = encoding == "cdr"
+    names: list[str] = []
+    formats: list[Any] = []
+    offsets: list[int] = []
+
+    def add(name: str, fmt: Any, off: int) -> None:
+        names.append(name)
+        formats.append(fmt)
+        offsets.append(off)
+
+    if cdr:
+        add("enc", "<u2", 0)
+    if ft.stamped:
+        add("sec", "<i4" if cdr else "<u4", 4)
+        add("nsec", "<u4", 8)
+        add("strlen", "<u4", 12)
+        width = frame_len + (1 if cdr else 0)
+        if width:
+            add("frame", ("u1", (width,)), 16)
+    add("f", ("<f8", (ft.nfloat,)), lay.floats)
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                     "itemsize": lay.size})
 
 
-def _uniform_bytes(piece: RawPiece, offset: int, width: int) -> bytes | None:
-    if width == 0:
-        return b""
-    rows = _rows(piece, offset, width)
-    if not bool((rows == rows[0]).all()):
-        return None
-    return bytes(rows[0].tobytes())
+_CDR_LE_U16 = 0x0100  # bytes 00 01 read as little-endian uint16
 
 
-def _floats(piece: RawPiece, offset: int, count: int) -> FloatArray:
-    view = strided(piece.buf, "<f8")
-    idx = piece.start[:, None] + (offset + 8 * np.arange(count, dtype=np.int64))[None, :]
-    return np.asarray(view[idx], dtype=np.float64)
+def gather_records(buf: U8Array, start: I64Array, dt: np.dtype[Any]) -> NDArray[Any]:
+    """Records of structured dtype ``dt`` beginning at byte offsets ``start`` of ``buf``.
+
+    Evenly spaced records (one topic interleaved regularly with others) are returned as a
+    zero-copy strided view; otherwise each record is gathered as one opaque ``void`` item
+    (a memcpy per record; numpy gathers structured items field by field, 5x slower) and
+    the result reinterpreted as ``dt``.
+    """
+    n = int(start.shape[0])
+    size = dt.itemsize
+    if n > 1:
+        step = np.diff(start)
+        s0 = int(step[0])
+        if s0 >= size and bool((step == s0).all()):
+            return np.ndarray(shape=(n,), dtype=dt, buffer=buf, offset=int(start[0]),
+                              strides=(s0,))
+    raw = np.ascontiguousarray(strided(buf, np.dtype((np.void, size)))[start])
+    return raw.view(dt)
+
+
+def _records(piece: RawPiece, dt: np.dtype[Any]) -> NDArray[Any]:
+    return gather_records(piece.buf, piece.start, dt)
 
 
 def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str) -> Bulk | None:
@@ -153,68 +194,69 @@ def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str) -> Bulk | None:
     if size is None or encoding not in ("cdr", "ros1"):
         return None
     cdr = encoding == "cdr"
-    if cdr and size < 4:
+    frame_len = 0
+    if ft.stamped:
+        if size < 16:
+            return None
+        first = piece.payload(0)
+        (n0,) = struct.unpack_from("<I", first, 12)
+        frame_len = n0 - 1 if cdr else n0
+        if frame_len < 0:
+            return None
+    if layout(ft, encoding, frame_len).size != size:
         return None
-    if cdr and _uniform_bytes(piece, 0, 2) != CDR_LE[:2]:
+    rec = _records(piece, record_dtype(ft, encoding, frame_len))
+    if cdr and not bool((rec["enc"] == _CDR_LE_U16).all()):
         return None
     stamp: I64Array | None = None
     frame_id = ""
     if ft.stamped:
-        if size < 16:
+        if not bool((rec["strlen"] == n0).all()):
             return None
-        strlen = strided(piece.buf, "<u4")[piece.start + 12]
-        n0 = int(strlen[0])
-        if not bool((strlen == n0).all()):
-            return None
-        frame_len = n0 - 1 if cdr else n0
-        if frame_len < 0:
-            return None
-        lay = layout(ft, encoding, frame_len)
-        if lay.size != size:
-            return None
-        raw = _uniform_bytes(piece, 16, frame_len + (1 if cdr else 0))
-        if raw is None or (cdr and raw[-1:] != b"\x00"):
-            return None
-        try:
-            frame_id = raw[:frame_len].decode("utf-8")
-        except UnicodeDecodeError:
-            return None
-        sec_dtype = "<i4" if cdr else "<u4"
-        sec = strided(piece.buf, sec_dtype)[piece.start + 4].astype(np.int64)
-        nsec = strided(piece.buf, "<u4")[piece.start + 8].astype(np.int64)
-        stamp = sec * 1_000_000_000 + nsec
-    else:
-        lay = layout(ft, encoding)
-        if lay.size != size:
-            return None
-    return Bulk(_floats(piece, lay.floats, ft.nfloat), stamp, frame_id)
+        if frame_len or cdr:
+            fr = rec["frame"]
+            if not bool((fr == fr[0]).all()):
+                return None
+            raw = fr[0].tobytes()
+            if cdr and raw[-1:] != b"\x00":
+                return None
+            try:
+                frame_id = raw[:frame_len].decode("utf-8")
+            except UnicodeDecodeError:
+                return None
+        stamp = rec["sec"].astype(np.int64) * 1_000_000_000 + rec["nsec"].astype(np.int64)
+    return Bulk(np.array(rec["f"], dtype=np.float64), stamp, frame_id)
 
 
 # -- std_msgs scalars and Float64MultiArray -----------------------------------------------
 
+_SCALARS = {
+    "std_msgs/msg/Int32": ("<i4", 4),
+    "std_msgs/msg/Int64": ("<i8", 8),
+    "std_msgs/msg/Float64": ("<f8", 8),
+    "std_msgs/msg/Float32": ("<f4", 4),
+}
+
 
 def decode_scalar(piece: RawPiece, msgtype: str, encoding: str) -> Bulk | None:
     """std_msgs Int32 / Int64 / Float64 / Float32 in bulk."""
-    spec = {
-        "std_msgs/msg/Int32": ("<i4", 4),
-        "std_msgs/msg/Int64": ("<i8", 8),
-        "std_msgs/msg/Float64": ("<f8", 8),
-        "std_msgs/msg/Float32": ("<f4", 4),
-    }.get(msgtype)
+    spec = _SCALARS.get(msgtype)
     size = _uniform_size(piece)
     if spec is None or size is None or encoding not in ("cdr", "ros1"):
         return None
-    dtype, width = spec
-    if encoding == "cdr":
-        if _uniform_bytes(piece, 0, 2) != CDR_LE[:2]:
-            return None
-        off = 4  # 4 is aligned for every width relative to the data start
-    else:
-        off = 0
+    fmt, width = spec
+    cdr = encoding == "cdr"
+    off = 4 if cdr else 0  # 4 is aligned for every width relative to the CDR data start
     if size != off + width:
         return None
-    vals = strided(piece.buf, dtype)[piece.start + off].astype(np.float64)
-    return Bulk(vals[:, None], None, "")
+    names, formats, offsets = ["v"], [fmt], [off]
+    if cdr:
+        names, formats, offsets = ["enc", "v"], ["<u2", fmt], [0, off]
+    rec = _records(piece, np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                                    "itemsize": size}))
+    if cdr and not bool((rec["enc"] == _CDR_LE_U16).all()):
+        return None
+    return Bulk(rec["v"].astype(np.float64)[:, None], None, "")
 
 
 @dataclass(frozen=True)
@@ -274,12 +316,26 @@ def decode_multiarray(piece: RawPiece, encoding: str) -> tuple[Bulk, ArrayLayout
     size = _uniform_size(piece)
     if size is None or encoding not in ("cdr", "ros1"):
         return None
-    if encoding == "cdr" and _uniform_bytes(piece, 0, 2) != CDR_LE[:2]:
+    first = piece.payload(0)
+    if encoding == "cdr" and first[:2] != CDR_LE[:2]:
         return None
-    lay = parse_multiarray(piece.payload(0), encoding)
-    if lay is None or _uniform_bytes(piece, 0, lay.data_start) is None:
+    lay = parse_multiarray(first, encoding)
+    if lay is None:
         return None
-    return Bulk(_floats(piece, lay.data_start, lay.count), None, ""), lay
+    names: list[str] = ["pre"] if lay.data_start else []
+    formats: list[Any] = [("u1", (lay.data_start,))] if lay.data_start else []
+    offsets: list[int] = [0] if lay.data_start else []
+    names.append("f")
+    formats.append(("<f8", (lay.count,)))
+    offsets.append(lay.data_start)
+    rec = _records(piece, np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                                    "itemsize": size}))
+    if lay.data_start:
+        pre = rec["pre"]
+        if not bool((pre == np.frombuffer(first[: lay.data_start], dtype=np.uint8)).all()):
+            return None
+    values = np.array(rec["f"], dtype=np.float64).reshape(piece.n, lay.count)
+    return Bulk(values, None, ""), lay
 
 
 # -- encoding (writers) --------------------------------------------------------------------
@@ -372,6 +428,7 @@ __all__ = [
     "decode_fixed",
     "decode_multiarray",
     "decode_scalar",
+    "gather_records",
     "encode_fixed",
     "encode_int32",
     "encode_multiarray",

@@ -232,10 +232,7 @@ class _Acc:
         values = np.concatenate([p.values for p in self.parts], axis=0)
         log = np.concatenate([p.log for p in self.parts])
         has_stamp = all(p.stamp is not None for p in self.parts)
-        frames: list[str] = []
-        for p in self.parts:
-            frames.extend(p.frames if len(p.frames) == p.log.shape[0] else
-                          p.frames * p.log.shape[0])
+        bounds = np.cumsum([0] + [p.log.shape[0] for p in self.parts])
         child = ([c for p in self.parts for c in (p.child or [])] if self.tf else None)
         text = [c for p in self.parts for c in (p.text or [])] if self.kind == "string" else None
         if self.finish_fn is not None:
@@ -264,27 +261,32 @@ class _Acc:
         else:
             t_ns = log
         n_sel = int(keep.sum())
-        finite = np.isfinite(values).all(axis=1) if width else np.ones(len(keep), dtype=bool)
-        bad = keep & ~finite
-        nonfinite = int(bad.sum())
-        keep &= finite
-        idx = np.flatnonzero(keep)
-        t_sel = t_ns[idx]
+        nonfinite = 0
+        if width and not bool(np.isfinite(values).all()):  # one pass in the common case
+            finite = np.isfinite(values).all(axis=1)
+            nonfinite = int((keep & ~finite).sum())
+            keep &= finite
+        whole = n_sel == keep.shape[0] and nonfinite == 0
+        idx = np.flatnonzero(keep) if not whole else np.arange(keep.shape[0])
+        t_sel = t_ns if whole else t_ns[idx]
         unsorted = 0
-        if t_sel.shape[0] > 1 and bool((np.diff(t_sel) < 0).any()):
-            unsorted = int((np.diff(t_sel) < 0).sum())
+        steps = np.diff(t_sel)
+        if t_sel.shape[0] > 1 and bool((steps < 0).any()):
+            unsorted = int((steps < 0).sum())
             order = np.argsort(t_sel, kind="stable")
             idx = idx[order]
             t_sel = t_sel[order]
             notes.append(f"{unsorted} samples were out of time order: sorted")
+            whole = False
         dup = 0
-        if t_sel.shape[0] > 1:
+        if t_sel.shape[0] > 1 and (unsorted or not bool(steps.all())):
             first = np.concatenate(([True], np.diff(t_sel) != 0))
             dup = int((~first).sum())
             if dup:
                 idx = idx[first]
                 t_sel = t_sel[first]
                 notes.append(f"{dup} samples repeated an earlier stamp: kept the first")
+                whole = False
         if nonfinite:
             notes.append(f"dropped {nonfinite} samples with NaN/inf values")
         if self.decode_errors:
@@ -297,8 +299,8 @@ class _Acc:
             raise EmptyStreamError(
                 f"{topic}: no usable samples: {self.messages} messages, {n_sel} selected, "
                 f"{nonfinite} non-finite" + (f"; {'; '.join(notes)}" if notes else ""))
-        sel_frames = [frames[i] for i in idx[:1]] if frames else [""]
-        distinct = sorted({frames[i] for i in idx}) if len(set(frames)) > 1 else []
+        frame_id = self._frame_at(int(idx[0]), bounds)
+        distinct = sorted({f for p in self.parts for f in set(p.frames)})
         if len(distinct) > 1:
             notes.append(f"samples carry several frame_ids: {distinct[:5]}")
         decoder = ("mixed" if len(self.used) > 1 else next(iter(self.used), "per-message"))
@@ -310,11 +312,18 @@ class _Acc:
             warnings=tuple(notes + damage_notes),
         )
         return Series(
-            t=t_sel.astype(np.float64) / 1e9, values=np.ascontiguousarray(values[idx]),
-            columns=cols, topic=topic, msgtype=self.msgtype, frame_id=sel_frames[0],
+            t=t_sel.astype(np.float64) / 1e9,
+            values=np.ascontiguousarray(values if whole else values[idx]),
+            columns=cols, topic=topic, msgtype=self.msgtype, frame_id=frame_id,
             kind=self.kind, stats=stats, t_ns=t_sel.astype(np.int64),
             text=tuple(text[i] for i in idx) if text is not None else (),
         )
+
+    def _frame_at(self, i: int, bounds: Any) -> str:
+        """frame_id of concatenated sample ``i``."""
+        k = int(np.searchsorted(bounds, i, side="right")) - 1
+        p = self.parts[k]
+        return p.frames[0] if len(p.frames) == 1 else p.frames[i - int(bounds[k])]
 
     def _select_child(self, child: list[str]) -> Any:
         names = np.asarray([c.strip("/") for c in child], dtype=object)

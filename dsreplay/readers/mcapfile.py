@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsreplay.readers.errors import EmptyLogError, LogFormatError
-from dsreplay.readers.layouts import strided
+from dsreplay.readers.layouts import gather_records
 from dsreplay.readers.model import normalise_msgtype
 from dsreplay.readers.raw import Damage, I64Array, RawChannel, RawPiece
 
@@ -232,6 +232,12 @@ def walk_chunk(data: bytes, on_schema: Callable[[McapSchema], None],
     return out, pos
 
 
+_MSG_REC = np.dtype({"names": ["op", "len", "chan", "t"],
+                     "formats": ["u1", "<u8", "<u2", "<u8"],
+                     "offsets": [0, 1, 9, 15], "itemsize": 31})
+"""Opcode, record length, channel id and log time of a Message record."""
+
+
 def gather(b: NDArray[np.uint8], offsets: I64Array, cid: int
            ) -> tuple[I64Array, I64Array, I64Array, int]:
     """Locate messages of channel ``cid`` whose records start at ``offsets`` in ``b``.
@@ -247,17 +253,16 @@ def gather(b: NDArray[np.uint8], offsets: I64Array, cid: int
     if off.shape[0] == 0:
         empty = np.zeros(0, np.int64)
         return empty, empty, empty, bad
-    op = b[off]
-    length = np.asarray(strided(b, "<u8")[off + 1], dtype=np.uint64)
-    chan = np.asarray(strided(b, "<u2")[off + 9], dtype=np.uint16)
-    good = (op == OP_MESSAGE) & (chan == cid) & (length >= 22) & (length <= n)
+    rec = gather_records(b, off, _MSG_REC)
+    length = rec["len"]
+    good = (rec["op"] == OP_MESSAGE) & (rec["chan"] == cid) & (length >= 22)
+    good &= length <= np.uint64(n)
     good &= (off + 9 + length.astype(np.int64)) <= n
     if not good.all():
         bad += int((~good).sum())
         off = off[good]
-        length = length[good]
-    t = strided(b, "<u8")[off + 15].astype(np.int64)
-    return t, off + 31, length.astype(np.int64) - 22, bad
+        rec = rec[good]
+    return (rec["t"].astype(np.int64), off + 31, rec["len"].astype(np.int64) - 22, bad)
 
 
 class McapFile:
@@ -521,7 +526,8 @@ class McapFile:
                 nxt = next(it, None)
                 if nxt is None:
                     return False
-                fut = pool.submit(self._decompress, nxt) if isinstance(nxt, _Chunk) else None
+                fut = (pool.submit(self._decompress, nxt)
+                       if isinstance(nxt, _Chunk) and nxt.compression else None)
                 ahead.append((nxt, fut))
                 return True
 
@@ -534,8 +540,8 @@ class McapFile:
                 if isinstance(item, _Segment):
                     yield from self._segment_pieces(item, wanted)
                     continue
-                assert fut is not None
-                data, note, nbytes = fut.result()
+                assert isinstance(item, _Chunk)
+                data, note, nbytes = fut.result() if fut is not None else self._decompress(item)
                 if data is None:
                     self.damage.add(note, nbytes)
                     for c in wanted:

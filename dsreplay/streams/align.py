@@ -1,0 +1,209 @@
+"""Bring the streams onto the pose clock (:func:`align`).
+
+The pose samples are the clock. Wrench and twist are interpolated linearly onto it; extras
+too, except integer and string series (modes), which hold their previous value. The clock
+is clipped to the overlap of the pose, wrench (and twist, when present) time ranges, and
+``Streams.info`` reports rates, gaps (max gap, number of gaps longer than 3x the median
+period) and what was clipped. Pure numpy on int64 nanoseconds: the same input gives the same
+output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsreplay.errors import DataError
+from dsreplay.readers import Series
+from dsreplay.streams.series import Streams
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+GAP_FACTOR = 3.0
+"""A gap is an interval longer than this many median periods."""
+
+OVERLAP_WARN = 0.8
+"""Warn when the pose/wrench overlap covers less than this fraction of the log."""
+
+
+@dataclass
+class AlignInput:
+    """Series to align (already read) and what they are."""
+
+    pose: Series
+    wrench: Series
+    twist: Series | None = None
+    extras: dict[str, Series] = field(default_factory=dict)
+    axes: tuple[str, ...] = ("x", "y")
+    log_span: float | None = None
+
+
+def gap_stats(t_ns: IntArray) -> dict[str, float | int | None]:
+    """Median period, rate, max gap and the count of gaps > GAP_FACTOR x median [s, Hz]."""
+    if t_ns.shape[0] < 2:
+        return {"median_period": None, "rate": None, "max_gap": None, "n_gaps": 0,
+                "duration": 0.0}
+    d = np.diff(t_ns).astype(np.float64) / 1e9
+    med = float(np.median(d))
+    return {
+        "median_period": med,
+        "rate": (1.0 / med) if med > 0 else None,
+        "max_gap": float(d.max()),
+        "n_gaps": int((d > GAP_FACTOR * med).sum()) if med > 0 else 0,
+        "duration": float(t_ns[-1] - t_ns[0]) / 1e9,
+    }
+
+
+def interp_linear(src_ns: IntArray, values: FloatArray, dst_ns: IntArray, origin: int
+                  ) -> FloatArray:
+    """Linear interpolation per column; NaN outside the source range."""
+    x = (dst_ns - origin).astype(np.float64)
+    xp = (src_ns - origin).astype(np.float64)
+    out = np.empty((dst_ns.shape[0], values.shape[1]), dtype=np.float64)
+    for j in range(values.shape[1]):
+        out[:, j] = np.interp(x, xp, values[:, j], left=np.nan, right=np.nan)
+    return out
+
+
+def hold_index(src_ns: IntArray, dst_ns: IntArray) -> IntArray:
+    """Index of the latest source sample at or before each destination time (-1 if none)."""
+    return np.asarray(np.searchsorted(src_ns, dst_ns, side="right") - 1, dtype=np.int64)
+
+
+def interp_quaternion(src_ns: IntArray, q: FloatArray, dst_ns: IntArray) -> FloatArray:
+    """Normalised linear interpolation (nlerp) of xyzw quaternions, hemisphere-aligned."""
+    q = np.asarray(q, dtype=np.float64).copy()
+    for i in range(1, q.shape[0]):  # flip to the hemisphere of the previous sample
+        if float(np.dot(q[i], q[i - 1])) < 0.0:
+            q[i] = -q[i]
+    out = interp_linear(src_ns, q, dst_ns, int(src_ns[0]) if src_ns.shape[0] else 0)
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(out / norm, dtype=np.float64)
+
+
+def _cols(s: Series, names: tuple[str, ...]) -> FloatArray:
+    idx = [s.columns.index(n) for n in names if n in s.columns]
+    return np.ascontiguousarray(s.values[:, idx])
+
+
+def _extra(s: Series, clock: IntArray, origin: int) -> tuple[NDArray[Any], list[str]]:
+    notes: list[str] = []
+    discrete = s.kind == "string" or s.msgtype in ("std_msgs/msg/Int32", "std_msgs/msg/Int64")
+    if discrete:
+        idx = hold_index(s.t_ns, clock)
+        ok = idx >= 0
+        if s.kind == "string":
+            text = np.asarray(s.text, dtype=object)
+            out_s = np.full(clock.shape[0], "", dtype=object)
+            out_s[ok] = text[idx[ok]]
+            return out_s, notes
+        vals = s.values[:, 0]
+        out_f = np.full(clock.shape[0], np.nan)
+        out_f[ok] = vals[idx[ok]]
+        return out_f, notes
+    if s.kind == "pose" and s.has("qx", "qy", "qz", "qw"):
+        pos = interp_linear(s.t_ns, _cols(s, ("x", "y", "z")), clock, origin)
+        quat = interp_quaternion(s.t_ns, _cols(s, ("qx", "qy", "qz", "qw")), clock)
+        return np.hstack([pos, quat]), notes
+    out = interp_linear(s.t_ns, s.values, clock, origin)
+    return (out[:, 0] if out.shape[1] == 1 else out), notes
+
+
+def align(inp: AlignInput) -> tuple[Streams, list[str]]:
+    """Align the streams on the pose clock; returns the Streams and warnings."""
+    pose, wrench, twist = inp.pose, inp.wrench, inp.twist
+    warnings: list[str] = []
+    ranges = {"pose": (pose.t_ns[0], pose.t_ns[-1]), "wrench": (wrench.t_ns[0], wrench.t_ns[-1])}
+    if twist is not None:
+        ranges["twist"] = (twist.t_ns[0], twist.t_ns[-1])
+    lo = int(max(r[0] for r in ranges.values()))
+    hi = int(min(r[1] for r in ranges.values()))
+    if hi <= lo:
+        spans = ", ".join(f"{k} {a / 1e9:.3f}..{b / 1e9:.3f} s" for k, (a, b) in ranges.items())
+        raise DataError(
+            f"the streams do not overlap in time ({spans}); they may use different clocks: "
+            "try time_source='log' (--time-source log) or check the topics")
+    keep = (pose.t_ns >= lo) & (pose.t_ns <= hi)
+    clock = pose.t_ns[keep]
+    if clock.shape[0] < 2:
+        raise DataError(f"only {clock.shape[0]} pose samples lie in the overlap of the streams "
+                        f"({(hi - lo) / 1e9:.3f} s); need at least 2")
+    origin = int(clock[0])
+    n = clock.shape[0]
+    pose_v = pose.values[keep]
+    position = np.ascontiguousarray(pose_v[:, [pose.columns.index(c) for c in ("x", "y", "z")]])
+    orientation = None
+    if pose.has("qx", "qy", "qz", "qw"):
+        q = pose_v[:, [pose.columns.index(c) for c in ("qx", "qy", "qz", "qw")]]
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            orientation = np.ascontiguousarray(q / norm)
+    w = np.full((n, 6), np.nan)
+    names = ("fx", "fy", "fz", "tx", "ty", "tz")
+    have = [c for c in names if c in wrench.columns]
+    w_i = interp_linear(wrench.t_ns, _cols(wrench, tuple(have)), clock, origin)
+    for j, c in enumerate(have):
+        w[:, names.index(c)] = w_i[:, j]
+    if len(have) < 6:
+        missing = ", ".join(c for c in names if c not in have)
+        warnings.append(f"wrench {wrench.topic} has no {missing}: those columns are NaN")
+    velocity = None
+    extras: dict[str, NDArray[Any]] = {}
+    if twist is not None:
+        velocity = interp_linear(twist.t_ns, _cols(twist, ("vx", "vy", "vz")), clock, origin)
+        if twist.has("wx", "wy", "wz"):
+            extras["angular_velocity"] = interp_linear(
+                twist.t_ns, _cols(twist, ("wx", "wy", "wz")), clock, origin)
+    extra_cols: dict[str, list[str]] = {}
+    for name in sorted(inp.extras):
+        s = inp.extras[name]
+        arr, notes = _extra(s, clock, origin)
+        extras[name] = arr
+        extra_cols[name] = list(s.columns) if s.kind != "string" else ["text"]
+        warnings.extend(f"extra {name}: {x}" for x in notes)
+        if s.t_ns[0] > clock[0] or s.t_ns[-1] < clock[-1]:
+            warnings.append(f"extra {name} ({s.topic}) covers {s.t_ns[0] / 1e9:.3f}.."
+                            f"{s.t_ns[-1] / 1e9:.3f} s, not the whole clock: outside it is "
+                            "NaN (numbers) or held (modes)")
+    gaps = {"pose": gap_stats(pose.t_ns), "wrench": gap_stats(wrench.t_ns)}
+    if twist is not None:
+        gaps["twist"] = gap_stats(twist.t_ns)
+    for k, g in gaps.items():
+        med, mx = g["median_period"], g["max_gap"]
+        if isinstance(med, float) and isinstance(mx, float) and med > 0 and mx > 10 * med:
+            warnings.append(f"{k} has a {mx:.3f} s gap ({mx / med:.0f}x its median period "
+                            f"{med * 1e3:.2f} ms); values across it are interpolated")
+    pr, wr = gaps["pose"]["rate"], gaps["wrench"]["rate"]
+    if isinstance(pr, float) and isinstance(wr, float) and wr < 0.5 * pr:
+        warnings.append(f"wrench at {wr:.1f} Hz is interpolated onto the {pr:.1f} Hz pose clock")
+    overlap = (hi - lo) / 1e9
+    span = inp.log_span
+    if span and span > 0 and overlap < OVERLAP_WARN * span:
+        warnings.append(f"the streams overlap for {overlap:.3f} s of a {span:.3f} s log "
+                        f"({100 * overlap / span:.0f}%); the rest is clipped")
+    info: dict[str, Any] = {
+        "rates": {k: g["rate"] for k, g in gaps.items()},
+        "gaps": gaps,
+        "overlap": {"start": lo / 1e9, "end": hi / 1e9, "duration": overlap,
+                    "log_span": span},
+        "clipped": {"pose_before": int((pose.t_ns < lo).sum()),
+                    "pose_after": int((pose.t_ns > hi).sum())},
+        "clock": "pose",
+        "t0_ns": origin,
+        "extras_columns": extra_cols,
+    }
+    streams = Streams(
+        t=(clock - origin).astype(np.float64) / 1e9, position=position, wrench=w,
+        velocity=velocity, axes=tuple(inp.axes), t0=origin / 1e9, orientation=orientation,
+        extras=extras, info=info,
+    )
+    return streams, warnings
+
+
+__all__ = ["GAP_FACTOR", "OVERLAP_WARN", "AlignInput", "align", "gap_stats", "hold_index",
+           "interp_linear", "interp_quaternion"]

@@ -1,0 +1,217 @@
+"""Load a log into :class:`~dsreplay.streams.series.Streams` (:func:`load_streams`) and
+describe a log (:func:`inspect_log`).
+
+``load_streams`` = open (:mod:`dsreplay.readers`) -> choose topics (:mod:`.select`) -> read
+them in one pass -> align on the pose clock (:mod:`.align`), and reports what it did in a
+:class:`LoadReport` (format, sha256 of the input, per-stream topic/type/count/rate/
+dropped/lost, warnings, metadata). Deterministic: the same input gives identical output.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dsreplay.errors import DsreplayError
+from dsreplay.readers import Log, ReadRequest, Series, open_log
+from dsreplay.streams.align import AlignInput, align
+from dsreplay.streams.select import (
+    AmbiguousStreamsError,
+    Selection,
+    StreamChoice,
+    StreamConfig,
+    select,
+)
+from dsreplay.streams.series import Streams
+
+_HASH_BLOCK = 1 << 22
+
+
+def sha256_of(path: str | Path) -> str:
+    """sha256 of a file, or of a folder: every file in relative-path order, each hashed as
+    ``relative path, NUL, size, NUL, content``."""
+    p = Path(path)
+    h = hashlib.sha256()
+    files = sorted(x for x in p.rglob("*") if x.is_file()) if p.is_dir() else [p]
+    for f in files:
+        if p.is_dir():
+            h.update(f.relative_to(p).as_posix().encode() + b"\0")
+            h.update(str(f.stat().st_size).encode() + b"\0")
+        with f.open("rb") as fh:
+            while block := fh.read(_HASH_BLOCK):
+                h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class StreamReport:
+    """One stream of a load: where it came from and what was lost on the way."""
+
+    stream: str
+    topic: str
+    msgtype: str
+    count: int
+    samples: int
+    rate: float | None
+    dropped: int
+    lost: int | None
+    time_source: str
+    decoder: str
+    frame_id: str
+    detected: bool
+    field_path: str | None = None
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    """What :func:`load_streams` read (JSON-ready with :meth:`to_dict`)."""
+
+    path: str
+    format: str
+    sha256: str
+    streams: dict[str, StreamReport]
+    warnings: list[str]
+    metadata: dict[str, dict[str, str]]
+    log_duration: float
+    duration: float
+    samples: int
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-serializable)."""
+        return asdict(self)
+
+
+def _report(name: str, c: StreamChoice, s: Series) -> StreamReport:
+    span = float(s.t_ns[-1] - s.t_ns[0]) / 1e9 if s.n > 1 else 0.0
+    rate = float((s.n - 1) / span) if span > 0 else None
+    return StreamReport(
+        stream=name, topic=c.topic, msgtype=c.msgtype, count=c.count, samples=s.n, rate=rate,
+        dropped=s.stats.dropped, lost=s.stats.messages_lost, time_source=s.stats.time_source,
+        decoder=s.stats.decoder, frame_id=s.frame_id, detected=c.detected,
+        field_path=c.field_path)
+
+
+def _requests(sel: Selection, config: StreamConfig) -> list[tuple[str, StreamChoice]]:
+    out: list[tuple[str, StreamChoice]] = [("pose", sel.pose), ("wrench", sel.wrench)]
+    if sel.twist is not None:
+        out.append(("twist", sel.twist))
+    out.extend((f"extra:{k}", v) for k, v in sorted(sel.extras.items()))
+    return out
+
+
+def _dedupe(items: list[str]) -> list[str]:
+    seen: set[str] = set()
+    out = []
+    for x in items:
+        if x not in seen:
+            seen.add(x)
+            out.append(x)
+    return out
+
+
+def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = ""
+             ) -> tuple[Streams, LoadReport]:
+    """:func:`load_streams` on an already opened log."""
+    config = config or StreamConfig()
+    sel = select(log, config)
+    todo = _requests(sel, config)
+    reqs = []
+    for name, c in todo:
+        child = config.child_frame if name == "pose" else None
+        reqs.append(ReadRequest(c.topic, c.kind, config.time_source, child, c.field_path))
+    series = log.read_many(reqs)
+    by_name = dict(zip([n for n, _c in todo], series, strict=True))
+    extras = {n.split(":", 1)[1]: s for n, s in by_name.items() if n.startswith("extra:")}
+    streams, align_warn = align(AlignInput(
+        pose=by_name["pose"], wrench=by_name["wrench"], twist=by_name.get("twist"),
+        extras=extras, axes=tuple(config.axes), log_span=log.duration or None))
+    reports = {n: _report(n, c, by_name[n]) for n, c in todo}
+    warnings = list(log.warnings)
+    for n, s in by_name.items():
+        warnings.extend(f"{n} {s.topic}: {w}" for w in s.stats.warnings
+                        if w not in log.warnings)
+    warnings.extend(align_warn)
+    warnings = _dedupe(warnings)
+    info = dict(streams.info)
+    info.update({
+        "format": log.format,
+        "path": str(log.path),
+        "streams": {n: asdict(r) for n, r in reports.items()},
+        "warnings": warnings,
+        "notes": list(sel.notes),
+    })
+    streams = Streams(t=streams.t, position=streams.position, wrench=streams.wrench,
+                      velocity=streams.velocity, axes=streams.axes, t0=streams.t0,
+                      orientation=streams.orientation, extras=streams.extras, info=info)
+    report = LoadReport(
+        path=str(log.path), format=log.format, sha256=sha256, streams=reports,
+        warnings=warnings, metadata={k: dict(v) for k, v in log.metadata.items()},
+        log_duration=log.duration, duration=streams.duration, samples=streams.n,
+        notes=list(sel.notes))
+    return streams, report
+
+
+def load_streams(path: str | Path, config: StreamConfig | None = None
+                 ) -> tuple[Streams, LoadReport]:
+    """Open ``path``, choose and read the streams, align them on the pose clock.
+
+    Raises:
+        AmbiguousStreamsError: a stream has several candidates or a named topic is missing
+            (one message listing each stream in doubt and the flag that chooses).
+        LogError / DataError subclasses: unreadable log, empty or non-overlapping streams.
+    """
+    cfg = config or StreamConfig()
+    digest = sha256_of(path) if Path(path).exists() else ""
+    with open_log(path) as log:
+        return load_log(log, cfg, sha256=digest)
+
+
+def inspect_log(path: str | Path, config: StreamConfig | None = None) -> dict[str, Any]:
+    """Describe a log for ``dsreplay inspect``: topics, types, counts, rates, duration,
+    metadata, warnings, and the streams ``fit`` would use -- or why it cannot choose."""
+    cfg = config or StreamConfig()
+    with open_log(path, allow_empty=True) as log:
+        out: dict[str, Any] = {
+            "path": str(log.path),
+            "format": log.format,
+            "messages": log.message_count,
+            "duration": log.duration,
+            "t_start": log.t_start,
+            "t_end": log.t_end,
+            "topics": [
+                {"topic": t.topic, "type": t.msgtype, "count": t.count, "rate": t.rate,
+                 "t_start": t.t_start, "t_end": t.t_end, "encoding": t.encoding}
+                for t in log.topics
+            ],
+            "metadata": {k: dict(v) for k, v in log.metadata.items()},
+            "warnings": list(log.warnings),
+            "streams": None,
+            "selection_error": None,
+            "candidates": {},
+        }
+        try:
+            sel = select(log, cfg)
+        except AmbiguousStreamsError as err:
+            out["selection_error"] = str(err)
+            out["problems"] = dict(err.problems)
+            out["candidates"] = {k: [{"topic": t, "type": m} for t, m in v]
+                                 for k, v in err.candidates.items()}
+            return out
+        except DsreplayError as err:
+            out["selection_error"] = str(err)
+            return out
+        out["streams"] = {
+            "pose": sel.pose.as_dict(),
+            "wrench": sel.wrench.as_dict(),
+            "twist": sel.twist.as_dict() if sel.twist else None,
+            "extras": {k: v.as_dict() for k, v in sorted(sel.extras.items())},
+        }
+        out["notes"] = list(sel.notes)
+        return out
+
+
+__all__ = ["LoadReport", "StreamReport", "inspect_log", "load_log", "load_streams",
+           "sha256_of"]
