@@ -10,6 +10,7 @@ dropped/lost, warnings, metadata). Deterministic: the same input gives identical
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,8 @@ class LoadReport:
         """Plain dict (JSON-serializable)."""
         return asdict(self)
 
+    as_dict = to_dict
+
 
 def _report(name: str, c: StreamChoice, s: Series) -> StreamReport:
     span = float(s.t_ns[-1] - s.t_ns[0]) / 1e9 if s.n > 1 else 0.0
@@ -154,7 +157,21 @@ def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = ""
     return streams, report
 
 
-def load_streams(path: str | Path, config: StreamConfig | None = None
+def _config(config: StreamConfig | Mapping[str, Any] | None) -> StreamConfig:
+    if config is None:
+        return StreamConfig()
+    if isinstance(config, StreamConfig):
+        return config
+    return StreamConfig.from_mapping(config)
+
+
+def peek_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The metadata of a log (MCAP records / ``/dsreplay/metadata``) without reading streams."""
+    with open_log(path, allow_empty=True) as log:
+        return {k: dict(v) for k, v in log.metadata.items()}
+
+
+def load_streams(path: str | Path, config: StreamConfig | Mapping[str, Any] | None = None
                  ) -> tuple[Streams, LoadReport]:
     """Open ``path``, choose and read the streams, align them on the pose clock.
 
@@ -163,16 +180,21 @@ def load_streams(path: str | Path, config: StreamConfig | None = None
             (one message listing each stream in doubt and the flag that chooses).
         LogError / DataError subclasses: unreadable log, empty or non-overlapping streams.
     """
-    cfg = config or StreamConfig()
+    cfg = _config(config)
     digest = sha256_of(path) if Path(path).exists() else ""
     with open_log(path) as log:
         return load_log(log, cfg, sha256=digest)
 
 
-def inspect_log(path: str | Path, config: StreamConfig | None = None) -> dict[str, Any]:
+def inspect_log(path: str | Path, config: StreamConfig | Mapping[str, Any] | None = None
+                ) -> dict[str, Any]:
     """Describe a log for ``dsreplay inspect``: topics, types, counts, rates, duration,
-    metadata, warnings, and the streams ``fit`` would use -- or why it cannot choose."""
-    cfg = config or StreamConfig()
+    metadata, warnings, and the streams ``fit`` would use -- or why it cannot choose.
+
+    ``streams`` maps pose/wrench/twist to the chosen topic (``None`` if none); when the
+    choice is ambiguous it is empty and ``selection_error``, ``problems`` and ``candidates``
+    say why (the message is also the last warning)."""
+    cfg = _config(config)
     with open_log(path, allow_empty=True) as log:
         out: dict[str, Any] = {
             "path": str(log.path),
@@ -182,13 +204,14 @@ def inspect_log(path: str | Path, config: StreamConfig | None = None) -> dict[st
             "t_start": log.t_start,
             "t_end": log.t_end,
             "topics": [
-                {"topic": t.topic, "type": t.msgtype, "count": t.count, "rate": t.rate,
+                {"topic": t.topic, "type": t.msgtype, "msgtype": t.msgtype, "count": t.count,
+                 "rate": t.rate,
                  "t_start": t.t_start, "t_end": t.t_end, "encoding": t.encoding}
                 for t in log.topics
             ],
             "metadata": {k: dict(v) for k, v in log.metadata.items()},
             "warnings": list(log.warnings),
-            "streams": None,
+            "streams": {},
             "selection_error": None,
             "candidates": {},
         }
@@ -196,12 +219,14 @@ def inspect_log(path: str | Path, config: StreamConfig | None = None) -> dict[st
             sel = select(log, cfg)
         except AmbiguousStreamsError as err:
             out["selection_error"] = str(err)
+            out["warnings"].append(str(err))
             out["problems"] = dict(err.problems)
             out["candidates"] = {k: [{"topic": t, "type": m} for t, m in v]
                                  for k, v in err.candidates.items()}
             return out
         except DsreplayError as err:
             out["selection_error"] = str(err)
+            out["warnings"].append(str(err))
             return out
         out["streams"] = {
             "pose": sel.pose.as_dict(),
@@ -213,5 +238,5 @@ def inspect_log(path: str | Path, config: StreamConfig | None = None) -> dict[st
         return out
 
 
-__all__ = ["LoadReport", "StreamReport", "inspect_log", "load_log", "load_streams",
-           "sha256_of"]
+__all__ = ["LoadReport", "StreamConfig", "StreamReport", "inspect_log", "load_log",
+           "load_streams", "peek_metadata", "sha256_of"]

@@ -20,10 +20,11 @@ that chooses.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
+from typing import Any
 
-from dsreplay.errors import DsreplayError, StreamSelectionError
+from dsreplay.errors import ConfigError, DsreplayError, StreamSelectionError
 from dsreplay.readers import Kind, Log, TimeSource, natural_kind
 from dsreplay.readers.extract import resolve
 from dsreplay.readers.log import METADATA_TOPIC
@@ -63,7 +64,7 @@ class StreamConfig:
     """How to find the streams in a log.
 
     Attributes:
-        pose_topic, twist_topic, wrench_topic: topic names; ``None`` = detect by type.
+        pose, twist, wrench: topic names; ``None`` = detect by type.
         axes: position axes the DS lives on.
         time_source: ``"header"`` stamps (default) or ``"log"`` receive time.
         child_frame: child frame of a tf pose topic.
@@ -74,9 +75,9 @@ class StreamConfig:
         use_twist: ``False`` ignores measured velocity (it is estimated later).
     """
 
-    pose_topic: str | None = None
-    twist_topic: str | None = None
-    wrench_topic: str | None = None
+    pose: str | None = None
+    twist: str | None = None
+    wrench: str | None = None
     axes: tuple[str, ...] = ("x", "y")
     time_source: TimeSource = "header"
     child_frame: str | None = None
@@ -85,6 +86,31 @@ class StreamConfig:
     wrench_field: str | None = None
     extras: Mapping[str, str] | None = None
     use_twist: bool = True
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, Any]) -> StreamConfig:
+        """From a config ``[streams]`` table: keys ``pose``, ``twist``, ``wrench``, ``axes``,
+        ``time_source``, ``child_frame``, ``*_field``, ``extras`` (name -> topic), and the
+        extra topics ``theta``, ``mode``, ``xdot_d``; ``None``/empty values are ignored."""
+        known = {f.name for f in fields(cls)}
+        kw: dict[str, Any] = {}
+        extras: dict[str, str] = dict(d.get("extras") or {})
+        for key, val in d.items():
+            if val is None or val == "" or key == "extras":
+                continue
+            if key in DEFAULT_EXTRAS:
+                extras[key] = str(val)
+            elif key in known:
+                kw[key] = tuple(val) if key == "axes" else val
+            else:
+                raise ConfigError(f"streams.{key}", f"unknown key; expected one of "
+                                  f"{sorted(known | set(DEFAULT_EXTRAS))}")
+        if extras:
+            kw["extras"] = extras
+        ts = kw.get("time_source", "header")
+        if ts not in ("header", "log"):
+            raise ConfigError("streams.time_source", f"must be 'header' or 'log', not {ts!r}")
+        return cls(**kw)
 
 
 @dataclass(frozen=True)
@@ -183,9 +209,9 @@ def select(log: Log, config: StreamConfig | None = None) -> Selection:
     chosen: dict[str, StreamChoice | None] = {}
     notes: list[str] = []
     settings = {
-        "pose": (config.pose_topic, config.pose_field),
-        "twist": (config.twist_topic, config.twist_field),
-        "wrench": (config.wrench_topic, config.wrench_field),
+        "pose": (config.pose, config.pose_field),
+        "twist": (config.twist, config.twist_field),
+        "wrench": (config.wrench, config.wrench_field),
     }
     for stream in ("pose", "wrench", "twist"):
         topic, fld = settings[stream]
