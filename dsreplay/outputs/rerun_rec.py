@@ -1,0 +1,339 @@
+"""The rerun recording of one fit (``DIR/recording.rrd``): open it with ``rerun DIR/recording.rrd``.
+
+Everything sits on one duration timeline, ``time``: seconds from the log's first sample.
+Time series go through ``send_columns`` (one chunk per entity), at full rate:
+
+==================================  ==========  =============================================
+entity                              rate        scalars per row
+==================================  ==========  =============================================
+``signals/position``                samples     x_r on the DS axes
+``signals/velocity/<axis>``         samples     xdot_r (filtered), xdot_d = f(x_r; Theta(t)),
+                                                [xdot_r raw], [xdot_d logged]
+``signals/force``                   samples     ||F_ext||, F_x, F_y, F_z
+``adaptation/gate``                 updates     1 while ||F_ext|| > threshold (law adapting)
+``adaptation/error``                updates     e(t) per axis (Eq. 4)
+``adaptation/cost``                 updates     J(t)
+``adaptation/theta/<name>``         updates     Theta(t), raw units
+``adaptation/theta_normalized``     updates     Theta(t) in [0, 1] (all parameters)
+``adaptation/mode``                 updates     index of the active DS
+``pe/eigenvalues``                  updates     sliding-window lambda_min, lambda_max (Eq. 13)
+``pe/rank``                         updates     rank of the sliding Gram
+==================================  ==========  =============================================
+
+Several scalars per row keep the number of rows (what the encoder pays for) low. The 2-D view
+``plane`` holds the robot's position (``plane/robot``, decimated to at most 25 Hz), the whole
+trajectory as a static line (at most 20 000 points), and at the start and at each segment's end
+(``plane/ds/...``, logged at that time) the DS vector field (``Arrows2D`` on a grid), its limit
+cycle (polishing) or targets (pick-and-place), the batch Theta* and ground truth when known and
+the real trajectory of that interaction (Fig. 4/5 d-f). Tasks on 3 axes also get the 3-D view
+``space``. ``summary`` is a markdown digest; ``events`` marks the interactions.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsreplay.adaptation.replay import ReplayResult
+from dsreplay.analysis.analyze import Analysis
+from dsreplay.ds.base import Task
+from dsreplay.outputs.atomic import atomic_path
+from dsreplay.outputs.html_report import (
+    DSSnapshot,
+    desired_velocity,
+    ds_snapshots,
+    sample_times,
+    stride,
+)
+from dsreplay.streams.series import Streams
+
+FloatArray = NDArray[np.float64]
+
+TIMELINE = "time"
+#: Rate of the moving robot point in the 2-D view [Hz]; the time series stay at full rate.
+ROBOT_POINT_RATE = 25.0
+#: Points of the static whole-trajectory line.
+TRAJECTORY_POINTS = 20000
+#: Rows per chunk sent: smaller chunks let the file sink encode while we send.
+CHUNK_ROWS = 100_000
+
+COLORS = {
+    "real": (31, 119, 180), "desired": (255, 127, 14), "raw": (160, 160, 160),
+    "logged": (44, 160, 44), "force": (214, 39, 40), "gate": (148, 103, 189),
+    "cycle": (255, 127, 14), "star": (44, 160, 44), "truth": (0, 0, 0),
+    "trajectory": (31, 119, 180), "after": (120, 170, 220), "field": (150, 150, 150),
+}
+PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+
+
+def _send(rec: Any, entity: str, t: FloatArray, values: FloatArray) -> None:
+    """Scalars (N,) or (N, k) on the duration timeline, in chunks of :data:`CHUNK_ROWS`."""
+    import rerun as rr
+
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    n = int(t.shape[0])
+    for a in range(0, n, CHUNK_ROWS):
+        b = min(n, a + CHUNK_ROWS)
+        rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t[a:b])],
+                         columns=rr.Scalars.columns(scalars=v[a:b]))
+
+
+def _series_style(rec: Any, entity: str, names: Sequence[str],
+                  colors: Sequence[tuple[int, int, int]] | None = None) -> None:
+    import rerun as rr
+
+    cols = list(colors) if colors is not None else [PALETTE[i % len(PALETTE)]
+                                                    for i in range(len(names))]
+    rec.log(entity, rr.SeriesLines(names=list(names), colors=cols), static=True)
+
+
+def _summary_markdown(task: Task, result: ReplayResult, analysis: Analysis,
+                      results: dict[str, Any]) -> str:
+    inp = results.get("input", {}) or {}
+    lines = [f"# dsreplay {results.get('dsreplay_version', '')}", "",
+             f"* input: `{inp.get('path', '?')}` ({inp.get('format', '?')})",
+             f"* sha256: `{inp.get('sha256', '?')}`",
+             f"* task: **{task.kind}** on axes {', '.join(task.axes)}; parameters "
+             f"{', '.join(task.param_names)}",
+             "* hyper-parameters: " + ", ".join(f"{k} = {v}" for k, v in
+                                                 result.hyper.as_dict().items()), "",
+             "| segment | start [s] | end [s] | converged | t_conv [s] | PE rank | "
+             "lambda_min |", "|---|---|---|---|---|---|---|"]
+    for k, s in enumerate(analysis.segments):
+        c = s.convergence
+        ct = f"{c.convergence_time:.2f}" if c.convergence_time is not None else "-"
+        lines.append(f"| {k + 1} | {s.segment.t_start:.2f} | {s.segment.t_end:.2f} | "
+                     f"{c.converged} | {ct} | {s.pe.rank}/{s.pe.size} | "
+                     f"{s.pe.min_eigenvalue:.3g} |")
+    cmd = (results.get("provenance", {}) or {}).get("command") or []
+    if cmd:
+        lines += ["", "command: `" + " ".join(str(c) for c in cmd) + "`"]
+    return "\n".join(lines) + "\n"
+
+
+def _blueprint(task: Task, has_pe: bool) -> Any:
+    import rerun.blueprint as rrb
+
+    series = [
+        rrb.TimeSeriesView(origin="signals/force", name="F_ext [N]"),
+        rrb.TimeSeriesView(origin="adaptation", contents=["adaptation/error",
+                           "adaptation/cost", "adaptation/gate"],
+                           name="tracking error e(t), J(t), gate"),
+        rrb.TimeSeriesView(origin="signals/velocity", name="velocity: real vs desired [m/s]"),
+        rrb.TimeSeriesView(origin="adaptation/theta_normalized", name="Theta (normalised)"),
+    ]
+    tabs = [rrb.TimeSeriesView(origin="adaptation/theta", name="Theta (raw)"),
+            rrb.TimeSeriesView(origin="signals/position", name="position x_r [m]")]
+    if has_pe:
+        tabs.insert(0, rrb.TimeSeriesView(origin="pe", name="PE (sliding Gram)"))
+    spatial: list[Any] = [rrb.Spatial2DView(origin="plane", name="DS and trajectory "
+                                            f"({task.axes[0]}, {task.axes[1]})")]
+    if task.dim == 3:
+        spatial.append(rrb.Spatial3DView(origin="space", name="3-D"))
+    side = rrb.Vertical(*spatial, rrb.Tabs(*tabs), rrb.TextDocumentView(origin="summary",
+                        name="summary"), row_shares=[3] * len(spatial) + [2, 1])
+    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*series), side, column_shares=[3, 2]),
+                         rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
+
+
+def _send_snapshots(rec: Any, task: Task, snaps: list[DSSnapshot], bounds: FloatArray) -> None:
+    """The DS at each snapshot time: one ``send_columns`` per entity (one row per snapshot)."""
+    import rerun as rr
+
+    if not snaps:
+        return
+    times = rr.TimeColumn(TIMELINE, duration=np.array([s.t for s in snaps]))
+    span = float(bounds[0, 1] - bounds[0, 0])
+    n_side = max(2, round(float(np.sqrt(snaps[0].grid.shape[0]))))
+    spacing = span / (n_side - 1)
+    vmax = max(float(np.max(np.linalg.norm(s.vectors[:, :2], axis=1), initial=0.0))
+               for s in snaps)
+    scale = 0.9 * spacing / vmax if vmax > 0 else 1.0
+    radius = spacing * 0.04
+    w = spacing * 0.06
+    origins = np.stack([s.grid for s in snaps])
+    vectors = np.stack([s.vectors for s in snaps]) * scale
+    rec.log("plane/ds/field", rr.Arrows2D.from_fields(radii=radius, colors=COLORS["field"]),
+            static=True)
+    rec.send_columns("plane/ds/field", indexes=[times], columns=rr.Arrows2D.columns(
+        origins=origins[:, :, :2], vectors=vectors[:, :, :2]))
+
+    def strips(entity: str, pts: list[FloatArray | None], color: tuple[int, int, int],
+               width: float, label: str) -> None:
+        if all(p is None or p.shape[0] < 2 for p in pts):
+            return
+        rows = [p[:, :2] if p is not None and p.shape[0] >= 2 else np.zeros((0, 2))
+                for p in pts]
+        rec.log(entity, rr.LineStrips2D.from_fields(radii=width, colors=color, labels=label),
+                static=True)
+        rec.send_columns(entity, indexes=[times], columns=rr.LineStrips2D.columns(
+            strips=rows))
+
+    def points(entity: str, pts: list[dict[str, FloatArray]], color: tuple[int, int, int],
+               size: float, prefix: str) -> None:
+        names = next((list(p) for p in pts if p), [])
+        if not names:
+            return
+        nan = np.full(2, np.nan)
+        rows = np.array([[p[k][:2] if k in p else nan for k in names] for p in pts])
+        rec.log(entity, rr.Points2D.from_fields(radii=size, colors=color,
+                                                labels=[f"{prefix}{k}" for k in names],
+                                                show_labels=True), static=True)
+        rec.send_columns(entity, indexes=[times], columns=rr.Points2D.columns(positions=rows))
+
+    strips("plane/ds/limit_cycle", [s.cycle for s in snaps], COLORS["cycle"], w * 1.5,
+           "limit cycle of Theta")
+    strips("plane/ds/theta_star", [s.star_cycle for s in snaps], COLORS["star"], w,
+           "batch Theta*")
+    strips("plane/ds/truth", [s.truth_cycle for s in snaps], COLORS["truth"], w * 0.7,
+           "ground truth")
+    strips("plane/ds/interaction", [s.trajectory for s in snaps], COLORS["trajectory"], w,
+           "real trajectory (interaction)")
+    strips("plane/ds/after", [s.after for s in snaps], COLORS["after"], w * 0.7,
+           "after the interaction")
+    points("plane/ds/targets", [s.targets for s in snaps], COLORS["cycle"], spacing * 0.25, "")
+    points("plane/ds/star_targets", [s.star_targets for s in snaps], COLORS["star"],
+           spacing * 0.18, "Theta* ")
+    points("plane/ds/truth_targets", [s.truth_targets for s in snaps], COLORS["truth"],
+           spacing * 0.12, "truth ")
+    if task.dim == 3:
+        rec.log("space/ds/field", rr.Arrows3D.from_fields(radii=radius, colors=COLORS["field"]),
+                static=True)
+        rec.send_columns("space/ds/field", indexes=[times], columns=rr.Arrows3D.columns(
+            origins=origins, vectors=vectors))
+        names = next((list(s.targets) for s in snaps if s.targets), [])
+        if names:
+            rec.log("space/ds/targets", rr.Points3D.from_fields(
+                radii=spacing * 0.2, colors=COLORS["cycle"], labels=names), static=True)
+            rec.send_columns("space/ds/targets", indexes=[times], columns=rr.Points3D.columns(
+                positions=np.array([[s.targets.get(k, np.full(3, np.nan)) for k in names]
+                                    for s in snaps])))
+        rows3 = [s.trajectory if s.trajectory.shape[0] >= 2 else np.zeros((0, 3))
+                 for s in snaps]
+        rec.log("space/ds/interaction", rr.LineStrips3D.from_fields(
+            radii=w, colors=COLORS["trajectory"]), static=True)
+        rec.send_columns("space/ds/interaction", indexes=[times],
+                         columns=rr.LineStrips3D.columns(strips=rows3))
+
+
+def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
+                    results: dict[str, Any], path: str | Path) -> Path:
+    """Write the rerun recording of a fit to ``path`` (a ``.rrd`` file, or a folder: then
+    ``path/recording.rrd``), atomically. Returns the file's path."""
+    import rerun as rr
+
+    target = Path(path)
+    if target.suffix != ".rrd":
+        target = target / "recording.rrd"
+    sha = str((results.get("input", {}) or {}).get("sha256", "") or "")
+    rec_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"dsreplay:{sha}:{task.kind}"))
+    ts = sample_times(streams)
+    tu = np.asarray(result.t, dtype=np.float64)
+    axes = list(task.axes)
+    m = task.dim
+    x = streams.x
+    v = streams.xdot
+    xd = desired_velocity(task, streams, result)
+    raw_all = streams.extras.get("velocity_raw")
+    raw = (np.asarray(raw_all, dtype=np.float64)[:, streams.axis_index]
+           if raw_all is not None and np.shape(raw_all) == (streams.n, 3) else None)
+    logged_all = streams.extras.get("xdot_d")
+    logged: FloatArray | None = None
+    if logged_all is not None and np.shape(logged_all) == (streams.n, 3):
+        logged = np.asarray(logged_all, dtype=np.float64)[:, streams.axis_index]
+    elif logged_all is not None and np.shape(logged_all) == (streams.n, m):
+        logged = np.asarray(logged_all, dtype=np.float64)
+    snaps, bounds = ds_snapshots(task, streams, result, analysis, results)
+    has_pe = bool(analysis.pe_series) and np.size(analysis.pe_series.get("t", [])) > 0
+
+    rec = rr.RecordingStream("dsreplay", recording_id=rec_id)
+    with atomic_path(target) as tmp:
+        rec.save(tmp, default_blueprint=_blueprint(task, has_pe))
+        rec.log("summary", rr.TextDocument(_summary_markdown(task, result, analysis, results),
+                                           media_type=rr.MediaType.MARKDOWN), static=True)
+        # ---- per-sample time series
+        _series_style(rec, "signals/position", [f"x_r.{a}" for a in axes])
+        _send(rec, "signals/position", ts, x)
+        for j, a in enumerate(axes):
+            cols = [v[:, j], xd[:, j]]
+            names = [f"real xdot_r.{a}", f"desired xdot_d.{a}"]
+            colors = [COLORS["real"], COLORS["desired"]]
+            if raw is not None:
+                cols.append(raw[:, j])
+                names.append(f"raw xdot_r.{a}")
+                colors.append(COLORS["raw"])
+            if logged is not None:
+                cols.append(logged[:, j])
+                names.append(f"logged xdot_d.{a}")
+                colors.append(COLORS["logged"])
+            ent = f"signals/velocity/{a}"
+            _series_style(rec, ent, names, colors)
+            _send(rec, ent, ts, np.stack(cols, axis=1))
+        f = np.empty((streams.n, 4))
+        f[:, 1:] = np.nan_to_num(streams.wrench[:, :3])
+        f[:, 0] = np.sqrt(np.einsum("ij,ij->i", f[:, 1:], f[:, 1:]))
+        _series_style(rec, "signals/force", ["|F_ext|", "F_x", "F_y", "F_z"],
+                      [COLORS["force"], PALETTE[0], PALETTE[2], PALETTE[4]])
+        _send(rec, "signals/force", ts, f)
+        # ---- per-update series
+        if tu.size:
+            _series_style(rec, "adaptation/gate", ["gate (adapting)"], [COLORS["gate"]])
+            _send(rec, "adaptation/gate", tu, result.gate.astype(np.float64))
+            _series_style(rec, "adaptation/error", [f"e.{a}" for a in axes])
+            _send(rec, "adaptation/error", tu, result.error)
+            _series_style(rec, "adaptation/cost", ["J"], [COLORS["force"]])
+            _send(rec, "adaptation/cost", tu, result.cost)
+            for j, name in enumerate(task.param_names):
+                ent = f"adaptation/theta/{name}"
+                _series_style(rec, ent, [name], [PALETTE[j % len(PALETTE)]])
+                _send(rec, ent, tu, result.theta[:, j])
+            _series_style(rec, "adaptation/theta_normalized", list(task.param_names))
+            _send(rec, "adaptation/theta_normalized", tu,
+                  result.parameters.normalize(result.theta))
+            _series_style(rec, "adaptation/mode", ["mode"])
+            _send(rec, "adaptation/mode", tu, result.mode.astype(np.float64))
+        if has_pe:
+            pe = analysis.pe_series
+            tpe = np.asarray(pe["t"], dtype=np.float64)
+            _series_style(rec, "pe/eigenvalues", ["lambda_min", "lambda_max"])
+            _send(rec, "pe/eigenvalues", tpe, np.column_stack([pe["min_eigenvalue"],
+                                                                pe["max_eigenvalue"]]))
+            _series_style(rec, "pe/rank", ["rank"])
+            _send(rec, "pe/rank", tpe, np.asarray(pe["rank"], dtype=np.float64))
+        # ---- events
+        for k, s in enumerate(analysis.segments):
+            rec.set_time(TIMELINE, duration=s.segment.t_start)
+            rec.log("events", rr.TextLog(f"interaction {k + 1} starts", level="INFO"))
+            rec.set_time(TIMELINE, duration=s.segment.t_end)
+            conv = s.convergence
+            rec.log("events", rr.TextLog(
+                f"interaction {k + 1} ends: converged={conv.converged}, PE rank "
+                f"{s.pe.rank}/{s.pe.size}", level="INFO"))
+        # ---- 2-D / 3-D views
+        keep = stride(streams.n, TRAJECTORY_POINTS)
+        rec.log("plane/trajectory", rr.LineStrips2D([x[keep, :2]], colors=(200, 200, 200),
+                                                    radii=float(bounds[0, 1] - bounds[0, 0])
+                                                    * 0.0015), static=True)
+        dur = float(ts[-1] - ts[0]) if ts.size > 1 else 0.0
+        robot = stride(streams.n, max(2, int(dur * ROBOT_POINT_RATE) + 1))
+        rec.send_columns("plane/robot", indexes=[rr.TimeColumn(TIMELINE, duration=ts[robot])],
+                         columns=rr.Points2D.columns(positions=x[robot, :2]))
+        rec.log("plane/robot", rr.Points2D.from_fields(
+            radii=float(bounds[0, 1] - bounds[0, 0]) * 0.012, colors=(214, 39, 40)),
+            static=True)
+        if m == 3:
+            rec.log("space/trajectory", rr.LineStrips3D([x[keep]], colors=(200, 200, 200),
+                                                        radii=0.002), static=True)
+            rec.send_columns("space/robot", indexes=[rr.TimeColumn(TIMELINE,
+                             duration=ts[robot])], columns=rr.Points3D.columns(
+                             positions=x[robot]))
+        _send_snapshots(rec, task, snaps, bounds)
+        rec.flush()
+        rec.disconnect()
+    return target

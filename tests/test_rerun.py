@@ -1,0 +1,129 @@
+"""The rerun recording: written atomically, read back with rerun's own RRD reader."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from dsreplay.adaptation import Hyperparameters
+from dsreplay.fitting.config import resolve
+from dsreplay.fitting.pipeline import FitResult, fit_streams
+from dsreplay.sim.kinematic import KinematicLog
+
+rr = pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from dsreplay.outputs.html_report import desired_velocity  # noqa: E402
+from dsreplay.outputs.rerun_rec import write_recording  # noqa: E402
+
+
+def _fit(log: KinematicLog, hyper: Hyperparameters, task: str) -> FitResult:
+    """The lead's fit pipeline (velocity filter, replay, analysis, results dict)."""
+    cfg = resolve([{"task": {"kind": task}, "adaptation": hyper.as_dict()}])
+    info = {"path": "sim.mcap", "format": "mcap", "sha256": "ab" * 32}
+    return fit_streams(log.streams, cfg, load_info=info,
+                       truth=log.truth, command=["dsreplay", "fit", "sim.mcap"])
+
+
+@pytest.fixture(scope="module")
+def polishing_fit(polishing_log: KinematicLog) -> FitResult:
+    return _fit(polishing_log, Hyperparameters(epsilon=1.0), "polishing")
+
+
+@pytest.fixture(scope="module")
+def pickplace_fit(pickplace_log: KinematicLog) -> FitResult:
+    return _fit(pickplace_log, Hyperparameters(epsilon=5.0, samples=1, window=0.0),
+                "pickplace")
+
+
+def _read(path: Path) -> tuple[dict[str, int], dict[str, list[Any]]]:
+    """Temporal row counts per entity and the record batches of each entity."""
+    rows: dict[str, int] = defaultdict(int)
+    batches: dict[str, list[Any]] = defaultdict(list)
+    for ch in RrdReader(path).stream():
+        batches[ch.entity_path].append(ch.to_record_batch())
+        if not ch.is_static:
+            rows[ch.entity_path] += ch.num_rows
+    return dict(rows), dict(batches)
+
+
+def _write(fr: FitResult, out: Path) -> Path:
+    return write_recording(fr.task, fr.streams, fr.replay, fr.analysis, fr.results, out)
+
+
+def test_polishing_recording_entities_and_rows(polishing_fit: FitResult, tmp_path: Path) -> None:
+    fr = polishing_fit
+    path = _write(fr, tmp_path)
+    assert path == tmp_path / "recording.rrd" and path.stat().st_size > 0
+    assert [p.name for p in tmp_path.iterdir()] == ["recording.rrd"]  # no temp file left
+    rows, batches = _read(path)
+    n, U = fr.streams.n, fr.replay.t.size
+    for ent in ("signals/position", "signals/velocity/x", "signals/velocity/y",
+                "signals/force"):
+        assert rows["/" + ent] == n, ent
+    for ent in ("adaptation/gate", "adaptation/error", "adaptation/cost",
+                "adaptation/theta_normalized", "pe/eigenvalues", "pe/rank",
+                *(f"adaptation/theta/{p}" for p in fr.task.param_names)):
+        assert rows["/" + ent] == U, ent
+    snaps = 1 + len(fr.analysis.segments)
+    assert len(fr.analysis.segments) == 1
+    for ent in ("plane/ds/field", "plane/ds/limit_cycle", "plane/ds/interaction",
+                "plane/ds/theta_star", "plane/ds/truth"):
+        assert rows["/" + ent] == snaps, ent
+    assert rows["/plane/robot"] > 100
+    assert "/plane/trajectory" in batches and "/summary" in batches
+    assert rows["/events"] == 2 * len(fr.analysis.segments)
+    assert RrdReader(path).blueprints(), "the default blueprint is stored"
+    assert not any(e.startswith("/space") for e in rows)  # 2-D task: no 3-D view
+
+
+def test_recorded_values_match(polishing_fit: FitResult, tmp_path: Path) -> None:
+    fr = polishing_fit
+    path = _write(fr, tmp_path / "rec.rrd")
+    assert path == tmp_path / "rec.rrd"
+    _, batches = _read(path)
+    temporal = [b for b in batches["/signals/velocity/x"] if "time" in b.schema.names]
+    t_ns = np.concatenate([b.column("time").cast("int64").to_numpy() for b in temporal])
+    vals = [v for b in temporal for v in b.column("Scalars:scalars").to_pylist()]
+    ts = fr.streams.t - fr.streams.t[0]
+    assert np.allclose(t_ns * 1e-9, ts, atol=1e-9)
+    arr = np.array(vals)
+    assert arr.shape == (fr.streams.n, 3)  # real, desired, raw
+    assert np.allclose(arr[:, 0], fr.streams.xdot[:, 0])
+    assert np.allclose(arr[:, 1], desired_velocity(fr.task, fr.streams, fr.replay)[:, 0])
+    # the field at the segment's end is f(grid; Theta_end), scaled
+    field = [b for b in batches["/plane/ds/field"] if "time" in b.schema.names]
+    vec = np.array(field[0].column("Arrows2D:vectors").to_pylist()[-1])
+    org = np.array(field[0].column("Arrows2D:origins").to_pylist()[-1])
+    f = fr.task.velocity(org, fr.analysis.segments[-1].theta_end, 0)
+    ratio = np.linalg.norm(vec, axis=1) / np.maximum(np.linalg.norm(f, axis=1), 1e-12)
+    assert np.allclose(ratio[np.linalg.norm(f, axis=1) > 1e-6], ratio.max(), rtol=1e-4)
+
+
+def test_pickplace_recording_has_targets_and_3d(pickplace_fit: FitResult,
+                                                tmp_path: Path) -> None:
+    fr = pickplace_fit
+    path = _write(fr, tmp_path)
+    rows, batches = _read(path)
+    snaps = 1 + len(fr.analysis.segments)
+    assert len(fr.analysis.segments) >= 2
+    for ent in ("plane/ds/field", "plane/ds/targets", "space/ds/field", "space/ds/targets",
+                "plane/ds/star_targets", "plane/ds/truth_targets"):
+        assert rows["/" + ent] == snaps, ent
+    assert rows["/signals/velocity/z"] == fr.streams.n
+    assert rows["/space/robot"] == rows["/plane/robot"]
+    targets = [b for b in batches["/space/ds/targets"] if "time" in b.schema.names]
+    last = np.array(targets[0].column("Points3D:positions").to_pylist()[-1])
+    np.testing.assert_allclose(last, fr.analysis.segments[-1].theta_end.reshape(3, 3))
+
+
+def test_existing_file_is_replaced_atomically(polishing_fit: FitResult, tmp_path: Path) -> None:
+    target = tmp_path / "recording.rrd"
+    target.write_bytes(b"old")
+    _write(polishing_fit, tmp_path)
+    assert target.read_bytes()[:3] != b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["recording.rrd"]
