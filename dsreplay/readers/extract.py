@@ -221,6 +221,15 @@ def _std_plan(kind: Kind, msgtype: str) -> Plan | None:
     return None
 
 
+def array_columns(label: str, width: int) -> tuple[str, ...]:
+    """Column names of a multi-array: the label's comma-separated names when they fit
+    (``"a,b,c"`` for 3 values), else ``label[i]`` (``data[i]`` without a label)."""
+    names = [x.strip() for x in label.split(",")] if label else []
+    if len(names) == width and all(names) and len(set(names)) == width:
+        return tuple(names)
+    return tuple(f"{label or 'data'}[{i}]" for i in range(width))
+
+
 def _columns_for(kind: Kind, width: int, name: str) -> tuple[tuple[str, ...], Callable[
         [FloatArray], FloatArray] | None]:
     if kind == "pose":
@@ -317,9 +326,10 @@ def make_plan(kind: Kind, msgtype: str, first: Any, field_path: str | None) -> P
         dims = getattr(getattr(first, "layout", None), "dim", None) or []
         if dims:
             label = str(getattr(dims[0], "label", "") or "")
-        plan.columns = tuple(f"{label or 'data'}[{i}]" for i in range(width))
+        plan.columns = array_columns(label, width)
         plan.width = width
     return plan
 
 
-__all__ = ["Plan", "Row", "fields_of", "make_plan", "matrix_to_pose", "resolve", "stamp_ns"]
+__all__ = ["Plan", "Row", "array_columns", "fields_of", "make_plan", "matrix_to_pose",
+           "resolve", "stamp_ns"]

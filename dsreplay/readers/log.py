@@ -33,7 +33,7 @@ from dsreplay.readers.errors import (
     TopicNotFoundError,
     UnsupportedEncodingError,
 )
-from dsreplay.readers.extract import Plan, make_plan
+from dsreplay.readers.extract import Plan, array_columns, make_plan
 from dsreplay.readers.layouts import (
     FIXED_TYPES,
     decode_fixed,
@@ -142,7 +142,7 @@ class _Acc:
                 return False
             bulk, lay = r
             label = lay.labels[0] if lay.labels else ""
-            cols = tuple(f"{label or 'data'}[{i}]" for i in range(lay.count))
+            cols = array_columns(label, lay.count)
             if not self._set_columns(cols):
                 return False
             self.parts.append(_Part(None, piece.log_time, bulk.values, [""]))

@@ -106,6 +106,8 @@ def _extra(s: Series, clock: IntArray, origin: int) -> tuple[NDArray[Any], list[
         out_f = np.full(clock.shape[0], np.nan)
         out_f[ok] = vals[idx[ok]]
         return out_f, notes
+    if s.kind == "twist":  # a velocity extra (e.g. xdot_d): its linear part, (N, 3)
+        return interp_linear(s.t_ns, _cols(s, ("vx", "vy", "vz")), clock, origin), notes
     if s.kind == "pose" and s.has("qx", "qy", "qz", "qw"):
         pos = interp_linear(s.t_ns, _cols(s, ("x", "y", "z")), clock, origin)
         quat = interp_quaternion(s.t_ns, _cols(s, ("qx", "qy", "qz", "qw")), clock)
@@ -164,7 +166,8 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
         s = inp.extras[name]
         arr, notes = _extra(s, clock, origin)
         extras[name] = arr
-        extra_cols[name] = list(s.columns) if s.kind != "string" else ["text"]
+        extra_cols[name] = (["text"] if s.kind == "string" else ["vx", "vy", "vz"]
+                            if s.kind == "twist" else list(s.columns))
         warnings.extend(f"extra {name}: {x}" for x in notes)
         if s.t_ns[0] > clock[0] or s.t_ns[-1] < clock[-1]:
             warnings.append(f"extra {name} ({s.topic}) covers {s.t_ns[0] / 1e9:.3f}.."
