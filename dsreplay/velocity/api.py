@@ -44,6 +44,7 @@ class VelocityEstimate:
             axes differ, see ``axis_paths``).
         axis_paths: path per axis.
         noise_estimated: sigma_m and sigma_w were estimated from the data.
+        noise_estimator: ``"spectrum"``/``"likelihood"`` if estimated, else ``"config"``.
         transient: largest number of samples run by the exact loop before the steady-state
             recursions took over (N when the whole record ran time-varying or in filterpy).
         dt_nominal: median sample interval [s]; jitter: max |dt/dt_mean - 1|.
@@ -61,6 +62,7 @@ class VelocityEstimate:
     path: str
     axis_paths: tuple[str, ...]
     noise_estimated: bool
+    noise_estimator: str
     transient: int
     dt_nominal: float
     jitter: float
@@ -78,6 +80,7 @@ class VelocityEstimate:
             "process_std": [float(v) for v in self.process_std],
             "velocity_std": [float(v) for v in self.velocity_std],
             "noise_estimated": self.noise_estimated,
+            "noise_estimator": self.noise_estimator,
             "transient_samples": self.transient,
             "dt_nominal": self.dt_nominal,
             "jitter": self.jitter,
@@ -128,7 +131,8 @@ def _run(t: FloatArray, z: FloatArray, *, sampling: Sampling, n: int, sigma_m: f
         if len(t) < MIN_SAMPLES_NOISE:
             raise DataError(f"estimate_noise needs at least {MIN_SAMPLES_NOISE} samples, "
                             f"got {len(t)}")
-        est = estimate_noise(t, z, n, sampling.dt_nom, derivative_offset)
+        est = estimate_noise(t, z, n, sampling.dt_nom, derivative_offset,
+                             config.noise_estimator_value)
         sm, sw = est.measurement_std, est.process_std
     else:
         sm, sw = np.full(d, sigma_m), np.full(d, sigma_w)
@@ -148,6 +152,7 @@ def _assemble(runs: list[AxisRun], state: int, smooth: bool) -> FloatArray:
 
 
 def _estimate(runs: list[AxisRun], *, sm: FloatArray, sw: FloatArray, estimated: bool,
+              estimator: str,
               sampling: Sampling, model: str, method: str, n: int, velocity_state: int,
               source: str) -> VelocityEstimate:
     smooth = method == "smoother"
@@ -165,6 +170,7 @@ def _estimate(runs: list[AxisRun], *, sm: FloatArray, sw: FloatArray, estimated:
         path=paths[0] if len(set(paths)) == 1 else "mixed",
         axis_paths=paths,
         noise_estimated=estimated,
+        noise_estimator=estimator if estimated else "config",
         transient=max(r.transient for r in runs),
         dt_nominal=sampling.dt_nom, jitter=sampling.jitter, source=source)
 
@@ -191,10 +197,10 @@ def estimate_velocity(t: ArrayLike, position: ArrayLike,
     n = _N_STATES[cfg.model]
     tt, zz, sampling = _check_inputs(t, position, "position", n + MIN_EXTRA_SAMPLES)
     runs, sm, sw, est = _run(tt, zz, sampling=sampling, n=n, sigma_m=cfg.measurement_std,
-                                       sigma_w=cfg.process_std_value, config=cfg,
-                                       derivative_offset=0)
-    return _estimate(runs, sm=sm, sw=sw, estimated=est, sampling=sampling, model=cfg.model,
-                     method=cfg.method, n=n, velocity_state=1, source="position")
+                             sigma_w=cfg.process_std_value, config=cfg, derivative_offset=0)
+    return _estimate(runs, sm=sm, sw=sw, estimated=est, estimator=cfg.noise_estimator_value,
+                     sampling=sampling, model=cfg.model, method=cfg.method, n=n,
+                     velocity_state=1, source="position")
 
 
 def filter_velocity(t: ArrayLike, velocity: ArrayLike, config: VelocityConfig | None = None, *,
@@ -225,11 +231,11 @@ def filter_velocity(t: ArrayLike, velocity: ArrayLike, config: VelocityConfig | 
     n = _N_STATES_MEASURED[cfg.measured_model]
     tt, vv, sampling = _check_inputs(t, velocity, "velocity", n + MIN_EXTRA_SAMPLES)
     runs, sm, sw, est = _run(tt, vv, sampling=sampling, n=n, sigma_m=cfg.measured_std,
-                                       sigma_w=cfg.measured_process_std_value, config=cfg,
-                                       derivative_offset=1)
-    return _estimate(runs, sm=sm, sw=sw, estimated=est, sampling=sampling,
-                     model=cfg.measured_model, method=cfg.method, n=n, velocity_state=0,
-                     source="measured velocity")
+                             sigma_w=cfg.measured_process_std_value, config=cfg,
+                             derivative_offset=1)
+    return _estimate(runs, sm=sm, sw=sw, estimated=est, estimator=cfg.noise_estimator_value,
+                     sampling=sampling, model=cfg.measured_model, method=cfg.method, n=n,
+                     velocity_state=0, source="measured velocity")
 
 
 def fill_velocity(streams: Streams, config: VelocityConfig | None = None) -> Streams:

@@ -12,11 +12,12 @@ from dsreplay.errors import ConfigError
 ModelName = Literal["cv", "ca"]
 MethodName = Literal["smoother", "filter"]
 MeasuredModelName = Literal["rw", "cv"]
+NoiseEstimatorName = Literal["auto", "spectrum", "likelihood"]
 
 #: Default process_std per model (see :class:`VelocityConfig`).
 DEFAULT_PROCESS_STD: dict[str, float] = {"cv": 1.5, "ca": 50.0}
 #: Default measured_process_std per measured_model (see :class:`VelocityConfig`).
-DEFAULT_MEASURED_PROCESS_STD: dict[str, float] = {"rw": 2.0, "cv": 50.0}
+DEFAULT_MEASURED_PROCESS_STD: dict[str, float] = {"rw": 1.0, "cv": 50.0}
 
 _PREFIX = "velocity"
 
@@ -38,8 +39,12 @@ class VelocityConfig:
         process_std: sigma_w, std of the white driving noise over one nominal sample interval,
             [m/s^2] for CV, [m/s^3] for CA; ``None`` = :data:`DEFAULT_PROCESS_STD`
             (CV 1.5 m/s^2, CA 50 m/s^3). The spectral density is ``q = sigma_w^2 dt_nom``.
-        estimate_noise: estimate sigma_m (robust scale of 3rd differences) and sigma_w
-            (maximum likelihood) from the data, per axis, instead of the two values above.
+        estimate_noise: estimate sigma_m and sigma_w from the data, per axis, instead of the
+            two values above (see :mod:`dsreplay.velocity.noise`).
+        noise_estimator: how sigma_w is estimated: ``"spectrum"`` (spectral crossover, the
+            smoother's rule), ``"likelihood"`` (maximum likelihood, the filter's rule) or
+            ``"auto"`` (spectrum for the smoother, likelihood for the filter). sigma_m always
+            comes from the robust scale of 3rd differences.
         fast: use the steady-state path (DARE + linear recursive filters) when sampling is
             regular and the exact compiled loop when it is not; ``False`` forces filterpy.
         regular_tol: sampling counts as regular when every ``|dt_k / dt_mean - 1|`` is at most
@@ -63,6 +68,7 @@ class VelocityConfig:
     measurement_std: float = 5e-4
     process_std: float | None = None
     estimate_noise: bool = False
+    noise_estimator: NoiseEstimatorName = "auto"
     fast: bool = True
     regular_tol: float = 1e-3
     replace_measured: bool = False
@@ -75,6 +81,7 @@ class VelocityConfig:
         _choice("model", self.model, ("cv", "ca"))
         _choice("method", self.method, ("smoother", "filter"))
         _choice("measured_model", self.measured_model, ("rw", "cv"))
+        _choice("noise_estimator", self.noise_estimator, ("auto", "spectrum", "likelihood"))
         _positive("measurement_std", self.measurement_std)
         _positive("measured_std", self.measured_std)
         if self.process_std is not None:
@@ -103,6 +110,13 @@ class VelocityConfig:
         if self.measured_process_std is not None:
             return float(self.measured_process_std)
         return DEFAULT_MEASURED_PROCESS_STD[self.measured_model]
+
+    @property
+    def noise_estimator_value(self) -> str:
+        """The sigma_w estimator actually used (``"auto"`` resolved by the method)."""
+        if self.noise_estimator != "auto":
+            return str(self.noise_estimator)
+        return "spectrum" if self.method == "smoother" else "likelihood"
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> VelocityConfig:
