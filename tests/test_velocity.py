@@ -414,6 +414,11 @@ def test_fill_velocity_all_nan_axis(noisy_ellipse):
     assert s.velocity is not None
     assert np.all(np.isnan(s.velocity[:, 2])) and np.all(np.isfinite(s.velocity[:, :2]))
     assert s.info["velocity_estimation"]["axes_estimated"] == [0, 1]
+    vm = s.velocity.copy()
+    f = fill_velocity(_streams(t, z, vm), VelocityConfig(filter_measured=True))
+    assert np.all(np.isnan(f.extras["velocity_filtered"][:, 2]))
+    assert np.all(np.isfinite(f.extras["velocity_filtered"][:, :2]))
+    assert f.info["velocity_estimation"]["filtered_measured"]["axes_filtered"] == [0, 1]
 
 
 # --- errors --------------------------------------------------------------------------------

@@ -248,7 +248,8 @@ def fill_velocity(streams: Streams, config: VelocityConfig | None = None) -> Str
       ``config.filter_measured`` its filtered version (:func:`filter_velocity`) is stored in
       ``extras["velocity_filtered"]``.
 
-    A position axis without any finite sample gets a NaN velocity (recorded in the info).
+    A position (measured velocity) axis without any finite sample gets a NaN estimated
+    (filtered) velocity; the axes used are recorded in the info.
     """
     cfg = _check_config(VelocityConfig() if config is None else config)
     measured = streams.velocity
@@ -257,9 +258,14 @@ def fill_velocity(streams: Streams, config: VelocityConfig | None = None) -> Str
     if measured is not None:
         extras["velocity_raw"] = np.array(measured, dtype=np.float64)
         if cfg.filter_measured:
-            fv = filter_velocity(streams.t, measured, cfg)
-            extras["velocity_filtered"] = fv.velocity
-            info["filtered_measured"] = fv.info()
+            vm = np.asarray(measured, dtype=np.float64)
+            cols = [j for j in range(vm.shape[1]) if np.isfinite(vm[:, j]).any()]
+            filtered = np.full(vm.shape, np.nan)
+            if cols:
+                fv = filter_velocity(streams.t, vm[:, cols], cfg)
+                filtered[:, cols] = fv.velocity
+                info["filtered_measured"] = {**fv.info(), "axes_filtered": cols}
+            extras["velocity_filtered"] = filtered
     if measured is None or cfg.replace_measured:
         pos = np.asarray(streams.position, dtype=np.float64)
         usable = [j for j in range(pos.shape[1]) if np.isfinite(pos[:, j]).any()]

@@ -22,18 +22,23 @@ linear time-invariant recursions::
     forward   x_k = A x_{k-1} + K z_k                         (k = 0 .. N-1)
     backward  xs_k = G xs_{k+1} + (I - G F) x_k,  xs_{N-1} = x_{N-1}   (k = N-2 .. 0)
 
-Each is a vector recursion ``s_k = M s_{k-1} + u_k`` whose transfer function is
-``(I - M z^-1)^-1 = N(z^-1) / a(z^-1)`` with ``a`` the characteristic polynomial of M and
-``N(z^-1) = sum_m B_m z^-m`` its adjugate, both from the Faddeev-LeVerrier recursion, so every
-state is a ``scipy.signal.lfilter`` (vectorised C loops instead of a Python loop per sample).
-Both passes run in innovations form, which is exact algebra and keeps double precision when
-the poles of A are close to 1 (heavy smoothing at 1 kHz), where a direct-form realisation of
-the state transfer functions loses digits. Forward: the innovations are one lfilter with the
-exact numerator ``(1 - z^-1)^n`` and the states follow from the measurements and innovations
-through the observability matrix (:func:`steady_filter`). Backward: the equivalent modified
-Bryson-Frazier form of the RTS smoother, driven by the scalar innovation, one SISO lfilter
-per state (:func:`steady_smoother`). The RTS form with G is kept as
-:func:`steady_smoother_rts`; the tests check the two agree.
+Both run as ``scipy.signal.lfilter`` passes (vectorised C loops instead of a Python loop per
+sample), in innovations form, which is exact algebra and keeps double precision when the poles
+of A are close to 1 (heavy smoothing at 1 kHz), where a direct-form realisation of the state
+transfer functions loses digits:
+
+* forward (:func:`steady_filter`): the innovations ``y_k = z_k - H F x_{k-1}`` obey
+  ``a(z^-1) y = (1 - z^-1)^n z`` (matrix determinant lemma; ``a`` = characteristic polynomial
+  of A), one all-pole lfilter on the n-th difference of z; the states follow from z and y
+  through the observability matrix, without a recursion;
+* backward (:func:`steady_smoother`): the modified Bryson-Frazier form of the same RTS
+  smoother, ``lambda_{k-1} = A^T lambda_k - F^T H^T S^-1 y_k``, ``xs_k = x_k - P+ lambda_k``,
+  driven by the scalar innovation: one SISO lfilter per state.
+
+The RTS form with G runs as a vector recursion ``s_k = M s_{k-1} + u_k`` with
+``(I - M z^-1)^-1 = N(z^-1) / a(z^-1)`` (characteristic polynomial and adjugate from the
+Faddeev-LeVerrier recursion) in :func:`steady_smoother_rts`; the tests check the two forms
+agree.
 
 Everything here is in per-step units (dt = 1, states ``[s, s' dt, s'' dt^2]``, see
 ``_model.scaling``), where F has entries ``1/(j-i)!`` and the DARE is well conditioned.
@@ -149,11 +154,6 @@ def linear_recursion(M: FloatArray, U: FloatArray) -> FloatArray:
             if np.any(tij != 0.0):
                 v[i] += _lfilter(tij, np.ones(1), U[j])
     return np.asarray(lfilter(np.ones(1), a, v, axis=-1), dtype=np.float64)
-
-
-def difference_polynomial(n: int) -> FloatArray:
-    """Coefficients of ``det(I - F z^-1) = (1 - z^-1)^n`` (exact integers)."""
-    return np.asarray(np.poly(np.ones(n)), dtype=np.float64)
 
 
 def steady_filter(ss: SteadyState, z: FloatArray, x_prev: FloatArray,
