@@ -147,7 +147,7 @@ def _check(td: TopicData, i: int, msg: Any) -> None:
         np.testing.assert_array_equal(msg.data, f["data"][i])
         label = f.get("label", "")
         assert [d.label for d in msg.layout.dim] == ([label] if label else [])
-    elif td.msgtype == "std_msgs/msg/Int32" or td.msgtype == "std_msgs/msg/String":
+    elif td.msgtype in {"std_msgs/msg/Int32", "std_msgs/msg/String"}:
         assert msg.data == f["data"][i]
     elif td.msgtype == "sensor_msgs/msg/JointState":
         assert list(msg.name) == f["name"]
