@@ -19,6 +19,7 @@ metadata records, ``dsreplay.ground_truth`` and ``dsreplay.config``.
 from dsreplay.sim.physics.config import SimConfig, default_human, default_hyper, default_parameters
 from dsreplay.sim.physics.controller import ControllerGains
 from dsreplay.sim.physics.human import HumanConfig, Interaction, interactions
+from dsreplay.sim.physics.log import write_sim_log
 from dsreplay.sim.physics.loop import SimResult, simulate
 from dsreplay.sim.physics.sensor import SensorConfig
 from dsreplay.sim.physics.world import available_robots, resolve_robot
@@ -37,4 +38,5 @@ __all__ = [
     "interactions",
     "resolve_robot",
     "simulate",
+    "write_sim_log",
 ]

@@ -9,6 +9,7 @@ gate open, and adaptation rates that converge within a 30-40 s interaction.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -77,7 +78,12 @@ def default_gains(task: Task) -> ControllerGains:
 
 
 def default_human(task: Task, params: Parameters, duration: float) -> HumanConfig:
-    """One intent per task: polishing 5-45 s; pick-and-place pick then place corrections."""
+    """One intent per task, fitted into ``duration``.
+
+    Polishing: guidance toward :data:`POLISHING_STAR` over 5-45 s (of the default 60 s;
+    shorter runs scale it down). Pick-and-place: the human corrects the pick target from 1 s
+    while the robot reaches for it, then the place target (each engagement waits for its DS).
+    """
     if task.kind == "pickplace":
         star = params.init.copy()
         for label, target in (("pick", PICKPLACE_PICK_STAR), ("place", PICKPLACE_PLACE_STAR)):
@@ -86,14 +92,15 @@ def default_human(task: Task, params: Parameters, duration: float) -> HumanConfi
                 if name in params.names:
                     star[params.index(name)] = value
         theta = tuple(float(v) for v in star)
-        end = min(duration, 48.0)
+        scale = min(1.0, duration / 60.0)
+        a, b, c = 1.0 * scale, 20.0 * scale, 48.0 * scale
         return HumanConfig(
-            interactions=(Interaction(1.0, min(20.0, end), theta, "pick"),
-                          Interaction(min(20.0, end - 1.0), end, theta, "place")),
+            interactions=(Interaction(a, b, theta, "pick"), Interaction(b, c, theta, "place")),
             k_h=400.0, press=15.0)
     if task.kind == "polishing" and params.p == 5:
-        end = min(45.0, duration - 1.0)
-        return HumanConfig(interactions=(Interaction(5.0, max(end, 6.0), POLISHING_STAR),))
+        scale = min(1.0, duration / 60.0)
+        return HumanConfig(interactions=(Interaction(5.0 * scale, 45.0 * scale,
+                                                     POLISHING_STAR),))
     return HumanConfig()
 
 
@@ -119,7 +126,7 @@ class SimConfig:
             pick-and-place: the via point).
         surface_z: table top height in base_link [m]; table_center: its (x, y) [m].
         preload: contact force the controller keeps on the table when nobody pushes [N].
-        friction: sliding friction coefficient between pad and table.
+        friction: sliding friction coefficient between pad and table (wet polishing).
         pad_stiffness: spring of the sprung polishing pad [N/m].
         seed: random seed (noise, bias).
     """
@@ -142,9 +149,84 @@ class SimConfig:
     surface_z: float = -0.20
     table_center: tuple[float, float] = (-0.5, 0.0)
     preload: float = 2.0
-    friction: float = 0.1
+    friction: float = 0.05
     pad_stiffness: float = 800.0
     seed: int = 0
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], prefix: str = "sim") -> SimConfig:
+        """Build from a (TOML/JSON) table shaped like :meth:`to_dict`; every key optional.
+
+        ``params`` holds per-parameter overrides ``{name: {init, min, max, adapt}}``;
+        ``hyper`` overrides of the default law settings; ``human`` overrides of the default
+        human, whose ``interactions`` list ``{t_start, t_end, theta_star, mode}`` tables with
+        ``theta_star`` either the whole Theta (a list of p values) or ``{name: value}`` (the
+        other parameters keep Theta(0)). Unknown keys raise :class:`ConfigError`.
+        """
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in values:
+            if key not in known:
+                raise ConfigError(f"{prefix}.{key}", f"unknown key; expected one of "
+                                  f"{', '.join(sorted(known))}")
+        v = dict(values)
+        out: dict[str, Any] = {}
+        for key in ("task", "robot"):
+            if key in v:
+                if not isinstance(v[key], str):
+                    raise ConfigError(f"{prefix}.{key}", f"must be a string, got {v[key]!r}")
+                out[key] = v[key]
+        for key in ("duration", "settle", "rate", "log_rate", "surface_z", "preload",
+                    "friction", "pad_stiffness"):
+            if key in v:
+                out[key] = _number(v[key], f"{prefix}.{key}")
+        if "seed" in v:
+            if isinstance(v["seed"], bool) or not isinstance(v["seed"], int):
+                raise ConfigError(f"{prefix}.seed", f"must be an integer, got {v['seed']!r}")
+            out["seed"] = v["seed"]
+        if "adapt" in v:
+            if not isinstance(v["adapt"], bool):
+                raise ConfigError(f"{prefix}.adapt", f"must be true or false, got {v['adapt']!r}")
+            out["adapt"] = v["adapt"]
+        if "constants" in v:
+            if not isinstance(v["constants"], Mapping):
+                raise ConfigError(f"{prefix}.constants", "must be a table of DS constants")
+            out["constants"] = dict(v["constants"])
+        for key, n in (("axes", None), ("x0", None), ("table_center", 2)):
+            if key in v and v[key] is not None:
+                seq = v[key]
+                if not isinstance(seq, list | tuple) or (n is not None and len(seq) != n):
+                    raise ConfigError(f"{prefix}.{key}", f"must be a list, got {seq!r}")
+                out[key] = tuple(seq) if key == "axes" else tuple(
+                    _number(x, f"{prefix}.{key}") for x in seq)
+        base = cls(**out)
+        task = make_task(base.task, dict(base.constants), base.axes)
+        params = default_parameters(task)
+        if "params" in v:
+            if not isinstance(v["params"], Mapping):
+                raise ConfigError(f"{prefix}.params", "must be a table of {init, min, max, "
+                                  "adapt} per parameter")
+            params = params.updated(v["params"])
+        task = task.with_parameters(params)
+        hyper = default_hyper(task)
+        if "hyper" in v:
+            if not isinstance(v["hyper"], Mapping):
+                raise ConfigError(f"{prefix}.hyper", "must be a table")
+            hyper = Hyperparameters.from_dict({**hyper.as_dict(), **dict(v["hyper"])},
+                                              prefix=f"{prefix}.hyper")
+        human = default_human(task, params, base.duration)
+        if "human" in v:
+            human = _human_from(v["human"], human, task, params, f"{prefix}.human")
+        sensor = SensorConfig()
+        if "sensor" in v:
+            sensor = _dataclass_from(SensorConfig, v["sensor"], f"{prefix}.sensor")
+        gains = default_gains(task)
+        if "gains" in v:
+            if not isinstance(v["gains"], Mapping):
+                raise ConfigError(f"{prefix}.gains", "must be a table")
+            gains = _dataclass_from(ControllerGains, {**gains.as_dict(), **dict(v["gains"])},
+                                    f"{prefix}.gains")
+        return replace(base, params=params, hyper=hyper, human=human, sensor=sensor,
+                       gains=gains)
 
     def make_task(self) -> Task:
         task = make_task(self.task, dict(self.constants), self.axes)
@@ -208,6 +290,79 @@ class SimConfig:
             "table_center": list(cfg.table_center), "preload": cfg.preload,
             "friction": cfg.friction, "pad_stiffness": cfg.pad_stiffness, "seed": cfg.seed,
         }
+
+
+def _number(x: Any, where: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        raise ConfigError(where, f"must be a finite number, got {x!r}")
+    return float(x)
+
+
+def _dataclass_from(cls: type[Any], values: Any, where: str) -> Any:
+    if not isinstance(values, Mapping):
+        raise ConfigError(where, "must be a table")
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in values:
+        if key not in known:
+            raise ConfigError(f"{where}.{key}", f"unknown key; expected one of "
+                              f"{', '.join(sorted(known))}")
+    vals = {k: (tuple(x) if isinstance(x, list) else x) for k, x in values.items()}
+    try:
+        return cls(**vals)
+    except TypeError as exc:
+        raise ConfigError(where, str(exc)) from None
+
+
+def _theta_star(value: Any, params: Parameters, where: str) -> tuple[float, ...]:
+    if isinstance(value, Mapping):
+        star = params.init.copy()
+        for name, x in value.items():
+            if name not in params.names:
+                raise ConfigError(f"{where}.{name}", f"unknown parameter; expected one of "
+                                  f"{', '.join(params.names)}")
+            star[params.index(name)] = _number(x, f"{where}.{name}")
+        return tuple(float(x) for x in star)
+    if not isinstance(value, list | tuple) or len(value) != params.p:
+        raise ConfigError(where, f"must list {params.p} values ({', '.join(params.names)}) or "
+                          f"be a table {{name = value}}")
+    return tuple(_number(x, where) for x in value)
+
+
+def _human_from(values: Any, default: HumanConfig, task: Task, params: Parameters,
+                where: str) -> HumanConfig:
+    if not isinstance(values, Mapping):
+        raise ConfigError(where, "must be a table")
+    vals = dict(values)
+    its = default.interactions
+    if "interactions" in vals:
+        raw = vals.pop("interactions")
+        if not isinstance(raw, list | tuple):
+            raise ConfigError(f"{where}.interactions", "must be a list of tables")
+        items = []
+        for i, it in enumerate(raw):
+            w = f"{where}.interactions[{i}]"
+            if not isinstance(it, Mapping):
+                raise ConfigError(w, "must be a table {t_start, t_end, theta_star, mode}")
+            for key in it:
+                if key not in ("t_start", "t_end", "theta_star", "mode"):
+                    raise ConfigError(f"{w}.{key}", "unknown key; expected t_start, t_end, "
+                                      "theta_star, mode")
+            if "t_start" not in it or "t_end" not in it:
+                raise ConfigError(w, "needs t_start and t_end")
+            star = (_theta_star(it["theta_star"], params, f"{w}.theta_star")
+                    if "theta_star" in it else tuple(float(x) for x in params.init))
+            mode = it.get("mode")
+            if mode is not None and not isinstance(mode, str):
+                raise ConfigError(f"{w}.mode", f"must be a mode name, got {mode!r}")
+            items.append(Interaction(_number(it["t_start"], f"{w}.t_start"),
+                                     _number(it["t_end"], f"{w}.t_end"), star, mode))
+        its = tuple(items)
+    base = {f.name: getattr(default, f.name) for f in dataclasses.fields(HumanConfig)}
+    base.update(vals)
+    base["interactions"] = its
+    human: HumanConfig = _dataclass_from(HumanConfig, base, where)
+    del task
+    return human
 
 
 def start_position(task: Task, params: Parameters, x0: tuple[float, ...] | None,

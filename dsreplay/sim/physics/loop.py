@@ -158,18 +158,28 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
     ctl = ImpedanceController(world, gains, tuple(axis_idx), hold, rot, q0)
     build_time = time.perf_counter() - t_build
 
-    # Settle: hold still (xdot_d = 0 on the DS axes) until the pad rests on the table; on the
-    # table an integral action moves the hold height until the contact force is the preload.
+    # Settle (not logged): hold still (xdot_d = 0 on the DS axes) until the pad rests on the
+    # table -- an integral action moves the hold height until the contact force is the
+    # preload -- then run in: the initial DS fades in over the last 0.5 s, so that the log
+    # starts with the robot already moving (no step in xdot_d at t = 0).
     zero = np.zeros(len(axis_idx))
     n_settle = round(cfg.settle / dt)
+    n_run_in = min(n_settle // 2, round(0.5 / dt))
     k_hold = gains.hold_damping * gains.hold_rate
     k_eff = k_hold * cfg.pad_stiffness / (k_hold + cfg.pad_stiffness)
+    mode0 = task.cycle[0]
     for k in range(n_settle):
         mujoco.mj_step1(m, d)
         s = ctl.read()
-        ctl.apply(ctl.torques(s, ctl.desired_velocity(s, zero)))
+        left = n_settle - k
+        if left <= n_run_in:
+            fade = 0.5 - 0.5 * np.cos(np.pi * (n_run_in - left + 1) / n_run_in)
+            v_ds = fade * np.asarray(task.velocity(s.x[axis_idx], params.init, mode0))
+        else:
+            v_ds = zero
+        ctl.apply(ctl.torques(s, ctl.desired_velocity(s, v_ds)))
         mujoco.mj_step2(m, d)
-        if on_table and k > n_settle // 5:
+        if on_table and n_settle // 5 < k < n_settle - n_run_in:
             f_c = float(contact_force(world)[2])
             ctl.hold_target[2] += (f_c - cfg.preload) / (k_eff * 0.1) * dt
 

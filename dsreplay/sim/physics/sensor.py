@@ -145,14 +145,15 @@ def contact_force(world: World, out6: FloatArray | None = None) -> FloatArray:
 
     m, d = world.model, world.data
     total = np.zeros(3)
+    if d.ncon == 0:
+        return total
     buf = np.zeros(6) if out6 is None else out6
-    for i in range(d.ncon):
-        c = d.contact[i]
-        g1, g2 = int(c.geom1), int(c.geom2)
-        if world.pad_geom not in (g1, g2):
-            continue
+    con = d.contact
+    g1 = con.geom1
+    g2 = con.geom2
+    pad = world.pad_geom
+    for i in np.flatnonzero((g1 == pad) | (g2 == pad)).tolist():
         mujoco.mj_contactForce(m, d, i, buf)
-        frame = np.asarray(c.frame, dtype=np.float64).reshape(3, 3)
-        f = frame.T @ buf[:3]  # force of geom1 on geom2, world frame
-        total += f if g2 == world.pad_geom else -f
+        f = con.frame[i].reshape(3, 3).T @ buf[:3]  # force of geom1 on geom2, world frame
+        total += f if g2[i] == pad else -f
     return np.asarray(world.base_rot.T @ total, dtype=np.float64)

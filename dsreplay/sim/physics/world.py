@@ -215,7 +215,7 @@ def tool_down_rotation(seed: FloatArray) -> FloatArray:
 def build_world(robot: str = "LWR4", *, surface_z: float = -0.17,
                 table_center: tuple[float, float] = (-0.5, 0.0),
                 table_size: tuple[float, float] = (0.7, 0.9),
-                table_friction: float = 0.1, timestep: float = 0.002,
+                table_friction: float = 0.05, timestep: float = 0.002,
                 pad_stiffness: float = 800.0, pad_damping: float = 8.0,
                 table: bool = True) -> World:
     """Let robosuite build table + arm + tool, then prepare the raw MuJoCo model.
@@ -236,15 +236,20 @@ def build_world(robot: str = "LWR4", *, surface_z: float = -0.17,
     yaw = 0.0 if name == models.LWR_NAME else np.pi
     base_world = _BASE_WORLD.copy()
     table_top = base_world + np.array([table_center[0], table_center[1], surface_z])
-    env = models.DsreplayTable(
-        robots=name, base_pos=tuple(base_world), base_yaw=yaw,
-        table_full_size=(table_size[0], table_size[1], 0.05),
-        table_offset=tuple(table_top), table_friction=(table_friction, 0.005, 0.0001),
-        gripper_types=models.TOOL_NAME, has_renderer=False, has_offscreen_renderer=False,
-        use_camera_obs=False, ignore_done=True, hard_reset=False, horizon=10**9,
-        control_freq=20, initialization_noise=None,
-    )
-    env.reset()
+    try:
+        env = models.DsreplayTable(
+            robots=name, base_pos=tuple(base_world), base_yaw=yaw,
+            table_full_size=(table_size[0], table_size[1], 0.05),
+            table_offset=tuple(table_top), table_friction=(table_friction, 0.005, 0.0001),
+            gripper_types=models.TOOL_NAME, has_renderer=False, has_offscreen_renderer=False,
+            use_camera_obs=False, ignore_done=True, hard_reset=False, horizon=10**9,
+            control_freq=20, initialization_noise=None,
+        )
+        env.reset()
+    except Exception as err:  # robosuite/MuJoCo refusing a model (e.g. a mesh it cannot load)
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError("sim.robot", f"robosuite cannot build robot {name!r} with mujoco "
+                          f"{mujoco.__version__}: {first}") from err
     m = env.sim.model._model
     d = env.sim.data._data
     robot_obj = env.robots[0]

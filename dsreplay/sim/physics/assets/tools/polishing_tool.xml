@@ -7,7 +7,8 @@
   exchanges with the robot: tool weight and inertia plus whatever acts on the tool (the human's
   hand on the tool body, the table on the pad).
   pad: a compliant polishing pad (sponge) on a passive slide joint along the tool axis, spring
-  ~800 N/m, 20 mm travel; the pad/table contact itself is stiff, friction low (wet polishing).
+  ~800 N/m, 20 mm travel; the pad/table contact itself is stiff (solref 0.04 s, a
+  softer contact makes the small pad mass hop under friction), friction low (wet polishing).
   eef / grip_site: the tool centre point (TCP), at the bottom of the uncompressed pad, on the
   rigid tool (what the robot's forward kinematics reports).
 -->
@@ -27,7 +28,7 @@
                        range="0 0.02" stiffness="800" damping="8" armature="0.01"/>
                 <inertial pos="0 0 0" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
                 <geom name="pad" type="sphere" size="0.02" pos="0 0 0" group="0" condim="3"
-                      friction="0.1 0.005 0.0001" solref="0.01 1" solimp="0.95 0.99 0.001"
+                      friction="0.05 0.005 0.0001" solref="0.04 1" solimp="0.95 0.99 0.001"
                       rgba="0.95 0.85 0.3 1"/>
             </body>
             <body name="eef" pos="0 0 0.13" quat="1 0 0 0">
