@@ -5,6 +5,7 @@ Short real simulations, shared per module; the full 60 s round trips are marked 
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -80,9 +81,10 @@ def adapt_run() -> SimResult:
 
 
 def test_lwr_is_a_registered_robosuite_robot() -> None:
-    from dsreplay.sim.physics import models
     from robosuite.models.robots.robot_model import REGISTERED_ROBOTS
     from robosuite.robots import ROBOT_CLASS_MAPPING, FixedBaseRobot
+
+    from dsreplay.sim.physics import models
 
     assert REGISTERED_ROBOTS["LWR4"] is models.LWR4
     assert ROBOT_CLASS_MAPPING["LWR4"] is FixedBaseRobot
@@ -119,7 +121,7 @@ def test_unknown_robot_is_a_config_error() -> None:
 
     assert resolve_robot("iiwa") == "IIWA"
     assert resolve_robot("lwr4+") == "LWR4"
-    with pytest.raises(ConfigError, match="sim.robot"):
+    with pytest.raises(ConfigError, match=r"sim\.robot"):
         resolve_robot("no_such_arm")
 
 
@@ -248,9 +250,9 @@ def test_other_robosuite_arm_runs() -> None:
 def test_config_validation() -> None:
     with pytest.raises(ConfigError, match="theta_star"):
         SimConfig(human=HumanConfig(interactions=(Interaction(1, 2, (0.0,)),))).resolved()
-    with pytest.raises(ConfigError, match="sim.log_rate"):
+    with pytest.raises(ConfigError, match=r"sim\.log_rate"):
         SimConfig(log_rate=300.0).resolved()
-    with pytest.raises(ConfigError, match="sim.human.kh"):
+    with pytest.raises(ConfigError, match=r"sim\.human\.kh"):
         SimConfig.from_dict({"human": {"kh": 1.0}})
     with pytest.raises(ConfigError, match="mode"):
         SimConfig(task="pickplace", human=HumanConfig(
@@ -271,7 +273,7 @@ def test_progress_is_reported() -> None:
     seen: list[float] = []
     simulate(SimConfig(duration=0.5, human=NO_HUMAN, settle=0.1), progress=seen.append)
     assert seen[0] == 0.0 and seen[-1] == 1.0 and len(seen) >= 50
-    assert all(b >= a for a, b in zip(seen, seen[1:], strict=False))
+    assert all(b >= a for a, b in itertools.pairwise(seen))
 
 
 # ----------------------------------------------------------------------------- logs
