@@ -12,6 +12,9 @@ with the rerun recording (:mod:`dsreplay.outputs.rerun_rec`).
 
 from __future__ import annotations
 
+import html
+import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,12 +25,15 @@ from numpy.typing import NDArray
 from dsreplay.adaptation.replay import ReplayResult
 from dsreplay.analysis.analyze import Analysis
 from dsreplay.ds.base import Task
+from dsreplay.outputs.atomic import write_text_atomic
 from dsreplay.streams.series import Streams
 
 FloatArray = NDArray[np.float64]
 
 #: Points per trace on the page (min/max envelope beyond that).
 MAX_POINTS = 5000
+#: DS snapshots (start + segment ends) drawn on the page at most.
+MAX_SNAPSHOTS = 12
 _CHUNK = 65536
 
 ASSETS = Path(__file__).resolve().parent / "assets"
@@ -250,3 +256,458 @@ def ds_snapshots(task: Task, streams: Streams, result: ReplayResult, analysis: A
             star, _cycle(task, star), _targets(task, star),
             truth, _cycle(task, truth), _targets(task, truth)))
     return snaps, bounds
+
+
+# --------------------------------------------------------------------------------------------
+# Page building blocks (also used by the comparison reports)
+# --------------------------------------------------------------------------------------------
+
+PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+           "#7f7f7f", "#bcbd22", "#17becf"]
+C_REAL, C_DESIRED, C_RAW = "#1f77b4", "#ff7f0e", "#b0b0b0"
+C_FORCE, C_STAR, C_TRUTH, C_AFTER = "#d62728", "#2ca02c", "#000000", "#8fb8e0"
+
+
+class Raw(str):
+    """A pre-encoded JSON fragment (a number array) inserted verbatim by :func:`to_json`."""
+
+
+def num_array(a: Any, digits: int = 6) -> Raw:
+    """A compact JSON array of ``digits`` significant digits; NaN/inf become null."""
+    arr = np.asarray(a, dtype=np.float64).ravel()
+    if arr.size == 0:
+        return Raw("[]")
+    txt = np.char.mod(f"%.{digits}g", arr)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        txt = txt.astype(object)
+        txt[bad] = "null"
+    return Raw("[" + ",".join(txt.tolist()) + "]")
+
+
+def to_json(obj: Any) -> str:
+    """JSON with :class:`Raw` fragments and numpy values; safe inside a <script> element."""
+    def enc(o: Any) -> str:
+        if isinstance(o, Raw):
+            return str(o)
+        if isinstance(o, dict):
+            return "{" + ",".join(json.dumps(str(k)) + ":" + enc(v) for k, v in o.items()) + "}"
+        if isinstance(o, list | tuple):
+            return "[" + ",".join(enc(v) for v in o) + "]"
+        if isinstance(o, np.ndarray):
+            return str(num_array(o))
+        if isinstance(o, np.generic):
+            o = o.item()
+        if isinstance(o, float) and not math.isfinite(o):
+            return "null"
+        return json.dumps(o)
+    return enc(obj).replace("</", "<\\/")
+
+
+def trace(name: str, t: Any, y: Any, color: str, *, width: float = 1.3, dash: str | None = None,
+          max_points: int = MAX_POINTS, opacity: float | None = None,
+          digits: int = 6) -> dict[str, Any]:
+    """A time-series trace, reduced to its min/max envelope beyond ``max_points``."""
+    tt, yy = envelope(np.asarray(t, dtype=np.float64), np.asarray(y, dtype=np.float64),
+                      max_points)
+    out: dict[str, Any] = {"name": name, "x": num_array(tt, 7), "y": num_array(yy, digits),
+                           "color": color, "width": width}
+    if dash:
+        out["dash"] = dash
+    if opacity is not None:
+        out["opacity"] = opacity
+    return out
+
+
+def asset(name: str) -> str:
+    return (ASSETS / name).read_text(encoding="utf-8")
+
+
+def esc(v: Any) -> str:
+    return html.escape(str(v), quote=True)
+
+
+def fnum(v: Any, fmt: str = ".4g") -> str:
+    """A number for a table cell ('-' for None/NaN)."""
+    if v is None or isinstance(v, str):
+        return esc(v) if isinstance(v, str) else "-"
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return esc(v)
+    return "-" if not math.isfinite(f) else format(f, fmt)
+
+
+def table(header: list[str], rows: list[list[str]], cls: str = "") -> str:
+    """An HTML table; cells are HTML already (escape text with :func:`esc`)."""
+    head = ("<thead><tr>" + "".join(f"<th>{h}</th>" for h in header) + "</tr></thead>"
+            if any(header) else "")
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f'<table class="{cls}">{head}<tbody>{body}</tbody></table>'
+
+
+def page(title: str, body: str, figures: list[dict[str, Any]]) -> str:
+    """A complete self-contained page: inline CSS, the plotting script, the figure data."""
+    boot = """
+(function () {
+  var figs = JSON.parse(document.getElementById("figdata").textContent);
+  var made = 0;
+  figs.forEach(function (f) {
+    var c = document.getElementById(f.id);
+    if (!c) return;
+    f.spec.width = c.clientWidth || 800;
+    if (f.spec.kind === "xy") f.spec.height = Math.min(f.spec.width, 520);
+    DSPlot.create(c, f.spec);
+    made++;
+  });
+  window.DSREPLAY_PLOTS = made;
+  window.DSREPLAY_READY = true;
+})();
+"""
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            f"<title>{esc(title)}</title><style>{asset('report.css')}</style></head>"
+            f"<body><main>{body}</main>"
+            f"<script type=\"application/json\" id=\"figdata\">{to_json(figures)}</script>"
+            f"<script>{asset('plot.js')}</script><script>{boot}</script></body></html>\n")
+
+
+# --------------------------------------------------------------------------------------------
+# The report of one fit
+# --------------------------------------------------------------------------------------------
+
+
+def _bands(analysis: Analysis) -> list[dict[str, Any]]:
+    return [{"x0": s.segment.t_start, "x1": s.segment.t_end} for s in analysis.segments]
+
+
+def _fig(figs: list[dict[str, Any]], fid: str, spec: dict[str, Any], cls: str = "fig") -> str:
+    figs.append({"id": fid, "spec": spec})
+    return f'<div class="{cls}" id="{fid}"></div>'
+
+
+def _time_figures(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
+                  figs: list[dict[str, Any]]) -> str:
+    ts = sample_times(streams)
+    bands = _bands(analysis)
+    tu = result.t
+    axes = list(task.axes)
+    out = ['<h2>Interaction forces and tracking error <span class="help">(paper Fig. 4a / '
+           '5a; shaded: interaction segments)</span></h2>']
+    out.append(_fig(figs, "f_force", {
+        "title": "External force ||F_ext||", "ylabel": "N", "xlabel": "t [s]", "group": "t",
+        "bands": bands, "hlines": [{"y": result.hyper.force_threshold, "color": "#d62728"}],
+        "series": [trace("||F_ext||", ts, streams.force_norm, C_FORCE)]}))
+    if tu.size:
+        out.append(_fig(figs, "f_error", {
+            "title": "Tracking error e(t) (Eq. 4)", "ylabel": "m/s", "xlabel": "t [s]",
+            "group": "t", "bands": bands,
+            "series": [trace(f"e.{a}", tu, result.error[:, j], PALETTE[j])
+                       for j, a in enumerate(axes)]
+            + [trace("||e||", tu, np.linalg.norm(result.error, axis=1), "#444", width=1.0)]}))
+        out.append(_fig(figs, "f_cost", {
+            "title": "Cost J(t)", "ylabel": "(m/s)^2", "xlabel": "t [s]", "group": "t",
+            "bands": bands, "series": [trace("J", tu, result.cost, "#9467bd")]}))
+    out.append('<h2>Desired and real velocity <span class="help">(Fig. 4b / 5b; desired: '
+               'f(x_r; Theta(t)) of the active DS)</span></h2>')
+    xd = desired_velocity(task, streams, result)
+    v = streams.xdot
+    raw_all = streams.extras.get("velocity_raw")
+    raw = (np.asarray(raw_all, dtype=np.float64)[:, streams.axis_index]
+           if raw_all is not None and np.shape(raw_all) == (streams.n, 3) else None)
+    for j, a in enumerate(axes):
+        series = []
+        if raw is not None:
+            series.append(trace(f"raw xdot_r.{a}", ts, raw[:, j], C_RAW, width=1.0))
+        series += [trace(f"real xdot_r.{a}", ts, v[:, j], C_REAL),
+                   trace(f"desired xdot_d.{a}", ts, xd[:, j], C_DESIRED)]
+        out.append(_fig(figs, f"f_vel_{a}", {
+            "title": f"Velocity along {a}", "ylabel": "m/s", "xlabel": "t [s]", "group": "t",
+            "bands": bands, "series": series}))
+    return "\n".join(out)
+
+
+def _param_figures(task: Task, result: ReplayResult, analysis: Analysis,
+                   results: dict[str, Any], figs: list[dict[str, Any]]) -> str:
+    tu = result.t
+    if not tu.size:
+        return ""
+    params = result.parameters
+    bands = _bands(analysis)
+    u = params.normalize(result.theta)
+    out = ['<h2>Adaptation of the parameters <span class="help">(Fig. 4c / 5c; green: batch '
+           'Theta* with its 95% band per segment; black dashed: ground truth)</span></h2>']
+    out.append(_fig(figs, "f_theta_norm", {
+        "title": "Theta(t), normalised to [0, 1] by the bounds", "xlabel": "t [s]",
+        "ylabel": "normalised", "group": "t", "bands": bands,
+        "series": [trace(n, tu, u[:, j], PALETTE[j % len(PALETTE)])
+                   for j, n in enumerate(params.names)]}))
+    gt = (results.get("ground_truth") or {}).get("segments", []) or []
+    cells = []
+    for j, name in enumerate(params.names):
+        rects, series = [], [trace(name, tu, result.theta[:, j], PALETTE[j % len(PALETTE)])]
+        for s in analysis.segments:
+            est = s.estimate
+            if est is None or not bool(np.asarray(est.fitted)[j]):
+                continue
+            c = float(est.theta_star[j])
+            ci = float(est.theta_star_ci[j]) if np.isfinite(est.theta_star_ci[j]) else 0.0
+            rects.append({"x0": s.segment.t_start, "x1": s.segment.t_end, "y0": c - ci,
+                          "y1": c + ci, "color": C_STAR, "opacity": 0.3})
+            series.append({"name": "Theta*", "x": [s.segment.t_start, s.segment.t_end],
+                           "y": [c, c], "color": C_STAR, "width": 2, "legend": False})
+        for g in gt:
+            star = g.get("theta_star")
+            if star is None or j >= len(star):
+                continue
+            series.append({"name": "truth", "x": [g["t_start"], g["t_end"]],
+                           "y": [star[j], star[j]], "color": C_TRUTH, "dash": "6 4",
+                           "width": 1.2, "legend": False})
+        title = f"{name} (fixed)" if not params.adapt[j] else name
+        cells.append(_fig(figs, f"f_theta_{j}", {
+            "title": title, "xlabel": "t [s]", "group": "t", "bands": bands,
+            "rects": rects, "series": series, "height": 180}))
+    out.append('<div class="grid2">' + "".join(cells) + "</div>")
+    pe = analysis.pe_series
+    if pe and np.size(pe.get("t", [])):
+        lo = np.log10(np.maximum(np.asarray(pe["min_eigenvalue"], dtype=np.float64), 1e-300))
+        hi = np.log10(np.maximum(np.asarray(pe["max_eigenvalue"], dtype=np.float64), 1e-300))
+        lo[np.asarray(pe["min_eigenvalue"]) <= 0] = np.nan
+        hi[np.asarray(pe["max_eigenvalue"]) <= 0] = np.nan  # nothing excited: a gap
+        lo = np.maximum(lo, hi - 12.0)  # show 12 decades below lambda_max at most
+        out.append('<h3>Persistent excitation over a sliding window (Eq. 13)</h3>')
+        out.append(_fig(figs, "f_pe", {
+            "title": "log10 eigenvalues of the sliding-window Gram of S (adapted parameters; "
+                     "lambda_min clipped 12 decades below lambda_max)",
+            "xlabel": "t [s]", "ylabel": "log10 lambda", "group": "t", "bands": bands,
+            "series": [trace("log10 lambda_max", pe["t"], hi, PALETTE[0]),
+                       trace("log10 lambda_min", pe["t"], lo, PALETTE[3])]}))
+        out.append(_fig(figs, "f_rank", {
+            "title": "rank of the sliding-window Gram", "xlabel": "t [s]", "group": "t",
+            "bands": bands, "height": 150,
+            "series": [trace("rank", pe["t"], pe["rank"], PALETTE[4])]}))
+    return "\n".join(out)
+
+
+def _xy(a: FloatArray | None, t: FloatArray | None = None) -> tuple[Raw, Raw]:
+    if a is None or a.shape[0] == 0:
+        return Raw("[]"), Raw("[]")
+    return num_array(a[:, 0]), num_array(a[:, 1])
+
+
+def _ds_figures(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
+                results: dict[str, Any], figs: list[dict[str, Any]]) -> str:
+    snaps, bounds = ds_snapshots(task, streams, result, analysis, results, grid_n=17,
+                                 max_points=1500)
+    if not snaps:
+        return ""
+    total = len(snaps)
+    if total > MAX_SNAPSHOTS:  # the start, the last and evenly spread segments between
+        keep = np.unique(np.linspace(0, total - 1, MAX_SNAPSHOTS).round().astype(int))
+        snaps = [snaps[i] for i in keep]
+    labels = [int(s.label.split()[-1]) if s.label != "start" else 0 for s in snaps]
+    span = float(bounds[0, 1] - bounds[0, 0])
+    vmax = max(float(np.max(np.linalg.norm(s.vectors[:, :2], axis=1), initial=0.0))
+               for s in snaps)
+    scale = 0.9 * span / 16 / vmax if vmax > 0 else 1.0
+    c0 = _cycle(task, result.theta0)
+    ax = list(task.axes)
+    out = ['<h2>The DS at each interaction\'s end <span class="help">(Fig. 4d-f / 5d-f: vector '
+           'field and limit cycle/targets of the adapted Theta beside the real trajectory; '
+           'projection on (' + esc(ax[0]) + ", " + esc(ax[1]) + "))</span></h2>"]
+    cells = []
+    if total > len(snaps):
+        out.append(f'<p class="help">{len(snaps)} of {total} snapshots shown (the start, the '
+                   'last and evenly spread segments); recording.rrd holds them all.</p>')
+    for k, s in zip(labels, snaps, strict=True):
+        series: list[dict[str, Any]] = []
+
+        def line(name: str, pts: FloatArray | None, color: str, width: float,
+                 dash: str | None = None, series: list[dict[str, Any]] = series) -> None:
+            if pts is None or pts.shape[0] < 2:
+                return
+            x, y = _xy(pts)
+            d: dict[str, Any] = {"name": name, "x": x, "y": y, "color": color, "width": width}
+            if dash:
+                d["dash"] = dash
+            series.append(d)
+
+        line("real trajectory", s.trajectory, C_REAL, 1.2)
+        line("after (robot alone)", s.after, C_AFTER, 1.0)
+        if k > 0:
+            line("initial limit cycle", c0, "#999999", 1.0, "3 3")
+        line("limit cycle of Theta", s.cycle, C_DESIRED, 2.4)
+        line("batch Theta*", s.star_cycle, C_STAR, 1.6, "7 4")
+        line("ground truth", s.truth_cycle, C_TRUTH, 1.2, "2 3")
+        points = []
+        for name, p in s.targets.items():
+            points.append({"x": float(p[0]), "y": float(p[1]), "label": name,
+                           "color": C_DESIRED, "r": 6})
+        for p in s.star_targets.values():
+            points.append({"x": float(p[0]), "y": float(p[1]), "label": "",
+                           "color": C_STAR, "marker": "x"})
+        for p in s.truth_targets.values():
+            points.append({"x": float(p[0]), "y": float(p[1]), "label": "",
+                           "color": C_TRUTH, "r": 2.5})
+        gx, gy = _xy(s.grid)
+        vx, vy = _xy(s.vectors)
+        title = ("Start: Theta_0" if k == 0 else
+                 f"Segment {k}: {s.t_from:.1f}-{s.t_to:.1f} s, Theta at its end")
+        cells.append(_fig(figs, f"f_ds_{k}", {
+            "kind": "xy", "title": title, "xlabel": f"{ax[0]} [m]", "ylabel": f"{ax[1]} [m]",
+            "xrange": [float(bounds[0, 0]), float(bounds[0, 1])],
+            "yrange": [float(bounds[1, 0]), float(bounds[1, 1])],
+            "arrows": {"x": gx, "y": gy, "u": vx, "v": vy, "scale": scale, "color": "#aaaaaa"},
+            "series": series, "points": points}))
+    cls = "grid3" if len(cells) >= 3 else "grid2"
+    out.append(f'<div class="{cls}">' + "".join(cells) + "</div>")
+    return "\n".join(out)
+
+
+def _segment_tables(task: Task, analysis: Analysis, results: dict[str, Any]) -> str:
+    segs = results.get("segments") or [s.as_dict() for s in analysis.segments]
+    out = ['<h2>Interaction segments: convergence and persistent excitation</h2>',
+           '<p class="help">PE: eigenvalues of the time-averaged Gram of S over the segment '
+           '(Eq. 13) for the adapted parameters; directions at or below delta are unexcited '
+           '(they do not converge). Predicted rates: epsilon alpha lambda (Eq. 12); observed: '
+           'the log-linear decay of ||u(t) - u_end||.</p>']
+    rows = []
+    for k, s in enumerate(segs):
+        pe = s.get("pe", {}) or {}
+        rates = pe.get("predicted_rates") or []
+        unexc = pe.get("unexcited") or []
+        ulab = "<br>".join(esc(u.get("label", "")) + f" (lambda = {fnum(u.get('eigenvalue'))})"
+                           for u in unexc) or "none"
+        ok = pe.get("satisfied")
+        conv = s.get("converged")
+        rows.append([
+            str(k + 1), f"{fnum(s.get('t_start'), '.2f')}-{fnum(s.get('t_end'), '.2f')}",
+            esc(", ".join(s.get("adapted", []))),
+            f'<span class="{"ok" if ok else "bad"}">{pe.get("rank", "-")}/{pe.get("size", "-")}'
+            "</span>",
+            f'<span class="num">{fnum(pe.get("min_eigenvalue"))}</span>',
+            fnum(pe.get("delta")), fnum(pe.get("condition")), ulab,
+            (f"{fnum(min(rates))} - {fnum(max(rates))}" if rates else "-"),
+            fnum(pe.get("observed_rate")),
+            f'<span class="{"ok" if conv else "bad"}">{"yes" if conv else "no"}</span>'
+            + (f" ({fnum(s.get('convergence_time'), '.2f')} s)" if conv else
+               f" <span class='help'>{esc((s.get('convergence') or {}).get('reason', ''))}"
+               "</span>"),
+        ])
+    out.append(table(["#", "t [s]", "adapted", "PE rank", "lambda_min", "delta", "condition",
+                      "unexcited directions", "predicted rates [1/s]", "observed rate [1/s]",
+                      "converged"], rows))
+    names = list(results.get("param_names") or task.param_names)
+    prow = []
+    for k, s in enumerate(segs):
+        te = s.get("theta_end") or []
+        ts_ = s.get("theta_star") or []
+        ci = s.get("theta_star_ci") or []
+        for j, n in enumerate(names):
+            if n not in (s.get("adapted") or []):
+                continue
+            prow.append([str(k + 1), esc(n), fnum(te[j] if j < len(te) else None),
+                         fnum(ts_[j] if j < len(ts_) else None),
+                         fnum(ci[j] if j < len(ci) else None)])
+    if prow:
+        out.append("<h3>Theta at each segment's end and the batch Theta* (Eq. 8)</h3>")
+        out.append(table(["segment", "parameter", "Theta_end", "Theta*", "95% half-width"],
+                         prow))
+    trow = []
+    for k, s in enumerate(segs):
+        ev = s.get("error_vs_truth")
+        if not ev:
+            continue
+        for what in ("theta_end", "theta_star"):
+            d = ev.get(what)
+            if d:
+                trow.append([str(k + 1), what, esc(", ".join(f"{a} = {fnum(b)}"
+                                                             for a, b in d.items()))])
+    if trow:
+        out.append("<h3>Errors against the ground truth</h3>")
+        out.append(table(["segment", "of", "errors (m, rad)"], trow))
+    return "\n".join(out)
+
+
+def _settings_tables(task: Task, result: ReplayResult, results: dict[str, Any]) -> str:
+    hyper = results.get("hyperparameters") or result.hyper.as_dict()
+    from dsreplay.adaptation.hyper import UNITS
+
+    out = ["<h2>Hyper-parameters</h2>",
+           table(["name", "value", "unit"], [[esc(k), esc(v), esc(UNITS.get(k, ""))]
+                                             for k, v in hyper.items()])]
+    params = result.parameters
+    out.append("<h3>Parameters</h3>")
+    out.append(table(["name", "Theta_0", "min", "max", "adapt", "Theta_final"], [
+        [esc(n), fnum(params.init[j]), fnum(params.lower[j]), fnum(params.upper[j]),
+         "yes" if params.adapt[j] else "no", fnum(result.theta_final[j])]
+        for j, n in enumerate(params.names)]))
+    desc = results.get("task") or task.describe()
+    consts = desc.get("constants", {}) if isinstance(desc, dict) else {}
+    if consts:
+        out.append("<h3>DS constants</h3>")
+        out.append(table(["mode", "constants"], [[esc(m), esc(", ".join(
+            f"{k} = {v}" for k, v in c.items()))] for m, c in consts.items()]))
+    return "\n".join(out)
+
+
+def _provenance(results: dict[str, Any]) -> str:
+    inp = results.get("input") or {}
+    prov = results.get("provenance") or {}
+    rows = [["input file", f"<code>{esc(inp.get('path', '-'))}</code>"],
+            ["format", esc(inp.get("format", "-"))],
+            ["sha256", f"<code>{esc(inp.get('sha256', '-'))}</code>"],
+            ["dsreplay", esc(results.get("dsreplay_version", "-"))]]
+    cmd = prov.get("command") or []
+    rows.append(["command line", "<code>" + esc(" ".join(str(c) for c in cmd) or "-")
+                 + "</code>"])
+    out = ["<h2>Provenance</h2>", table(["", ""], rows)]
+    versions = prov.get("versions") or {}
+    if versions:
+        out.append(table(["package", "version"], [[esc(k), esc(v)]
+                                                  for k, v in versions.items()]))
+    other = {k: v for k, v in inp.items() if k not in ("path", "format", "sha256")}
+    if other:
+        out.append("<details><summary>input details</summary><pre class=\"mono\">"
+                   + esc(json.dumps(other, indent=1, default=str)[:20000]) + "</pre></details>")
+    return "\n".join(out)
+
+
+def build_report_html(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
+                      results: dict[str, Any]) -> str:
+    """The report page as a string (see :func:`write_html_report`)."""
+    figs: list[dict[str, Any]] = []
+    inp = results.get("input") or {}
+    n_seg = len(analysis.segments)
+    conv = sum(1 for s in analysis.segments if s.convergence.converged)
+    pe_ok = sum(1 for s in analysis.segments if s.pe.satisfied)
+    head = (f"<h1>dsreplay report: {esc(task.kind)}</h1>"
+            f"<p class=\"sub\"><code>{esc(inp.get('path', ''))}</code> &middot; "
+            f"{streams.duration:.1f} s, {streams.n:,} samples, {result.t.size:,} updates "
+            f"&middot; {n_seg} interaction segment(s), {conv} converged, {pe_ok} with PE "
+            f"&middot; dsreplay {esc(results.get('dsreplay_version', ''))}</p>"
+            "<p class=\"help\">Plots: wheel to zoom, drag a box to zoom, shift+drag to pan, "
+            "double-click to reset, hover for values, click a legend entry to hide it. Time "
+            "plots zoom together. Long series show their min/max envelope "
+            f"(at most {MAX_POINTS} points per trace).</p>")
+    body = "\n".join([
+        head,
+        _time_figures(task, streams, result, analysis, figs),
+        _param_figures(task, result, analysis, results, figs),
+        _ds_figures(task, streams, result, analysis, results, figs),
+        _segment_tables(task, analysis, results),
+        _settings_tables(task, result, results),
+        _provenance(results),
+    ])
+    return page(f"dsreplay report: {task.kind}", body, figs)
+
+
+def write_html_report(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
+                      results: dict[str, Any], path: str | Path) -> Path:
+    """Write the self-contained HTML report of a fit to ``path`` (an ``.html`` file, or a
+    folder: then ``path/report.html``), atomically. Returns the file's path."""
+    target = Path(path)
+    if target.suffix.lower() not in (".html", ".htm"):
+        target = target / "report.html"
+    return write_text_atomic(target, build_report_html(task, streams, result, analysis,
+                                                       results))
