@@ -219,6 +219,64 @@ def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
         typer.echo(f"  warning: {w}")
 
 
+@app.command()
+@friendly
+def simulate(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Log to write (.mcap, .bag, or a "
+                                      "ROS 2 bag folder).")],
+    task: Annotated[str, typer.Option("--task", help="polishing | pickplace")] = "polishing",
+    duration: Annotated[float, typer.Option("--duration", help="Logged time [s].")] = 60.0,
+    robot: Annotated[str, typer.Option("--robot", help="LWR4 (KUKA LWR 4+), IIWA, Panda, "
+                                       "... (physics engine).")] = "LWR4",
+    intent: Annotated[str | None, typer.Option("--intent", help="The human's Theta*: "
+                                               "cx=-0.45,cy=0.08,a=0.10,b=0.14,phi=0.5")] = None,
+    interactions: Annotated[str | None, typer.Option("--interactions", help="Intervals [s]: "
+                                                     "10-40,55-85")] = None,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    no_adapt: Annotated[bool, typer.Option("--no-adapt", help="The robot keeps Theta(0).")]
+    = False,
+    fmt: Annotated[str, typer.Option("--format", help="mcap | ros1 | ros2-sqlite3 | "
+                                     "ros2-mcap")] = "mcap",
+    engine: Annotated[str, typer.Option("--engine", help="physics (robosuite/MuJoCo) | "
+                                        "kinematic (Eq. 8, exact, fast)")] = "physics",
+    quiet: QuietOpt = False,
+) -> None:
+    """Simulate an interaction log with a known truth (robosuite physics by default)."""
+    from dsreplay.sim.run import run_simulation, sim_config
+
+    if fmt not in ("mcap", "ros1", "ros2-sqlite3", "ros2-mcap"):
+        _fail(f"--format must be mcap, ros1, ros2-sqlite3 or ros2-mcap, got {fmt!r}")
+    if engine not in ("physics", "kinematic"):
+        _fail(f"--engine must be physics or kinematic, got {engine!r}")
+    cfg = sim_config(task, duration, robot, intent, interactions, seed, not no_adapt)
+    bar = None if quiet else _bar(duration)
+    path = run_simulation(cfg, out, engine=engine, format=fmt,  # type: ignore[arg-type]
+                          progress=bar)
+    if bar is not None:
+        bar.close()
+    if not quiet:
+        typer.echo(f"wrote {path}")
+
+
+class _Bar:
+    def __init__(self, total: float) -> None:
+        from tqdm import tqdm
+
+        self.total = total
+        self.bar = tqdm(total=round(total, 1), unit="sim s", file=sys.stderr, leave=False)
+
+    def __call__(self, fraction: float) -> None:
+        self.bar.n = round(min(1.0, fraction) * self.total, 1)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _bar(total: float) -> _Bar:
+    return _Bar(total)
+
+
 def main() -> None:
     app()
 

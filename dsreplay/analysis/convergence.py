@@ -16,7 +16,8 @@ class Convergence:
 
     Attributes:
         converged: Theta settled (stayed within ``tolerance`` of its final value, in normalised
-            units, for at least ``hold`` seconds up to the segment's end) and J fell (the median
+            units, for at least ``hold`` seconds and ``hold_fraction`` of the segment up to its
+            end: a slow drift that only looks settled at the end does not count) and J fell (the median
             cost of the last fifth is below ``cost_ratio`` times that of the first fifth).
         convergence_time: seconds from the segment start to settling (None if never).
         cost_start, cost_end: median J over the first and last fifth of the segment.
@@ -47,7 +48,7 @@ def observed_decay_rate(t: FloatArray, dist: FloatArray) -> float | None:
 
 def segment_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, *,
                         tolerance: float = 0.02, hold: float = 1.0,
-                        cost_ratio: float = 0.9) -> Convergence:
+                        hold_fraction: float = 0.25, cost_ratio: float = 0.9) -> Convergence:
     """Verdict from the updates of one segment: times ``t`` [s], coordinates ``u`` (U, q)
     of the adapted parameters (normalised), and costs ``cost`` (U,)."""
     if t.size < 3 or u.shape[1] == 0:
@@ -64,7 +65,7 @@ def segment_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, *,
     falls = c1 < cost_ratio * c0 or c0 <= 1e-12
     dist = np.linalg.norm(u - u[-1], axis=1)
     rate = observed_decay_rate(t[: i_settle + 1] - t[0], dist[: i_settle + 1])
-    need_hold = max(hold, 0.1 * float(t[-1] - t[0]))
+    need_hold = max(hold, hold_fraction * float(t[-1] - t[0]))
     reasons = []
     if held < need_hold:
         reasons.append(f"Theta still moving: settled for {held:.2f} s < {need_hold:.2f} s")

@@ -192,7 +192,8 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
                               extras=extras)
     streams, report = load_streams(path, stream_cfg)
     read_s = time.perf_counter() - t0
-    load_info = report.as_dict() if hasattr(report, "as_dict") else {}
+    load_info = report.to_dict()
+    load_info.pop("metadata", None)  # config and truth are reported on their own
     fr = fit_streams(streams, cfg, load_info=load_info, truth=truth, command=command,
                      progress=progress, load_report=report)
     fr.timings["read"] = read_s
