@@ -244,6 +244,23 @@ def test_other_robosuite_arm_runs() -> None:
     assert abs(r.position[late, 2].mean() - r.config.surface_z) < 0.02  # on the table
 
 
+def test_point_velocity_equals_the_library_ds() -> None:
+    from dsreplay.ds import make_task
+    from dsreplay.sim.physics.fastds import point_velocity
+
+    rng = np.random.default_rng(1)
+    for kind in ("polishing", "pickplace"):
+        task = make_task(kind)
+        f = point_velocity(task)
+        assert f.__name__ == "quick"  # the fast path, not the fallback
+        for _ in range(200):
+            th = rng.uniform(task.parameters.lower, task.parameters.upper)
+            mode = int(rng.integers(len(task.modes)))
+            x = rng.normal(-0.4, 0.3, task.dim)
+            np.testing.assert_allclose(f(x, th, mode), task.velocity(x, th, mode),
+                                       rtol=1e-10, atol=1e-13)
+
+
 # ----------------------------------------------------------------------------- config
 
 

@@ -23,7 +23,7 @@ faded.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,9 +113,13 @@ class Human:
     """Stateful human: call :meth:`force` once per control tick, in time order."""
 
     def __init__(self, cfg: HumanConfig, task: Task, axis_index: Sequence[int], dt: float,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator,
+                 velocity: Callable[[FloatArray, FloatArray, int], FloatArray] | None = None
+                 ) -> None:
         self.cfg = cfg
         self.task = task
+        self._velocity = velocity or (lambda x, th, mode: np.asarray(
+            task.velocity(x, th, mode), dtype=np.float64))
         self.axis_index = list(axis_index)
         self.dt = dt
         self.rng = rng
@@ -134,17 +138,18 @@ class Human:
         self._tick = 0
         self._fstar = np.zeros(3)
         self.engaged: Interaction | None = None
+        self.engaged_index = -1
         self.engaged_at = 0.0
         #: (interaction index, engaged at, released at) for the ground truth.
         self.history: list[tuple[int, float, float]] = []
         self._thetas = [np.asarray(it.theta_star, dtype=np.float64)
                         for it in cfg.interactions]
 
-    def _active(self, t: float, mode_name: str) -> Interaction | None:
-        for it in self.cfg.interactions:
+    def _active(self, t: float, mode_name: str) -> int:
+        for i, it in enumerate(self.cfg.interactions):
             if it.t_start <= t <= it.t_end and (it.mode is None or it.mode == mode_name):
-                return it
-        return None
+                return i
+        return -1
 
     def envelope(self, t: float) -> float:
         """s(t): raised-cosine onset after engagement and offset before t_end."""
@@ -162,16 +167,19 @@ class Human:
         robot's active DS (the human means that DS, with their parameters Theta*).
         """
         mode_name = self.task.modes[mode].name
-        it = self._active(t, mode_name)
-        if it is None and self.engaged is not None and t <= self.engaged.t_end:
-            it = self.engaged  # keep holding on while the DS switches under the human's hands
-        if it is not self.engaged:
+        i = self._active(t, mode_name)
+        if i < 0 and self.engaged is not None and t <= self.engaged.t_end:
+            i = self.engaged_index  # keep holding on while the DS switches under the hands
+        if i != self.engaged_index:
             if self.engaged is not None:
                 self._close(t)
-            self.engaged, self.engaged_at = it, t
-            if it is not None:
-                self.history.append((self.cfg.interactions.index(it), t, it.t_end))
+            self.engaged_index = i
+            self.engaged = self.cfg.interactions[i] if i >= 0 else None
+            self.engaged_at = t
+            if i >= 0:
+                self.history.append((i, t, self.cfg.interactions[i].t_end))
                 self._tick = 0
+        it = self.engaged
         if self.cfg.noise > 0:
             if self._k >= self._innov.shape[0]:
                 self._innov = self.rng.standard_normal((4096, 3)) * self._sig
@@ -182,8 +190,8 @@ class Human:
             return np.zeros(3), 0.0
         s = self.envelope(t)
         if self._tick % self._every == 0:
-            theta = self._thetas[self.cfg.interactions.index(it)]
-            f = self.task.velocity(x[self.axis_index], theta, mode)
+            theta = self._thetas[self.engaged_index]
+            f = self._velocity(x[self.axis_index], theta, mode)
             self._fstar = np.zeros(3)
             self._fstar[self.axis_index] = f
         self._tick += 1

@@ -69,9 +69,11 @@ def fit_config(result: SimResult) -> dict[str, Any]:
     params = {name: {k: v for k, v in spec.items()
                      if not (isinstance(v, float) and not math.isfinite(v))}
               for name, spec in result.params.as_dict().items()}
-    task: dict[str, Any] = {"kind": cfg.task, "params": params}
-    if cfg.constants:
-        task["ds"] = {k: float(v) for k, v in cfg.constants.items()}
+    constants = dict(result.task.modes[0].ds.constants())
+    if result.task.switching == "attractor":
+        constants["switch_radius"] = result.task.switch_radius
+    constants.update({k: float(v) for k, v in cfg.constants.items()})
+    task: dict[str, Any] = {"kind": cfg.task, "ds": constants, "params": params}
     return _finite({  # type: ignore[no-any-return]
         "streams": {
             "pose": POSE_TOPIC, "twist": TWIST_TOPIC, "wrench": WRENCH_TOPIC,

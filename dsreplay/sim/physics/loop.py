@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 from typing import Any
 
 import mujoco
@@ -33,6 +34,7 @@ from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
 from dsreplay.sim.physics.config import SimConfig, start_position
 from dsreplay.sim.physics.controller import ImpedanceController
+from dsreplay.sim.physics.fastds import point_velocity
 from dsreplay.sim.physics.human import Human
 from dsreplay.sim.physics.sensor import ForceTorqueSensor, contact_force
 from dsreplay.sim.physics.world import World, build_world, tool_down_rotation
@@ -63,7 +65,8 @@ class SimResult:
         envelope: (N,) the human's s(t) (0 = hands off).
         truth: the ground-truth record stored in logs (``dsreplay.ground_truth``).
         robot: robosuite robot name; wrench_frame: ROS frame id of ``wrench``.
-        wall_time: seconds spent simulating; build_time: building the world.
+        wall_time: seconds spent simulating; build_time: building the world; cpu_time:
+            process CPU seconds of the loop (wall_time minus waiting for a busy machine).
     """
 
     config: SimConfig
@@ -93,7 +96,8 @@ class SimResult:
     wrench_frame: str
     wall_time: float = 0.0
     build_time: float = 0.0
-    info: dict[str, Any] = field(default_factory=dict)
+    cpu_time: float = 0.0
+    info: dict[str, Any] = dc_field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -184,7 +188,8 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
             ctl.hold_target[2] += (f_c - cfg.preload) / (k_eff * 0.1) * dt
 
     adapter = OnlineAdapter(task, hyper, params if cfg.adapt else _null_params(params))
-    human = Human(hcfg, task, axis_idx, dt, rng)
+    field = point_velocity(task)
+    human = Human(hcfg, task, axis_idx, dt, rng, field)
     sensor = ForceTorqueSensor(cfg.sensor, world, rng, dt)
     n_ticks = round(cfg.duration / dt) + 1
     every = round(cfg.rate / cfg.log_rate)
@@ -198,6 +203,7 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
     tool = world.tool_body
     report = max(1, n_ticks // 100)
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     j = 0
     for k in range(n_ticks):
         t = k * dt
@@ -205,7 +211,8 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
         s = ctl.read()
         f_h, env = human.force(t, s.x, s.v, adapter.mode)
         d.xfrc_applied[tool, :3] = f_h if identity_base else base_rot @ f_h
-        xdot_d = ctl.desired_velocity(s, adapter.desired_velocity(s.x[axis_idx]))
+        # xdot_d = f(x_r; Theta(t)) of the active DS (== adapter.desired_velocity, faster)
+        xdot_d = ctl.desired_velocity(s, field(s.x[axis_idx], adapter.theta, adapter.mode))
         tau = ctl.torques(s, xdot_d)
         ctl.apply(tau)
         mujoco.mj_step2(m, d)
@@ -235,6 +242,7 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
         if progress is not None and k % report == 0:
             progress(k / n_ticks)
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
     if progress is not None:
         progress(1.0)
     if sc.joint_velocity_noise > 0:
@@ -249,7 +257,7 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
         joint_names=world.joint_names, q=rec.q, qd=rec.qd, effort=rec.effort,
         xdot_d=rec.xdot_d, theta=rec.theta, mode=rec.mode, human_force=rec.human,
         contact_force=rec.contact, envelope=rec.env, truth=truth, robot=world.robot,
-        wrench_frame=sc.frame_id, wall_time=wall, build_time=build_time,
+        wrench_frame=sc.frame_id, wall_time=wall, build_time=build_time, cpu_time=cpu,
         info={"hold_target": hold.tolist(), "q0": q0.tolist(), "tool_mass": world.tool_mass},
     )
 
