@@ -81,8 +81,8 @@ def interp_quaternion(src_ns: IntArray, q: FloatArray, dst_ns: IntArray) -> Floa
         if float(np.dot(q[i], q[i - 1])) < 0.0:
             q[i] = -q[i]
     out = interp_linear(src_ns, q, dst_ns, int(src_ns[0]) if src_ns.shape[0] else 0)
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        norm = np.linalg.norm(out, axis=1, keepdims=True)
         return np.asarray(out / norm, dtype=np.float64)
 
 
@@ -142,8 +142,8 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
     orientation = None
     if pose.has("qx", "qy", "qz", "qw"):
         q = pose_v[:, [pose.columns.index(c) for c in ("qx", "qy", "qz", "qw")]]
-        norm = np.linalg.norm(q, axis=1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            norm = np.linalg.norm(q, axis=1, keepdims=True)
             orientation = np.ascontiguousarray(q / norm)
     w = np.full((n, 6), np.nan)
     names = ("fx", "fy", "fz", "tx", "ty", "tz")
