@@ -240,6 +240,22 @@ def test_supported_types_all_round_trip(tmp_path: Path) -> None:
     assert js.columns == ("j1", "j2") and empty.values.shape == (8, 0)
 
 
+@pytest.mark.parametrize("comp", ["zstd", "lz4", "none"])
+def test_mcap_compressions(tmp_path: Path, comp: str) -> None:
+    from mcap.stream_reader import StreamReader
+
+    path = write_log(tmp_path / "c.mcap", robot_topics(50), mcap_compression=comp)  # type: ignore[arg-type]
+    with path.open("rb") as fh:
+        chunks = {r.compression for r in StreamReader(fh, emit_chunks=True).records
+                  if type(r).__name__ == "Chunk"}
+    assert chunks == {"" if comp == "none" else comp}
+    with open_log(path) as log:
+        np.testing.assert_array_equal(log.read("/robot/ee_pose").values[:, :3],
+                                      robot_topics(50)[0].fields["position"])
+    with pytest.raises(LogWriteError, match="compression"):
+        write_log(tmp_path / "d.mcap", robot_topics(5), mcap_compression="gzip")  # type: ignore[arg-type]
+
+
 @pytest.mark.slow
 def test_writing_many_messages_is_not_slow(tmp_path: Path) -> None:
     """1.8M messages (an hour of one 500 Hz topic) in well under the minutes a per-message

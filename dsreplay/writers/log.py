@@ -35,6 +35,7 @@ from dsreplay.readers.log import METADATA_TOPIC
 from dsreplay.writers.topics import TopicData, payloads, times_ns, validate
 
 LogFormat = Literal["mcap", "ros2-mcap", "ros2-sqlite3", "ros1"]
+McapCompression = Literal["zstd", "lz4", "none"]
 FORMATS: tuple[LogFormat, ...] = ("mcap", "ros2-mcap", "ros2-sqlite3", "ros1")
 
 _MCAP_CHUNK = 1 << 20
@@ -78,7 +79,7 @@ def _order(topics: Sequence[TopicData], ros1: bool) -> tuple[list[np.ndarray[Any
 
 
 def _write_mcap(path: Path, topics: Sequence[TopicData],
-                metadata: dict[str, dict[str, str]] | None) -> None:
+                metadata: dict[str, dict[str, str]] | None, compression: str) -> None:
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import CompressionType, Writer
 
@@ -88,7 +89,9 @@ def _write_mcap(path: Path, topics: Sequence[TopicData],
     data = [payloads(td, "cdr", store) for td in topics]
     _ns, kk, ii, tt = _order(topics, False)
     with path.open("wb") as fh:
-        w = Writer(fh, chunk_size=_MCAP_CHUNK, compression=CompressionType.ZSTD)
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}[compression]
+        w = Writer(fh, chunk_size=_MCAP_CHUNK, compression=comp)
         w.start(profile="ros2", library=f"dsreplay {__version__} (mcap writer)")
         schemas: dict[str, int] = {}
         chans: list[int] = []
@@ -141,8 +144,12 @@ def _tmp_name(path: Path) -> Path:
 
 
 def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogFormat = "mcap",
-              metadata: dict[str, dict[str, str]] | None = None) -> Path:
+              metadata: dict[str, dict[str, str]] | None = None,
+              mcap_compression: McapCompression = "zstd") -> Path:
     """Write ``topics`` to ``path`` in ``format``; returns the path written.
+
+    ``mcap_compression`` (``"zstd"``, ``"lz4"``, ``"none"``) sets the chunk compression of the
+    ``mcap`` format (lz4 files are larger but decompress several times faster).
 
     An existing log at ``path`` (a file for ``mcap``/``ros1``, a bag folder with
     ``metadata.yaml`` for the ROS 2 formats) is replaced; anything else there is refused.
@@ -151,6 +158,9 @@ def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogForma
         DataError: a topic's arrays do not fit its type (the message says which).
         LogWriteError: unknown format, a non-log in the way, or an I/O error.
     """
+    if mcap_compression not in ("zstd", "lz4", "none"):
+        raise LogWriteError(f"unknown mcap compression {mcap_compression!r}; choose zstd, lz4 "
+                            "or none")
     if format not in FORMATS:
         raise LogWriteError(f"unknown log format {format!r}; choose one of {', '.join(FORMATS)}")
     target = Path(path)
@@ -188,7 +198,7 @@ def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogForma
                 shutil.rmtree(old, ignore_errors=True)
             tmp.rmdir()
         elif format == "mcap":
-            _write_mcap(tmp, all_topics, metadata)
+            _write_mcap(tmp, all_topics, metadata, mcap_compression)
             os.replace(tmp, target)
         else:
             _write_rosbags(tmp, all_topics, format)
