@@ -16,7 +16,13 @@ The log carries the robot's topics (``/lwr/ee_pose``, ``/lwr/ee_twist``, ``/lwr/
 metadata records, ``dsreplay.ground_truth`` and ``dsreplay.config``.
 """
 
-from dsreplay.sim.physics.config import SimConfig, default_human, default_hyper, default_parameters
+from dsreplay.sim.physics.config import (
+    SimConfig,
+    default_gains,
+    default_human,
+    default_hyper,
+    default_parameters,
+)
 from dsreplay.sim.physics.controller import ControllerGains
 from dsreplay.sim.physics.human import HumanConfig, Interaction, interactions
 from dsreplay.sim.physics.log import write_sim_log
@@ -32,6 +38,7 @@ __all__ = [
     "SimConfig",
     "SimResult",
     "available_robots",
+    "default_gains",
     "default_human",
     "default_hyper",
     "default_parameters",
