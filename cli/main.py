@@ -233,6 +233,8 @@ def simulate(
     interactions: Annotated[str | None, typer.Option("--interactions", help="Intervals [s]: "
                                                      "10-40,55-85")] = None,
     seed: Annotated[int, typer.Option("--seed")] = 0,
+    log_rate: Annotated[float, typer.Option("--log-rate", help="Logging rate [Hz] (divides "
+                                            "the 500 Hz control rate).")] = 500.0,
     no_adapt: Annotated[bool, typer.Option("--no-adapt", help="The robot keeps Theta(0).")]
     = False,
     fmt: Annotated[str, typer.Option("--format", help="mcap | ros1 | ros2-sqlite3 | "
@@ -248,7 +250,8 @@ def simulate(
         _fail(f"--format must be mcap, ros1, ros2-sqlite3 or ros2-mcap, got {fmt!r}")
     if engine not in ("physics", "kinematic"):
         _fail(f"--engine must be physics or kinematic, got {engine!r}")
-    cfg = sim_config(task, duration, robot, intent, interactions, seed, not no_adapt)
+    cfg = sim_config(task, duration, robot, intent, interactions, seed, not no_adapt,
+                     {"log_rate": log_rate})
     bar = None if quiet else _bar(duration)
     path = run_simulation(cfg, out, engine=engine, format=fmt,  # type: ignore[arg-type]
                           progress=bar)

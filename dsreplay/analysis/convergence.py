@@ -20,7 +20,9 @@ class Convergence:
             end: a slow drift that only looks settled at the end does not count) and J fell (the median
             cost of the last fifth is below ``cost_ratio`` times that of the first fifth).
         convergence_time: seconds from the segment start to settling (None if never).
-        cost_start, cost_end: median J over the first and last fifth of the segment.
+        cost_start, cost_end: median J over the first and last fifth of the segment; J falls
+            when ``cost_end`` is below ``cost_ratio`` times the peak of J's moving average
+            (a tenth of the segment wide): the human's push first raises the error.
         observed_rate: decay rate [1/s] of ||u(t) - u_end|| before settling (log-linear fit).
         reason: why not, when not converged.
     """
@@ -62,7 +64,10 @@ def segment_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, *,
     fifth = max(1, t.size // 5)
     c0 = float(np.median(cost[:fifth]))
     c1 = float(np.median(cost[-fifth:]))
-    falls = c1 < cost_ratio * c0 or c0 <= 1e-12
+    tenth = max(1, t.size // 10)
+    smooth = np.convolve(cost, np.ones(tenth) / tenth, mode="valid")
+    peak = float(smooth.max()) if smooth.size else c0
+    falls = c1 < cost_ratio * peak or peak <= 1e-12
     dist = np.linalg.norm(u - u[-1], axis=1)
     rate = observed_decay_rate(t[: i_settle + 1] - t[0], dist[: i_settle + 1])
     need_hold = max(hold, hold_fraction * float(t[-1] - t[0]))
@@ -70,7 +75,7 @@ def segment_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, *,
     if held < need_hold:
         reasons.append(f"Theta still moving: settled for {held:.2f} s < {need_hold:.2f} s")
     if not falls:
-        reasons.append(f"J did not fall ({c0:.3g} -> {c1:.3g})")
+        reasons.append(f"J did not fall (peak {peak:.3g} -> {c1:.3g} at the end)")
     ok = not reasons
     return Convergence(ok, float(t[i_settle] - t[0]) if held >= need_hold else None, c0, c1,
                        rate, tolerance, "; ".join(reasons))
