@@ -244,7 +244,9 @@ class _Acc:
         if time_source == "header":
             if not has_stamp:
                 time_source = "log"
-                notes.append(f"{self.msgtype} has no header stamp: used log (receive) time")
+                if self.kind in ("pose", "twist", "wrench"):  # arrays/strings rarely have one
+                    notes.append(f"{self.msgtype} has no header stamp: used log (receive) "
+                                 "time")
                 t_ns = log
             else:
                 t_ns = np.concatenate([p.stamp for p in self.parts if p.stamp is not None])
