@@ -213,8 +213,19 @@ def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
         typer.echo(f"  {tp['topic']:<32} {tp['msgtype']:<40} {tp['count']:>9} msgs "
                    f"{(tp.get('rate') or 0):8.1f} Hz")
     streams = info.get("streams", {})
+    if streams:
+        typer.echo("streams fit would use:")
     for k, v in streams.items():
-        typer.echo(f"  {k:<7} -> {v}")
+        if k == "extras":
+            for name, topic in (v or {}).items():
+                typer.echo(f"  {name:<7} <- {topic}")
+            continue
+        if isinstance(v, dict):
+            typer.echo(f"  {k:<7} <- {v.get('topic')} ({v.get('type')})")
+        else:
+            typer.echo(f"  {k:<7} <- {v if v is not None else '(none: estimated/absent)'}")
+    if info.get("selection_error"):
+        typer.echo(f"cannot choose the streams: {info['selection_error']}")
     for w in info.get("warnings", []):
         typer.echo(f"  warning: {w}")
 
