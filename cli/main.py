@@ -217,8 +217,10 @@ def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
         typer.echo("streams fit would use:")
     for k, v in streams.items():
         if k == "extras":
-            for name, topic in (v or {}).items():
-                typer.echo(f"  {name:<7} <- {topic}")
+            for name, ex in (v or {}).items():
+                topic = ex.get("topic") if isinstance(ex, dict) else ex
+                kind = f" ({ex.get('type')})" if isinstance(ex, dict) else ""
+                typer.echo(f"  {name:<7} <- {topic}{kind}")
             continue
         if isinstance(v, dict):
             typer.echo(f"  {k:<7} <- {v.get('topic')} ({v.get('type')})")
