@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import time
 from pathlib import Path
 from typing import Any
 
@@ -256,17 +255,16 @@ def test_mcap_compressions(tmp_path: Path, comp: str) -> None:
         write_log(tmp_path / "d.mcap", robot_topics(5), mcap_compression="gzip")  # type: ignore[arg-type]
 
 
-@pytest.mark.slow
-def test_writing_many_messages_is_not_slow(tmp_path: Path) -> None:
-    """1.8M messages (an hour of one 500 Hz topic) in well under the minutes a per-message
-    library serializer would need."""
-    n = 1_800_000
+def test_writing_many_messages_round_trips(tmp_path: Path) -> None:
+    """A long topic goes through the bulk encoder and back intact (the speed of writing is
+    measured in benchmarks/bench_read.py, not here)."""
+    n = 300_000
     t = T0 + np.arange(n) / 500.0
+    force = np.random.default_rng(0).normal(size=(n, 3))
     td = TopicData("/w", "geometry_msgs/msg/WrenchStamped", t,
-                   {"force": np.ones((n, 3)), "torque": np.zeros((n, 3))}, "ft")
-    t0 = time.perf_counter()
+                   {"force": force, "torque": np.zeros((n, 3))}, "ft")
     write_log(tmp_path / "big.mcap", [td])
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 120, elapsed
     with open_log(tmp_path / "big.mcap") as log:
+        s = log.read("/w")
+        assert np.array_equal(s.values[:, :3], force)
         assert log.read("/w").n == n
