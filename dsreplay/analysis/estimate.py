@@ -69,7 +69,7 @@ def _ci(jac: FloatArray, resid: FloatArray, n_par: int) -> FloatArray:
 def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
                         theta_robot: FloatArray, modes: NDArray[np.int64],
                         theta_guess: FloatArray, *, alpha: float | str = "fit",
-                        max_samples: int = 4000, alpha_max_ci: float = 0.5,
+                        max_samples: int = 2000, alpha_max_ci: float = 0.5,
                         alpha_fallback: float = 1.0) -> BatchEstimate:
     """Fit Eq. 8 to one segment's samples: x, xdot (N, m), theta_robot (N, p), modes (N,)."""
     n = x.shape[0]

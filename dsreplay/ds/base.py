@@ -145,7 +145,11 @@ class Task:
     def velocity_modes(self, x: Array, theta: Array, modes: NDArray[np.int_]) -> Array:
         """f at each sample with its own mode: x (N, m), theta (N, p) or (p,), modes (N,)."""
         x = np.asarray(x)
-        theta = np.broadcast_to(np.asarray(theta), (x.shape[0], self.p))
+        theta = np.asarray(theta)
+        modes = np.asarray(modes)
+        if modes.size and np.all(modes == modes[0]):
+            return self.velocity(x, theta, int(modes[0]))
+        theta = np.broadcast_to(theta, (x.shape[0], self.p))
         out = np.zeros(x.shape, dtype=np.result_type(x, theta))
         for i in np.unique(modes):
             sel = modes == i

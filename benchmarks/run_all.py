@@ -1,0 +1,31 @@
+"""``make bench``: every benchmark in turn, each printing its figures and its ratio to the
+stated baseline. Logs are cached in /tmp/dsreplay-bench between runs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BENCHES = ["bench_replay.py", "bench_velocity.py", "bench_read.py", "bench_fit.py",
+           "bench_simulate.py", "bench_outputs.py"]
+
+
+def main() -> int:
+    failed = []
+    for name in BENCHES:
+        print(f"\n=== {name} ===", flush=True)
+        t0 = time.perf_counter()
+        rc = subprocess.call([sys.executable, str(HERE / name)])
+        print(f"--- {name}: {time.perf_counter() - t0:.0f} s wall, exit {rc}", flush=True)
+        if rc:
+            failed.append(name)
+    if failed:
+        print(f"failed: {', '.join(failed)}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
