@@ -356,7 +356,7 @@ def page(title: str, body: str, figures: list[dict[str, Any]]) -> str:
     var c = document.getElementById(f.id);
     if (!c) return;
     f.spec.width = c.clientWidth || 800;
-    if (f.spec.kind === "xy") f.spec.height = Math.min(f.spec.width, 520);
+    if (f.spec.kind === "xy" && !f.spec.height) f.spec.height = Math.min(f.spec.width, 520);
     DSPlot.create(c, f.spec);
     made++;
   });

@@ -10,7 +10,7 @@
   "use strict";
   var NS = "http://www.w3.org/2000/svg";
   var groups = {};
-  var M = { l: 62, r: 14, t: 26, b: 34 };
+  var M = { l: 70, r: 14, t: 26, b: 34 };
 
   function el(tag, attrs, parent) {
     var e = document.createElementNS(NS, tag);
@@ -128,7 +128,7 @@
     (sp.arrows ? [sp.arrows] : []).forEach(function (a) { xs.push(a.x); ys.push(a.y); });
     var xr = sp.xrange || finiteRange(xs), yr = sp.yrange || finiteRange(ys.concat((sp.rects || []).map(function (r) { return [r.y0, r.y1]; })));
     if (!sp.xrange && this.kind === "time") xr = finiteRange(xs, undefined, undefined, null, true);
-    if (this.kind === "xy") {
+    if (this.kind === "xy" && sp.equal !== false) {
       // equal aspect: widen the narrower axis
       var cx = (xr[0] + xr[1]) / 2, cy = (yr[0] + yr[1]) / 2;
       var sx = (xr[1] - xr[0]) / this.pw, sy = (yr[1] - yr[0]) / this.ph, s = Math.max(sx, sy);
@@ -286,8 +286,10 @@
       if (self.kind === "xy") {
         if (Math.abs(p[1] - d.p[1]) < 4) return;
         var y0 = self.iy(Math.max(p[1], d.p[1])), y1 = self.iy(Math.min(p[1], d.p[1]));
-        var cx = (v[0] + v[1]) / 2, cy = (y0 + y1) / 2, s = Math.max((v[1] - v[0]) / self.pw, (y1 - y0) / self.ph);
-        v = [cx - s * self.pw / 2, cx + s * self.pw / 2, cy - s * self.ph / 2, cy + s * self.ph / 2];
+        if (self.spec.equal === false) { v[2] = y0; v[3] = y1; } else {
+          var cx = (v[0] + v[1]) / 2, cy = (y0 + y1) / 2, s = Math.max((v[1] - v[0]) / self.pw, (y1 - y0) / self.ph);
+          v = [cx - s * self.pw / 2, cx + s * self.pw / 2, cy - s * self.ph / 2, cy + s * self.ph / 2];
+        }
       }
       self.setView(v);
     });
@@ -332,7 +334,7 @@
       });
       (this.spec.points || []).forEach(function (q) {
         var dx = self.sx(q.x) - p[0], dy = self.sy(q.y) - p[1], d = dx * dx + dy * dy;
-        if (d < bd) { bd = d; best = [q.label || "point", q.x, q.y, q.color, null]; }
+        if (d < bd) { bd = d; best = [q.tip || q.label || "point", q.x, q.y, q.color, null]; }
       });
       var xl = this.spec.xlabel || "x", yl = this.spec.ylabel || "y";
       rows.push(xl + " = " + fmt(this.ix(p[0])) + ", " + yl + " = " + fmt(this.iy(p[1])));
