@@ -293,6 +293,140 @@ def _bar(total: float) -> _Bar:
     return _Bar(total)
 
 
+def _grid(items: list[str] | None) -> dict[str, list[Any]]:
+    import tomllib
+
+    grid: dict[str, list[Any]] = {}
+    for item in items or []:
+        if "=" not in item:
+            _fail(f"--grid expects KEY=V1,V2,..., got {item!r}")
+        key, raw = item.split("=", 1)
+        try:
+            values = tomllib.loads(f"v = [{raw}]")["v"]
+        except tomllib.TOMLDecodeError:
+            _fail(f"--grid {key}: values must be numbers or booleans, got {raw!r}")
+        grid[key.strip()] = values
+    return grid
+
+
+def _ranges(items: list[str] | None) -> dict[str, tuple[float, float]]:
+    out: dict[str, tuple[float, float]] = {}
+    for item in items or []:
+        try:
+            key, raw = item.split("=", 1)
+            lo, hi = (float(v) for v in raw.split(","))
+        except ValueError:
+            _fail(f"--range expects KEY=LOW,HIGH, got {item!r}")
+        out[key.strip()] = (lo, hi)
+    return out
+
+
+@app.command()
+@friendly
+def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
+          config: ConfigOpt = None, task: TaskOpt = None,
+          grid: Annotated[list[str] | None, typer.Option("--grid", help="A grid axis: "
+                          "adaptation.epsilon=0.5,1,2 (repeatable; Cartesian product).")] = None,
+          random: Annotated[int | None, typer.Option("--random", help="Also N random "
+                            "configurations within --range (default: the grid's extent).")]
+          = None,
+          range_: Annotated[list[str] | None, typer.Option("--range", help="KEY=LOW,HIGH "
+                            "for --random.")] = None,
+          out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder.")] = None,
+          executor: Annotated[str, typer.Option("--executor", help="local | dask")] = "local",
+          scheduler: Annotated[str | None, typer.Option("--scheduler", help="Dask scheduler "
+                               "address (with --executor dask).")] = None,
+          workers: Annotated[int, typer.Option("--workers", help="Local worker processes.")]
+          = 2,
+          set_: SetOpt = None, pose_topic: PoseOpt = None, twist_topic: TwistOpt = None,
+          wrench_topic: WrenchOpt = None, quiet: QuietOpt = False) -> None:
+    """Compare hyper-parameters: every configuration a full fit on streams read once."""
+    from dsreplay.fitting import fit as run_fit
+    from dsreplay.outputs.sweep import run_sweep, write_sweep_outputs
+
+    if not log.exists():
+        _fail(f"{log}: no such file or folder")
+    if executor not in ("local", "dask"):
+        _fail(f"--executor must be local or dask, got {executor!r}")
+    if executor == "dask" and not scheduler:
+        _fail("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    g = _grid(grid)
+    if not g and not random:
+        _fail("nothing to sweep: give --grid KEY=V1,V2 (and/or --random N with --range)")
+    out_dir = out or default_out(log).with_name(default_out(log).name + "-sweep")
+    progress = Progress(quiet)
+    fr = run_fit(log, config_layers=_layers(config), task=task,
+                 sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
+                 command=["dsreplay", *sys.argv[1:]], progress=progress)
+    from tqdm import tqdm
+
+    bar = None if quiet else tqdm(unit="run", file=sys.stderr, leave=False)
+
+    def tick(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+    df = run_sweep(fr.task, fr.streams, fr.config.hyper, g, random, _ranges(range_) or None,
+                   fr.config.analysis, executor, scheduler, workers,  # type: ignore[arg-type]
+                   tick, ground_truth=fr.ground_truth)
+    if bar is not None:
+        bar.close()
+    paths = write_sweep_outputs(df, out_dir)
+    if not quiet:
+        ok = int((df["status"] == "ok").sum()) if "status" in df else len(df)
+        typer.echo(f"{len(df)} configurations ({ok} ok) -> {out_dir}/ "
+                   f"({', '.join(p.name for p in paths.values())})")
+
+
+@app.command()
+@friendly
+def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of dsreplay fit.")],
+           out: Annotated[Path | None, typer.Option("--out", "-o", help="Where the "
+                          "comparison report goes (several folders).")] = None,
+           quiet: QuietOpt = False) -> None:
+    """Re-render a report from its results, or compare several results in one report."""
+    from dsreplay.outputs.results import load_results
+
+    for d in dirs:
+        if not (d / "results.json").exists():
+            _fail(f"{d}: no results.json (run dsreplay fit first)")
+    if len(dirs) > 1:
+        from dsreplay.outputs.compare_report import write_comparison_report
+
+        path = write_comparison_report([load_results(d) for d in dirs],
+                                       out or Path("reports") / "compare.html",
+                                       labels=[d.name for d in dirs])
+        if not quiet:
+            typer.echo(f"wrote {path}")
+        return
+    from dsreplay.fitting import fit as run_fit
+
+    res = load_results(dirs[0])
+    src = Path(res.get("input", {}).get("path", ""))
+    if not src.exists():
+        _fail(f"the log behind {dirs[0]} ({src}) is gone; re-rendering needs it")
+    fr = run_fit(src, config_layers=[res.get("config", {})],
+                 command=res.get("provenance", {}).get("command"),
+                 progress=Progress(quiet))
+    _write_views(fr, dirs[0], Progress(quiet))
+    if not quiet:
+        typer.echo(f"re-rendered {dirs[0]}/report.html and recording.rrd")
+
+
+@app.command()
+@friendly
+def view(path: Annotated[Path, typer.Argument(help="A result folder or a .rrd file.")]) -> None:
+    """Open the rerun viewer on a fit's recording."""
+    import subprocess
+
+    rrd = path / "recording.rrd" if path.is_dir() else path
+    if not rrd.exists():
+        _fail(f"{rrd}: no recording (run dsreplay fit without --no-report)")
+    raise typer.Exit(subprocess.call([sys.executable, "-m", "rerun", str(rrd)]))
+
+
 def main() -> None:
     app()
 

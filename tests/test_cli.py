@@ -130,3 +130,36 @@ def test_simulate_kinematic_round_trip(tmp_path: Path) -> None:
     bad = run("simulate", "--engine", "kinematic", "--interactions", "30-10", "--out",
               str(tmp_path / "x.mcap"))
     assert bad.returncode == 2 and "--interactions" in bad.stderr
+
+
+def test_sweep_report_and_view(polishing_mcap: Path, tmp_path: Path) -> None:
+    import pandas as pd
+
+    out = tmp_path / "sweep"
+    r = run("sweep", str(polishing_mcap), "--grid", "adaptation.epsilon=0.5,1.0",
+            "--grid", "adaptation.samples=1,10", "--out", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    df = pd.read_parquet(out / "sweep.parquet")
+    assert len(df) == 4 and set(df["status"]) == {"ok"}
+    assert sorted(df["adaptation.epsilon"].unique()) == [0.5, 1.0]
+    assert (out / "sweep.csv").exists() and (out / "compare.html").stat().st_size > 1000
+    # epsilon = 1 (what the robot used) ends closer to the truth than 0.5 with K = 10
+    e = df.set_index(["adaptation.epsilon", "adaptation.samples"])["final_error"]
+    assert e[(1.0, 10)] < e[(0.5, 10)]
+    none = run("sweep", str(polishing_mcap), "--out", str(out))
+    assert none.returncode == 2 and "nothing to sweep" in none.stderr
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, eps in ((a, "1.0"), (b, "0.5")):
+        f = run("fit", str(polishing_mcap), "--out", str(d), "--no-report", "-q", "--set",
+                f"adaptation.epsilon={eps}")
+        assert f.returncode == 0, f.stderr
+    cmp = run("report", str(a), str(b), "--out", str(tmp_path / "cmp.html"), "-q")
+    assert cmp.returncode == 0, cmp.stderr
+    assert (tmp_path / "cmp.html").stat().st_size > 1000
+    again = run("report", str(a), "-q")
+    assert again.returncode == 0, again.stderr
+    assert (a / "report.html").exists() and (a / "recording.rrd").exists()
+    missing = run("report", str(out))
+    assert missing.returncode == 2 and "results.json" in missing.stderr
+    view = run("view", str(b))
+    assert view.returncode == 2 and "no recording" in view.stderr

@@ -17,8 +17,8 @@ class Convergence:
     Attributes:
         converged: Theta settled (stayed within ``tolerance`` of its final value, in normalised
             units, for at least ``hold`` seconds and ``hold_fraction`` of the segment up to its
-            end: a slow drift that only looks settled at the end does not count) and J fell (the median
-            cost of the last fifth is below ``cost_ratio`` times that of the first fifth).
+            end: a slow drift that only looks settled at the end does not count) and J fell
+            (see ``cost_end``).
         convergence_time: seconds from the segment start to settling (None if never).
         cost_start, cost_end: median J over the first and last fifth of the segment; J falls
             when ``cost_end`` is below ``cost_ratio`` times the peak of J's moving average

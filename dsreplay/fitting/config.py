@@ -15,7 +15,7 @@ import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.analysis.analyze import AnalysisConfig
@@ -94,7 +94,7 @@ class StreamsSection:
     twist: str | None = None
     wrench: str | None = None
     axes: tuple[str, ...] | None = None
-    time_source: str = "header"
+    time_source: Literal["header", "log"] = "header"
     child_frame: str | None = None
     pose_field: str | None = None
     twist_field: str | None = None
