@@ -45,8 +45,8 @@ def ensure_chromium() -> str:
     return found
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
+def browser_context() -> Iterator[Any]:
+    """Headless Debian Chromium driven by playwright (a fresh profile)."""
     exe = ensure_chromium()
     sync_api = pytest.importorskip("playwright.sync_api")
     with tempfile.TemporaryDirectory() as profile, sync_api.sync_playwright() as pw:
@@ -55,6 +55,9 @@ def browser() -> Iterator[Any]:
             viewport={"width": 1280, "height": 900})
         yield ctx
         ctx.close()
+
+
+browser = pytest.fixture(scope="module")(browser_context)
 
 
 def _fit(log: KinematicLog, hyper: Hyperparameters, task: str) -> FitResult:

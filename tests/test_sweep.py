@@ -5,14 +5,13 @@ comparison report over several results.json."""
 from __future__ import annotations
 
 import re
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
+from test_html import browser_context
 
 from dsreplay.adaptation import Hyperparameters
 from dsreplay.analysis import AnalysisConfig
@@ -121,18 +120,7 @@ def test_dask_cluster_matches_local(polishing_log: KinematicLog,
     assert df["pareto"].tolist() == local_sweep["pareto"].tolist()
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    from test_html import FLAGS, ensure_chromium
-
-    exe = ensure_chromium()
-    sync_api = pytest.importorskip("playwright.sync_api")
-    with tempfile.TemporaryDirectory() as profile, sync_api.sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=exe, headless=True, args=FLAGS,
-            viewport={"width": 1280, "height": 900})
-        yield ctx
-        ctx.close()
+browser = pytest.fixture(scope="module")(browser_context)  # shared with test_html
 
 
 def _render(browser: Any, path: Path, shot: str) -> tuple[Any, list[str]]:
