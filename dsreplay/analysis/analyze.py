@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,11 +52,20 @@ class AnalysisConfig:
         for name in ("merge_gap", "min_duration", "settle_tolerance", "settle_hold",
                      "pe_rel_tol"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
-                raise ConfigError(f"analysis.{name}", f"must be a number >= 0, got {v!r}")
+            if (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                    or v < 0):
+                raise ConfigError(f"analysis.{name}", f"must be a finite number >= 0, got "
+                                  f"{v!r}")
+        for name in ("pe_delta", "pe_window"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                                  or not math.isfinite(v) or v <= 0):
+                raise ConfigError(f"analysis.{name}", f"must be omitted or a finite number "
+                                  f"> 0, got {v!r}")
         if self.robot_theta not in ("auto", "replay", "logged", "fixed"):
             raise ConfigError("analysis.robot_theta", "must be auto, replay, logged or fixed")
         if self.alpha != "fit" and not (isinstance(self.alpha, int | float)
+                                        and math.isfinite(self.alpha)
                                         and 0 < float(self.alpha) <= 1):
             raise ConfigError("analysis.alpha", f"must be 'fit' or in (0, 1], got "
                               f"{self.alpha!r}")
@@ -119,14 +129,19 @@ def robot_theta_samples(streams: Streams, result: ReplayResult,
 
 
 def analyze(task: Task, streams: Streams, result: ReplayResult,
-            config: AnalysisConfig | None = None) -> Analysis:
-    """Segments, convergence, batch Theta* and PE for a replay over ``streams``."""
+            config: AnalysisConfig | None = None, *,
+            segments: list[Segment] | None = None) -> Analysis:
+    """Segments, convergence, batch Theta* and PE for a replay over ``streams``.
+
+    ``segments`` (seconds from the first sample), if given, replace the force-gate segments.
+    """
     cfg = config or AnalysisConfig()
     hyper = result.hyper
     params = result.parameters
     ts = streams.t - streams.t[0]
-    segs = interaction_segments(ts, streams.force_norm, hyper.force_threshold,
-                                cfg.merge_gap, cfg.min_duration)
+    segs = (list(segments) if segments is not None else
+            interaction_segments(ts, streams.force_norm, hyper.force_threshold,
+                                 cfg.merge_gap, cfg.min_duration))
     theta_r, source = robot_theta_samples(streams, result, cfg.robot_theta)
     logged_mode = streams.extras.get("mode")
     modes_s = (np.asarray(logged_mode, dtype=np.int64) if logged_mode is not None
