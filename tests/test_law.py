@@ -90,6 +90,25 @@ def test_step_follows_eq7_and_gate() -> None:
     assert not np.allclose(on.theta, params.init)
 
 
+def test_per_update_step_has_no_dt_factor() -> None:
+    """Eq. 7 per-update (the authors' code): u <- u - epsilon * dJ/du, no dt; it equals
+    per-second with epsilon / dt, and epsilon's rate per second is epsilon / dt."""
+    task = make_task("polishing")
+    params = task.parameters
+    x, v = _window("polishing")
+    per_update = Hyperparameters(epsilon=0.1, dt=0.05, step="per-update")
+    per_second = Hyperparameters(epsilon=0.1 / 0.05, dt=0.05)
+    scale = coordinate_scale(params, per_update)
+    a = law_step(task, params.init, 0, x, v, True, params, per_update, scale)
+    b = law_step(task, params.init, 0, x, v, True, params, per_second, scale)
+    expected = np.clip(params.init - 0.1 * a.grad * params.span, params.lower, params.upper)
+    assert np.allclose(a.theta, expected, rtol=1e-12, atol=1e-15)
+    assert np.allclose(a.theta, b.theta, rtol=1e-12, atol=1e-15)
+    assert per_update.rate == pytest.approx(2.0) and per_second.rate == pytest.approx(2.0)
+    assert per_update.step_factor == 1.0 and per_second.step_factor == 0.05
+    assert Hyperparameters.from_dict({"step": "per-update"}).step == "per-update"
+
+
 def test_clamping_to_bounds() -> None:
     task = make_task("polishing")
     params = task.parameters.updated({"cx": {"init": -0.7}})
@@ -113,6 +132,7 @@ def test_clamping_to_bounds() -> None:
         ({"force_threshold": -1.0}, "adaptation.force_threshold"),
         ({"cost": "l1"}, "adaptation.cost"),
         ({"normalize": "yes"}, "adaptation.normalize"),
+        ({"step": "per-tick"}, "adaptation.step"),
         ({"bogus": 1}, "adaptation.bogus"),
     ],
 )

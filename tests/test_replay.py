@@ -47,6 +47,32 @@ def test_fast_kernel_matches_reference_pickplace(pickplace_log: KinematicLog) ->
     assert np.allclose(fast.info, ref.info, rtol=1e-9, atol=1e-12)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize("kind", ["polishing", "pickplace"])
+def test_per_update_step_fast_reference_and_online_agree(
+        kind: str, polishing_log: KinematicLog, pickplace_log: KinematicLog) -> None:
+    """``step = "per-update"``: the numba kernel, the numpy law and the online adapter give
+    the same Theta(t), and it equals per-second with epsilon / dt."""
+    from dsreplay.adaptation import OnlineAdapter
+
+    log = polishing_log if kind == "polishing" else pickplace_log
+    task = make_task(kind)
+    extra = {} if kind == "polishing" else {"samples": 1, "window": 0.0}
+    per_update = Hyperparameters(epsilon=0.05 if kind == "polishing" else 0.25, dt=0.05,
+                                 step="per-update", **extra)  # type: ignore[arg-type]
+    per_second = per_update.replace(epsilon=per_update.epsilon / 0.05, step="per-second")
+    s = _short(log, 12.0)
+    fast = replay(task, s, per_update, engine="fast")
+    ref = replay(task, s, per_update, engine="reference")
+    sec = replay(task, s, per_second, engine="fast")
+    assert np.max(np.abs(fast.theta - fast.theta0)) > 1e-3  # it really adapted
+    assert np.allclose(fast.theta, ref.theta, rtol=1e-9, atol=1e-12)
+    assert np.allclose(fast.theta, sec.theta, rtol=1e-9, atol=1e-12)
+    online = OnlineAdapter(task, per_update)
+    for i in range(s.t.size):
+        online.push(float(s.t[i]), s.x[i], s.xdot[i], float(s.force_norm[i]))
+    assert np.allclose(online.theta, fast.theta_final, rtol=1e-9, atol=1e-10)
+
+
 def test_replay_reproduces_the_online_law(polishing_log: KinematicLog) -> None:
     task = make_task("polishing")
     r = replay(task, polishing_log.streams, Hyperparameters(epsilon=1.0))

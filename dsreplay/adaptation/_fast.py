@@ -89,7 +89,11 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
                   per_sample: bool, step0: int, logged_modes: Any, keep_info: bool,
                   theta_out: Any, err_out: Any, cost_out: Any, mode_out: Any, grad_out: Any,
                   S_out: Any, info_out: Any) -> None:
-    """Replay U updates: Xw, Vw (U, K, m) window samples, gate/fnow (U,) at update times."""
+    """Replay U updates: Xw, Vw (U, K, m) window samples, gate/fnow (U,) at update times.
+
+    ``dt`` is the factor of Eq. 7's step (``Hyperparameters.step_factor``: the update period
+    for ``per-second``, 1 for ``per-update``).
+    """
     U, K, m = Xw.shape
     XT = np.ascontiguousarray(Xw.transpose(0, 2, 1))  # (U, m, K): k contiguous
     pm = mode_index.shape[1]

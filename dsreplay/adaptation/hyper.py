@@ -9,6 +9,7 @@ from typing import Any, Literal
 from dsreplay.errors import ConfigError
 
 CostForm = Literal["per-sample", "mean-error"]
+StepConvention = Literal["per-second", "per-update"]
 
 UNITS = {
     "epsilon": "1 (adaptation rate)",
@@ -19,6 +20,7 @@ UNITS = {
     "force_threshold": "N",
     "normalize": "bool",
     "cost": "per-sample | mean-error",
+    "step": "per-second (epsilon in 1/s) | per-update (epsilon per update)",
 }
 
 
@@ -40,6 +42,11 @@ class Hyperparameters:
             authors' implementation); ``False`` works in raw units (clamped to the bounds).
         cost: ``"per-sample"``: J = mean_k 1/2 ||e_k||^2 (what the authors' implementation
             differentiates); ``"mean-error"``: J = 1/2 ||mean_k e_k||^2 (Eqs. 4-5 as printed).
+        step: the step convention of Eq. 7. ``"per-second"`` (default): theta <- theta -
+            epsilon * dJ/dtheta * dt, Eq. 7 as printed, so epsilon is a rate per second and the
+            speed does not depend on dt. ``"per-update"``: theta <- theta - epsilon * dJ/dtheta,
+            no dt factor (the authors' implementation), so epsilon is a step per update;
+            per-update with epsilon equals per-second with epsilon / dt.
     """
 
     epsilon: float = 0.1
@@ -50,6 +57,7 @@ class Hyperparameters:
     force_threshold: float = 10.0
     normalize: bool = True
     cost: CostForm = "per-sample"
+    step: StepConvention = "per-second"
 
     def __post_init__(self) -> None:
         def num(name: str, positive: bool = True, allow_zero: bool = False) -> None:
@@ -80,6 +88,20 @@ class Hyperparameters:
         if self.cost not in ("per-sample", "mean-error"):
             raise ConfigError("adaptation.cost", f"must be 'per-sample' or 'mean-error', got "
                               f"{self.cost!r}")
+        if self.step not in ("per-second", "per-update"):
+            raise ConfigError("adaptation.step", f"must be 'per-second' or 'per-update', got "
+                              f"{self.step!r}")
+
+    @property
+    def step_factor(self) -> float:
+        """The factor of epsilon * dJ/dtheta in Eq. 7's step: dt (per-second) or 1 (per-update)."""
+        return self.dt if self.step == "per-second" else 1.0
+
+    @property
+    def rate(self) -> float:
+        """epsilon as a rate per second [1/s]: epsilon (per-second) or epsilon / dt
+        (per-update); Eq. 12's rates are rate * alpha * eigenvalue."""
+        return self.epsilon * self.step_factor / self.dt
 
     @property
     def spacing(self) -> float:

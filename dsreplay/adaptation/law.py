@@ -8,7 +8,8 @@ v_k = xdot_r(t - k * window / K), k = 0..K-1, and the active mode's parameters T
   parameter, all 2q+1 parameter sets at all K points in one vectorised DS call.
 - Eq. 5: dJ/dtheta_i = e^T mean_k df_k/dtheta_i (``mean-error``) or
   mean_k e_k^T df_k/dtheta_i (``per-sample``).
-- Eq. 7: theta_i <- theta_i - epsilon * dJ/dtheta_i * dt, only while the force gate is on.
+- Eq. 7: theta_i <- theta_i - epsilon * dJ/dtheta_i * dt, only while the force gate is on
+  (``step = "per-update"``: without the factor dt, as the authors' implementation).
 
 With ``normalize`` the derivative and the step are taken in u = (theta - min) / (max - min):
 the perturbation is theta_i +- h (max_i - min_i), and the step in theta is scaled back by
@@ -109,8 +110,9 @@ def window_gradient(task: Task, theta: FloatArray, mode: int, xk: FloatArray, vk
 
 def apply_step(theta: FloatArray, grad: FloatArray, params: Parameters,
                hyper: Hyperparameters, scale: FloatArray) -> FloatArray:
-    """Eq. 7: theta <- theta - epsilon * dJ/dtheta * dt (in u when normalising), clamped."""
-    new = theta - hyper.epsilon * grad * hyper.dt * scale
+    """Eq. 7: theta <- theta - epsilon * dJ/dtheta * dt (in u when normalising), clamped;
+    ``step = "per-update"`` drops the factor dt."""
+    new = theta - hyper.epsilon * grad * hyper.step_factor * scale
     return np.asarray(np.clip(new, params.lower, params.upper), dtype=np.float64)
 
 

@@ -252,7 +252,7 @@ def _replay_fast(kind: int, task: Task, w: Windows, params: Parameters,
         params.lower, params.upper, scale.astype(np.float64), params.adapt, mode_index,
         np.array(task.cycle, dtype=np.int64), 1 if task.switching == "attractor" else 0,
         float(task.switch_radius), float(hyper.force_threshold), float(hyper.epsilon),
-        float(hyper.h), float(hyper.dt), hyper.cost == "per-sample", int(initial_step),
+        float(hyper.h), float(hyper.step_factor), hyper.cost == "per-sample", int(initial_step),
         logged, keep_info, theta_o, err_o, cost_o, mode_o, grad_o, S_o, info_o)
     return out
 
