@@ -132,6 +132,15 @@ WrenchOpt = Annotated[str | None, typer.Option("--wrench-topic", help="Topic of 
 TaskOpt = Annotated[str | None, typer.Option("--task", help="A built-in or registered task "
                                              "with its defaults (polishing, pickplace).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")]
+PluginOpt = Annotated[list[str] | None, typer.Option("--plugin", help="Import a module or a "
+                      ".py file that registers your own DS (register_ds) before the task is "
+                      "built (repeatable).")]
+
+
+def _plugins(specs: list[str] | None) -> None:
+    from dsreplay.plugins import load_plugins
+
+    load_plugins(specs)
 
 
 def default_out(log: Path) -> Path:
@@ -144,8 +153,9 @@ def default_out(log: Path) -> Path:
 
 @app.command()
 @friendly
-def fit(log: Annotated[Path, typer.Argument(help="ROS1 bag, ROS2 bag folder, MCAP, CSV or "
-                                            "Parquet file.")],
+def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag folder, MCAP, "
+                                                  "CSV or Parquet file (several with "
+                                                  "--demonstration).")],
         config: ConfigOpt = None, task: TaskOpt = None,
         out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder "
                                                  "(default reports/<log name>/).")] = None,
@@ -153,22 +163,42 @@ def fit(log: Annotated[Path, typer.Argument(help="ROS1 bag, ROS2 bag folder, MCA
         wrench_topic: WrenchOpt = None, quiet: QuietOpt = False,
         no_report: Annotated[bool, typer.Option("--no-report", help="Skip the rerun "
                                                 "recording and the HTML report.")] = False,
+        plugin: PluginOpt = None,
+        demonstration: Annotated[bool, typer.Option("--demonstration", help="Demonstrations "
+                                 "(nothing adapted online): no force gate, alpha = 1, "
+                                 "Theta* per demonstration and jointly over all LOGS.")]
+        = False,
         ) -> None:
     """Replay the adaptation law over LOG: Theta(t), segments, Theta*, convergence, PE."""
     from dsreplay.fitting import fit as run_fit
     from dsreplay.outputs.results import write_results
 
-    if not log.exists():
-        _fail(f"{log}: no such file or folder")
+    for one in logs:
+        if not one.exists():
+            _fail(f"{one}: no such file or folder")
+    log = logs[0]
+    _plugins(plugin)
     out_dir = out or default_out(log)
     progress = Progress(quiet)
-    fr = run_fit(log, config_layers=_layers(config), task=task,
-                 sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
-                 command=["dsreplay", *sys.argv[1:]], progress=progress)
+    if demonstration or len(logs) > 1:
+        from dsreplay.fitting.demonstration import fit_demonstrations
+
+        fr = fit_demonstrations(logs, config_layers=_layers(config), task=task,
+                                sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
+                                command=["dsreplay", *sys.argv[1:]], progress=progress,
+                                demonstration=demonstration)
+    else:
+        fr = run_fit(log, config_layers=_layers(config), task=task,
+                     sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
+                     command=["dsreplay", *sys.argv[1:]], progress=progress)
     write_results(fr, out_dir)
     if not no_report:
         _write_views(fr, out_dir, progress)
-    if not quiet:
+    if not quiet and fr.results.get("mode") == "demonstration":
+        from dsreplay.fitting.demonstration import summary_lines
+
+        typer.echo("\n".join([*summary_lines(fr.results), f"results in {out_dir}/"]))
+    elif not quiet:
         print_summary(fr.results, out_dir)
 
 
@@ -339,13 +369,15 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
           workers: Annotated[int, typer.Option("--workers", help="Local worker processes.")]
           = 2,
           set_: SetOpt = None, pose_topic: PoseOpt = None, twist_topic: TwistOpt = None,
-          wrench_topic: WrenchOpt = None, quiet: QuietOpt = False) -> None:
+          wrench_topic: WrenchOpt = None, quiet: QuietOpt = False,
+          plugin: PluginOpt = None) -> None:
     """Compare hyper-parameters: every configuration a full fit on streams read once."""
     from dsreplay.fitting import fit as run_fit
     from dsreplay.outputs.sweep import run_sweep, write_sweep_outputs
 
     if not log.exists():
         _fail(f"{log}: no such file or folder")
+    _plugins(plugin)
     if executor not in ("local", "dask"):
         _fail(f"--executor must be local or dask, got {executor!r}")
     if executor == "dask" and not scheduler:
@@ -385,9 +417,11 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
 def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of dsreplay fit.")],
            out: Annotated[Path | None, typer.Option("--out", "-o", help="Where the "
                           "comparison report goes (several folders).")] = None,
-           quiet: QuietOpt = False) -> None:
+           quiet: QuietOpt = False, plugin: PluginOpt = None) -> None:
     """Re-render a report from its results, or compare several results in one report."""
     from dsreplay.outputs.results import load_results
+
+    _plugins(plugin)
 
     for d in dirs:
         if not (d / "results.json").exists():

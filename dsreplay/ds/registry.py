@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
+from importlib import metadata as importlib_metadata
 from typing import Any, TypeVar
 
 import numpy as np
@@ -30,6 +31,13 @@ from dsreplay.errors import ConfigError
 TaskFactory = Callable[[Mapping[str, Any], Sequence[str] | None], Task]
 
 _REGISTRY: dict[str, TaskFactory] = {}
+#: Every registration in order (a name registered twice appears twice): lets a plugin loader
+#: see what one import registered, even when it replaces an earlier task of the same name.
+_HISTORY: list[str] = []
+
+#: Entry-point group of installed packages that provide tasks: ``spiral = "mypkg.spiral"``;
+#: loaded lazily, when a task of that name is asked for and not yet registered.
+ENTRY_POINT_GROUP = "dsreplay.tasks"
 
 D = TypeVar("D", bound=type[DynamicalSystem])
 
@@ -39,6 +47,7 @@ def register_task(name: str) -> Callable[[TaskFactory], TaskFactory]:
 
     def deco(factory: TaskFactory) -> TaskFactory:
         _REGISTRY[name] = factory
+        _HISTORY.append(name)
         return factory
 
     return deco
@@ -87,23 +96,61 @@ def register_ds(name: str, defaults: Mapping[str, Mapping[str, Any]],
             return single_mode_task(name, ds, params, tuple(task_axes or axes))
 
         _REGISTRY[name] = factory
+        _HISTORY.append(name)
         return cls
 
     return deco
 
 
 def available_tasks() -> list[str]:
+    """Names of the registered tasks (entry points not yet loaded are not listed)."""
     return sorted(_REGISTRY)
+
+
+def registrations() -> int:
+    """How many registrations so far; ``registered_since(n)`` lists those after ``n``."""
+    return len(_HISTORY)
+
+
+def registered_since(n: int) -> list[str]:
+    return sorted(set(_HISTORY[n:]))
+
+
+def entry_point_tasks() -> dict[str, str]:
+    """Installed ``dsreplay.tasks`` entry points: task name -> ``module[:object]``."""
+    return {ep.name: ep.value for ep in importlib_metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _load_entry_point(kind: str) -> bool:
+    """Import the ``dsreplay.tasks`` entry point named ``kind``; True if it registered it."""
+    eps = [ep for ep in importlib_metadata.entry_points(group=ENTRY_POINT_GROUP)
+           if ep.name == kind]
+    if not eps:
+        return False
+    ep = eps[0]
+    where = f"entry point {ENTRY_POINT_GROUP}:{kind} ({ep.value})"
+    try:
+        ep.load()
+    except Exception as exc:
+        raise ConfigError("task.kind", f"{where}: import failed: {type(exc).__name__}: "
+                          f"{exc}") from None
+    if kind not in _REGISTRY:
+        raise ConfigError("task.kind", f"{where} was imported but registered no task "
+                          f"{kind!r} (call register_ds({kind!r}, ...) at import)")
+    return True
 
 
 def make_task(kind: str, constants: Mapping[str, Any] | None = None,
               axes: Sequence[str] | None = None) -> Task:
-    """Build the registered task ``kind`` with DS ``constants`` on ``axes``."""
-    try:
-        factory = _REGISTRY[kind]
-    except KeyError:
+    """Build the registered task ``kind`` with DS ``constants`` on ``axes``.
+
+    An unknown ``kind`` is looked up in the ``dsreplay.tasks`` entry points first.
+    """
+    if kind not in _REGISTRY and not _load_entry_point(kind):
         raise ConfigError("task.kind", f"unknown task {kind!r}; registered: "
-                          f"{', '.join(available_tasks())}") from None
+                          f"{', '.join(available_tasks())}; a DS of your own: --plugin "
+                          f"FILE.py or MODULE (or a {ENTRY_POINT_GROUP} entry point)")
+    factory = _REGISTRY[kind]
     return factory(dict(constants or {}), None if axes is None else tuple(axes))
 
 
@@ -163,3 +210,26 @@ def _polishing(constants: Mapping[str, Any], axes: Sequence[str] | None) -> Task
     task = single_mode_task("polishing", ds, params, tuple(axes or ("x", "y")))
     return Task(task.kind, task.modes, task.cycle, task.parameters, task.switching,
                 task.switch_radius, task.axes, {"ds": "polishing"})
+
+
+#: Bounds of the single attractor's target [m] (any point within a metre of the base).
+ATTRACTOR_DEFAULTS: dict[str, float] = {"init": 0.0, "min": -1.0, "max": 1.0}
+
+
+@register_task("attractor")
+def _attractor(constants: Mapping[str, Any], axes: Sequence[str] | None) -> Task:
+    """One linear attractor xdot = -kp (x - target), the target adapted (demonstrations).
+
+    Constants ``kp`` [1/s] (default 2) and ``velocity_limit`` [m/s] (default 1 m/s: well
+    above hand-guided motion). The target is ``[task.targets] target = { init = [...] }``.
+    """
+    axes = tuple(axes or ("x", "y"))
+    c = _constants(AttractorDS, constants, ("kp", "velocity_limit"), "attractor")
+    c.setdefault("velocity_limit", 1.0)
+    ds = AttractorDS(label="target", axis_names=axes, **c)
+    p = len(axes)
+    d = ATTRACTOR_DEFAULTS
+    params = Parameters(ds.param_names, np.full(p, d["init"]), np.full(p, d["min"]),
+                        np.full(p, d["max"]), np.ones(p, dtype=bool))
+    return Task("attractor", (Mode("target", ds, tuple(range(p))),), (0,), params, "none",
+                0.0, axes, {"ds": "attractor"})

@@ -27,7 +27,7 @@ from dsreplay.velocity.config import VelocityConfig
 SECTIONS = ("streams", "task", "adaptation", "velocity", "analysis")
 STREAM_KEYS = ("pose", "twist", "wrench", "axes", "time_source", "child_frame", "pose_field",
                "twist_field", "wrench_field", "theta", "mode", "xdot_d")
-TASK_KEYS = ("kind", "ds", "params", "targets")
+TASK_KEYS = ("kind", "ds", "params", "targets", "mode")  # mode: online | demonstration
 
 #: The task's default hyper-parameters, where the paper gives them (Sec. III).
 TASK_ADAPTATION_DEFAULTS: dict[str, dict[str, Any]] = {

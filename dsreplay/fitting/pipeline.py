@@ -176,6 +176,11 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
     embedded = _record_json(meta, CONFIG_RECORD) or {}
     truth = _record_json(meta, TRUTH_RECORD)
     cfg = resolve([embedded, *config_layers], task, sets)
+    if cfg.task_section.get("mode", "online") != "online":  # [task] mode = "demonstration"
+        from dsreplay.fitting.demonstration import fit_demonstrations
+
+        return fit_demonstrations([path], config_layers=config_layers, task=task, sets=sets,
+                                  command=command, progress=progress, demonstration=False)
     s = cfg.streams
     extras = {k: v for k, v in (("theta", s.theta), ("mode", s.mode), ("xdot_d", s.xdot_d))
               if v}
