@@ -10,11 +10,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsreplay.adaptation.replay import ReplayResult
-from dsreplay.analysis.convergence import Convergence, segment_convergence
+from dsreplay.analysis.convergence import Convergence, judge_convergence
 from dsreplay.analysis.estimate import BatchEstimate, estimate_theta_star
-from dsreplay.analysis.pe import PEReport, gram, pe_report, sliding_pe
+from dsreplay.analysis.pe import (
+    PEReport,
+    direction_rates,
+    gram,
+    pe_report,
+    sliding_pe,
+    worst_window,
+)
 from dsreplay.analysis.segments import Segment, interaction_segments
 from dsreplay.ds.base import Task
+from dsreplay.ds.params import Parameters
 from dsreplay.errors import ConfigError
 from dsreplay.streams.series import Streams
 
@@ -27,11 +35,15 @@ class AnalysisConfig:
 
     Attributes:
         merge_gap, min_duration: segment hysteresis [s].
-        settle_tolerance: convergence band in normalised units; settle_hold [s].
+        settle_tolerance: convergence band around Theta* in normalised units (a fraction of
+            the range; widened to twice Theta*'s 95 % half-width); settle_hold [s]: how long
+            Theta must stay inside it.
+        at_bound_tolerance: an estimate within this fraction of the range of a bound is
+            "on its bound".
         pe_delta: absolute delta of Eq. 13 (None: ``pe_rel_tol`` times lambda_max: a
             direction excited 100x less than the strongest converges 100x slower).
-        pe_window: sliding-window length for the PE series [s] (None: the law's window, at
-            least 1 s).
+        pe_window: T of Eq. 13 [s]: the window of the worst-window verdict and of the PE
+            series (None: the law's window; 1 s when that is 0).
         alpha: ``"fit"`` or a fixed blend rate for the batch estimate (Eq. 8).
         robot_theta: ``"auto"`` (logged Theta(t) if the log has it, else the replay's),
             ``"replay"``, ``"logged"`` or ``"fixed"`` (the robot did not adapt: Theta_0).
@@ -41,6 +53,7 @@ class AnalysisConfig:
     min_duration: float = 0.2
     settle_tolerance: float = 0.02
     settle_hold: float = 1.0
+    at_bound_tolerance: float = 1e-3
     pe_delta: float | None = None
     pe_rel_tol: float = 1e-2
     pe_window: float | None = None
@@ -50,7 +63,7 @@ class AnalysisConfig:
 
     def __post_init__(self) -> None:
         for name in ("merge_gap", "min_duration", "settle_tolerance", "settle_hold",
-                     "pe_rel_tol"):
+                     "pe_rel_tol", "at_bound_tolerance"):
             v = getattr(self, name)
             if (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
                     or v < 0):
@@ -73,33 +86,53 @@ class AnalysisConfig:
 
 @dataclass(frozen=True)
 class SegmentReport:
+    """One segment's verdicts.
+
+    ``pe`` is Eq. 13's verdict on the worst window [t, t + T] of the segment; ``pe_average``
+    the same on the segment's average Gram matrix; ``rates`` compares Eq. 12's predicted rate
+    with the observed one per eigen-direction of the average. ``at_bound``: the parameters
+    whose Theta* estimate lies on a bound.
+    """
+
     segment: Segment
     theta_end: FloatArray
     adapted: list[str]
     convergence: Convergence
     pe: PEReport
     estimate: BatchEstimate | None
+    pe_average: PEReport | None = None
+    pe_window: tuple[float, float, float] | None = None
+    rates: list[dict[str, Any]] = field(default_factory=list)
+    at_bound: list[str] = field(default_factory=list)
+    param_names: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         c = self.convergence
         pe = self.pe.as_dict()
         pe["observed_rate"] = c.observed_rate
+        if self.pe_window is not None:
+            pe["window"] = self.pe_window[2]
+            pe["worst_window"] = [self.pe_window[0], self.pe_window[1]]
+        pe["average"] = self.pe_average.as_dict() if self.pe_average is not None else None
+        pe["rates"] = self.rates
         out: dict[str, Any] = {
             "t_start": self.segment.t_start,
             "t_end": self.segment.t_end,
             "theta_end": self.theta_end.tolist(),
             "adapted": self.adapted,
             "converged": c.converged,
-            "convergence_time": c.convergence_time,
-            "convergence": {"cost_start": c.cost_start, "cost_end": c.cost_end,
-                            "tolerance": c.tolerance, "reason": c.reason},
+            "convergence_time": c.convergence_time if c.converged else None,
+            "convergence": c.as_dict(),
             "pe": pe,
         }
         if self.estimate is not None:
             out["theta_star"] = self.estimate.theta_star.tolist()
-            out["theta_star_ci"] = [None if not np.isfinite(v) else float(v)
-                                    for v in self.estimate.theta_star_ci]
-            out["estimate"] = self.estimate.as_dict()
+            names = self.param_names
+            out["theta_star_ci"] = [
+                None if (not np.isfinite(v) or not self.estimate.fitted[i]
+                         or (i < len(names) and names[i] in self.at_bound)) else float(v)
+                for i, v in enumerate(self.estimate.theta_star_ci)]
+            out["estimate"] = {**self.estimate.as_dict(), "at_bound": list(self.at_bound)}
         else:
             out["theta_star"] = None
             out["theta_star_ci"] = None
@@ -128,6 +161,16 @@ def robot_theta_samples(streams: Streams, result: ReplayResult,
     return result.theta_at(streams.t - streams.t[0]), "replay"
 
 
+def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float) -> list[str]:
+    """Fitted parameters whose estimate lies within ``frac`` of the range of a bound."""
+    if est is None:
+        return []
+    span = params.span
+    near = (np.abs(est.theta_star - params.lower) <= frac * span) | (
+        np.abs(params.upper - est.theta_star) <= frac * span)
+    return [n for i, n in enumerate(params.names) if est.fitted[i] and bool(near[i])]
+
+
 def analyze(task: Task, streams: Streams, result: ReplayResult,
             config: AnalysisConfig | None = None, *,
             segments: list[Segment] | None = None) -> Analysis:
@@ -148,6 +191,7 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
                and np.shape(logged_mode) == (streams.n,) else result.mode_at(ts))
     info = result.info
     names = list(params.names)
+    pe_T = cfg.pe_window or (hyper.window if hyper.window > 0 else 1.0)
     reports = []
     for seg in segs:
         sel_u = seg.contains(result.t)
@@ -161,28 +205,65 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
             theta_end = theta_u[-1].copy()
         else:
             theta_end = result.theta_at(np.array([seg.t_end]))[0]
-        u = (params.normalize(theta_u)[:, ccols] if hyper.normalize or params.bounded
-             else theta_u[:, ccols])
-        conv = segment_convergence(tu, u, result.cost[sel_u], tolerance=cfg.settle_tolerance,
-                                   hold=cfg.settle_hold)
+        scaled = hyper.normalize or params.bounded
+        u = params.normalize(theta_u)[:, ccols] if scaled else theta_u[:, ccols]
+        span = params.span[ccols] if scaled else np.ones(ccols.size)
+        seg_names = [names[i] for i in cols]
         est: BatchEstimate | None = None
         sel_s = seg.contains(ts)
-        if cfg.estimate and sel_s.sum() >= 10:
+        missing = ""
+        if not cfg.estimate:
+            missing = "analysis.estimate = false"
+        elif sel_s.sum() < 10:
+            missing = f"{int(sel_s.sum())} samples in the segment, fewer than 10"
+        elif ccols.size:
             est = estimate_theta_star(task, params, streams.x[sel_s], streams.xdot[sel_s],
                                       theta_r[sel_s], modes_s[sel_s], theta_end,
                                       alpha=cfg.alpha)
+            if not est.success:
+                missing = f"the fit of Eq. 8 failed: {est.message}"
+        at_bound = _at_bound(est, params, cfg.at_bound_tolerance)
         if info is not None and ccols.size:
             G, T = gram(result.t, info, seg.t_start, seg.t_end)
             Gavg = G[np.ix_(ccols, ccols)] / max(T, 1e-12)
         else:
             Gavg = np.zeros((ccols.size, ccols.size))
         alpha = est.alpha if est is not None and np.isfinite(est.alpha) else 1.0
-        pe = pe_report(Gavg, [names[i] for i in cols], delta=cfg.pe_delta,
-                       rel_tol=cfg.pe_rel_tol, epsilon=hyper.epsilon, alpha=alpha)
-        reports.append(SegmentReport(seg, theta_end, [names[i] for i in cols], conv, pe, est))
+        pe_avg = pe_report(Gavg, seg_names, delta=cfg.pe_delta, rel_tol=cfg.pe_rel_tol,
+                           epsilon=hyper.epsilon, alpha=alpha)
+        # Eq. 13: the worst window [t, t + T], against the same delta as the average
+        ww = (worst_window(result.t, info, ccols, seg.t_start, seg.t_end, pe_T)
+              if info is not None else None)
+        pe = (pe_report(ww.gram, seg_names, delta=pe_avg.delta, epsilon=hyper.epsilon,
+                        alpha=alpha) if ww is not None else pe_avg)
+        gate = result.gate[sel_u]
+        rate_scale = hyper.epsilon * alpha * (float(gate.mean()) if gate.size else 0.0)
+        if getattr(hyper, "step", "per-second") == "per-update":
+            rate_scale /= hyper.dt
+        unexc = np.zeros(ccols.size)
+        for d in pe_avg.unexcited:
+            unexc += np.array([d["direction"][n] ** 2 for n in seg_names])
+        u_star = u_ci = None
+        noise = None
+        if est is not None and est.success:
+            th_s = est.theta_star[ccols]
+            u_star = (th_s - params.lower[ccols]) / span if scaled else th_s
+            u_ci = est.theta_star_ci[ccols] / span
+            if np.isfinite(est.rms_residual):
+                noise = 0.5 * task.dim * est.rms_residual**2  # J at Theta = Theta*
+        conv = judge_convergence(
+            tu, u, result.cost[sel_u], seg_names, span, u_star=u_star, u_ci=u_ci,
+            at_bound=[n in at_bound for n in seg_names], G=Gavg, unexcited=unexc,
+            rate_scale=rate_scale, epsilon=hyper.epsilon, noise_floor=noise, alpha=alpha,
+            tolerance=cfg.settle_tolerance, hold=cfg.settle_hold, missing=missing)
+        rates = (direction_rates(Gavg, seg_names, tu, u - u_star[None, :], rate_scale)
+                 if u_star is not None and tu.size else [])
+        reports.append(SegmentReport(
+            seg, theta_end, seg_names, conv, pe, est, pe_avg,
+            (ww.t_start, ww.t_end, ww.window) if ww is not None else None, rates, at_bound,
+            tuple(names)))
     series: dict[str, FloatArray] = {}
     if info is not None:
         cols_all = np.flatnonzero(params.adapt)
-        win = cfg.pe_window or max(1.0, hyper.window)
-        series = sliding_pe(result.t, info, cols_all, win, cfg.pe_rel_tol)
+        series = sliding_pe(result.t, info, cols_all, pe_T, cfg.pe_rel_tol)
     return Analysis(reports, series, source)

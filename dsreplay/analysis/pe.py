@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dsreplay.analysis.convergence import observed_decay_rate
+
 FloatArray = NDArray[np.float64]
 
 
@@ -126,3 +128,63 @@ def sliding_pe(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], window:
     rank = np.sum(w > (rel_tol * top)[:, None], axis=1) * (top > 0)
     return {"t": t, "min_eigenvalue": w[:, 0], "max_eigenvalue": w[:, -1],
             "rank": rank.astype(np.float64)}
+
+
+@dataclass(frozen=True)
+class WorstWindow:
+    """Eq. 13 over one segment: the window [t, t + T] with the smallest lambda_min.
+
+    Attributes:
+        t_start, t_end: the worst window [s]; ``window``: its length T [s] (the segment's
+            length when the segment is shorter than T).
+        gram: (q, q) the time-averaged Gram matrix over that window.
+        windows: how many windows were compared.
+    """
+
+    t_start: float
+    t_end: float
+    window: float
+    gram: FloatArray
+    windows: int
+
+
+def worst_window(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], t0: float,
+                 t1: float, window: float) -> WorstWindow | None:
+    """Eq. 13's worst window: min over t in [t0, t1 - T] of lambda_min((1/T) int_t^{t+T}
+    S^T S dtau), over the parameters ``cols``, from cumulative sums (vectorised)."""
+    idx = np.flatnonzero((t >= t0) & (t <= t1))
+    if idx.size == 0 or cols.size == 0:
+        return None
+    sub = info[idx][:, cols][:, :, cols]
+    c = np.concatenate([np.zeros((1, cols.size, cols.size)), np.cumsum(sub, axis=0)])
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    n = idx.size
+    lag = int(min(n, max(1, round(window / dt))))
+    lo = np.arange(0, n - lag + 1)
+    G = (c[lo + lag] - c[lo]) / lag
+    G = 0.5 * (G + np.swapaxes(G, 1, 2))
+    w = np.linalg.eigvalsh(G)[:, 0]
+    i = int(np.argmin(w))
+    ts = t[idx]
+    return WorstWindow(float(ts[lo[i]]), float(ts[lo[i] + lag - 1]), float(lag * dt),
+                       np.asarray(G[i], dtype=np.float64), int(lo.size))
+
+
+def direction_rates(G: FloatArray, names: list[str], t: FloatArray, dev: FloatArray,
+                    rate_scale: float) -> list[dict[str, Any]]:
+    """Eq. 12 per eigen-direction of ``G``: the predicted rate ``rate_scale * lambda_i`` and
+    the observed decay rate of the deviation ``dev`` (U, q) = u(t) - u* projected on it.
+
+    ``ratio`` = observed / predicted (None where either is missing)."""
+    if not names:
+        return []
+    w, V = np.linalg.eigh(0.5 * (G + G.T))
+    proj = np.abs(dev @ V) if dev.size else np.zeros((0, len(names)))
+    out = []
+    for i in range(len(names)):
+        pred = float(rate_scale * max(w[i], 0.0))
+        obs = observed_decay_rate(t - t[0], proj[:, i]) if proj.shape[0] else None
+        ratio = obs / pred if obs is not None and pred > 0 else None
+        out.append({"label": direction_label(V[:, i], names), "eigenvalue": float(w[i]),
+                    "predicted_rate": pred, "observed_rate": obs, "ratio": ratio})
+    return out
