@@ -138,6 +138,28 @@ def _structured(v: Any) -> tuple[list[float], str] | None:
     return None
 
 
+def numeric_fields(msg: Any, prefix: str = "", depth: int = 4) -> dict[str, list[int]]:
+    """Field paths of the numbers in a decoded message and their shapes (``[]`` a scalar,
+    ``[16]`` an array), for ``--pose-field`` / ``--twist-field`` / ``--wrench-field``.
+    Geometry sub-messages (pose, twist, wrench, vectors) are listed by their own path too."""
+    out: dict[str, list[int]] = {}
+    for name in fields_of(msg):
+        v = getattr(msg, name, None)
+        path = f"{prefix}{name}"
+        nums = _numbers(v)
+        if nums is not None:
+            shape = list(np.shape(v)) if isinstance(v, np.ndarray) else (
+                [len(nums)] if isinstance(v, list | tuple) else [])
+            out[path] = shape
+            continue
+        st = _structured(v) if v is not None and not isinstance(v, str) else None
+        if st is not None:
+            out[path] = [len(st[0])]
+        if depth > 1 and v is not None and not isinstance(v, str | bytes) and fields_of(v):
+            out.update(numeric_fields(v, f"{path}.", depth - 1))
+    return out
+
+
 def matrix_to_pose(m: FloatArray) -> FloatArray:
     """(N, 16) column-major homogeneous transforms -> (N, 7) x, y, z, qx, qy, qz, qw.
 
@@ -332,4 +354,4 @@ def make_plan(kind: Kind, msgtype: str, first: Any, field_path: str | None) -> P
 
 
 __all__ = ["Plan", "Row", "array_columns", "fields_of", "make_plan", "matrix_to_pose",
-           "resolve", "stamp_ns"]
+           "numeric_fields", "resolve", "stamp_ns"]

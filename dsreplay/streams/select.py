@@ -3,9 +3,12 @@
 Detection is by message type and only when unambiguous:
 
 - pose: geometry_msgs PoseStamped, PoseWithCovarianceStamped, TransformStamped, Pose,
-  nav_msgs Odometry; tf topics (TFMessage) only when a child frame is configured.
+  nav_msgs Odometry; tf topics (TFMessage) only when a child frame is configured; with
+  ``pose_frame`` (``--pose-frame``) the pose is composed from the whole tf tree (:mod:`.tf`).
 - twist (optional): TwistStamped, Odometry. Unstamped ``geometry_msgs/Twist`` topics are
   usually commands (``cmd_vel``), so they are used only when named with ``--twist-topic``.
+  Several candidates are not an error: the one in the pose topic's namespace is used, else
+  none (the velocity is estimated from the pose); a note says which and how to choose.
 - wrench (required): WrenchStamped, Wrench.
 - custom types (e.g. ``franka_msgs/FrankaState``) with a field path: topics whose first
   message has that field.
@@ -36,6 +39,7 @@ from dsreplay.readers.model import (
     WRENCH_TYPES,
     TopicInfo,
 )
+from dsreplay.streams.wrench import WrenchOptions, check_options
 
 DEFAULT_EXTRAS: dict[str, str] = {
     "theta": "/dsreplay/theta",
@@ -67,7 +71,13 @@ class StreamConfig:
         pose, twist, wrench: topic names; ``None`` = detect by type.
         axes: position axes the DS lives on.
         time_source: ``"header"`` stamps (default) or ``"log"`` receive time.
-        child_frame: child frame of a tf pose topic.
+        child_frame: child frame of a tf pose topic read as logged (one transform, no
+            composition; ``pose_frame`` composes the tree).
+        pose_frame, base_frame: the pose is ``pose_frame``'s in ``base_frame``, composed
+            through /tf and /tf_static (:mod:`.tf`); ``base_frame`` defaults to the root of
+            ``pose_frame``'s tree. ``base_frame`` is also the frame the wrench is rotated into.
+        wrench_frame, wrench_bias, tool_mass, tool_com: see :mod:`.wrench`.
+        force_threshold: the adaptation gate [N] (for ``wrench_bias = "auto"`` and its warning).
         pose_field, twist_field, wrench_field: field paths into custom types
             (e.g. ``"O_T_EE"``, ``"O_F_ext_hat_K"``).
         extras: name -> topic of extra series to carry; ``None`` = :data:`DEFAULT_EXTRAS`
@@ -86,6 +96,29 @@ class StreamConfig:
     wrench_field: str | None = None
     extras: Mapping[str, str] | None = None
     use_twist: bool = True
+    pose_frame: str | None = None
+    base_frame: str | None = None
+    wrench_frame: str = "auto"
+    wrench_bias: str | tuple[float, ...] = "none"
+    tool_mass: float | None = None
+    tool_com: tuple[float, float, float] | None = None
+    force_threshold: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_options(self.wrench_frame, self.wrench_bias, self.tool_mass, self.tool_com)
+        if self.twist is not None and self.twist.strip().lower() == "none":
+            object.__setattr__(self, "twist", None)
+            object.__setattr__(self, "use_twist", False)
+        if self.child_frame and self.base_frame and not self.pose_frame:
+            object.__setattr__(self, "pose_frame", self.child_frame)
+            object.__setattr__(self, "child_frame", None)
+
+    @property
+    def wrench_options(self) -> WrenchOptions:
+        """The wrench keys, validated."""
+        frame, bias, mass, com = check_options(self.wrench_frame, self.wrench_bias,
+                                               self.tool_mass, self.tool_com)
+        return WrenchOptions(frame, bias, mass, com, self.force_threshold)
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any]) -> StreamConfig:
@@ -101,7 +134,8 @@ class StreamConfig:
             if key in DEFAULT_EXTRAS:
                 extras[key] = str(val)
             elif key in known:
-                kw[key] = tuple(val) if key == "axes" else val
+                kw[key] = (tuple(val) if key in ("axes", "tool_com", "wrench_bias")
+                           and isinstance(val, list | tuple) else val)
             else:
                 raise ConfigError(f"streams.{key}", f"unknown key; expected one of "
                                   f"{sorted(known | set(DEFAULT_EXTRAS))}")
@@ -192,6 +226,20 @@ def _has_field(log: Log, topic: str, path: str) -> bool:
     return True
 
 
+def _namespace(topic: str) -> str:
+    return topic.strip("/").rsplit("/", 1)[0] if "/" in topic.strip("/") else ""
+
+
+def _same_namespace(cands: list[TopicInfo], pose: StreamChoice | None) -> TopicInfo | None:
+    """The one candidate in the pose topic's namespace (``/robot/ee_pose`` ->
+    ``/robot/...``), else ``None``."""
+    if pose is None or "+" in pose.topic:
+        return None
+    ns = _namespace(pose.topic)
+    same = [t for t in cands if ns and _namespace(t.topic) == ns]
+    return same[0] if len(same) == 1 else None
+
+
 def _choice(stream: str, info: TopicInfo, kind: Kind, fld: str | None, detected: bool
             ) -> StreamChoice:
     return StreamChoice(stream, info.topic, info.msgtype, kind, info.count, info.rate, fld,
@@ -218,6 +266,19 @@ def select(log: Log, config: StreamConfig | None = None) -> Selection:
         kind: Kind = stream  # type: ignore[assignment]
         if stream == "twist" and not config.use_twist:
             chosen[stream] = None
+            continue
+        if stream == "pose" and config.pose_frame and topic is None:
+            tf = [t for t in infos if t.msgtype in TF_TYPES]
+            if not tf:
+                problems[stream] = (f"--pose-frame {config.pose_frame} needs tf topics "
+                                    "(/tf, /tf_static); the log has none")
+                continue
+            moving = [t for t in tf if t.topic.strip("/").rsplit("/", 1)[-1] != "tf_static"]
+            rate = max((t.rate or 0.0 for t in moving), default=0.0) or None
+            chosen[stream] = StreamChoice(
+                "pose", "+".join(t.topic for t in tf), "tf2_msgs/msg/TFMessage", "pose",
+                sum(t.count for t in tf), rate, None, detected=False)
+            candidates[stream] = [(t.topic, t.msgtype) for t in tf]
             continue
         auto = list(_AUTO[stream])
         if stream == "pose" and config.child_frame:
@@ -252,6 +313,16 @@ def select(log: Log, config: StreamConfig | None = None) -> Selection:
         if len(cands) == 1:
             chosen[stream] = _choice(stream, cands[0], kind, fld, detected=True)
             continue
+        if len(cands) > 1 and stream == "twist":  # optional: never a reason to stop
+            pick = _same_namespace(cands, chosen.get("pose"))
+            chosen[stream] = _choice(stream, pick, kind, fld, True) if pick else None
+            how = (f"used {pick.topic}, the one in the pose topic's namespace" if pick
+                   else "none shares the pose topic's namespace, so the velocity will be "
+                   "estimated from the pose")
+            notes.append(f"{len(cands)} twist candidates ({_describe(cands)}): {how}; pick "
+                         f"one with --twist-topic, or set streams.twist = \"none\" to "
+                         "estimate the velocity from the pose")
+            continue
         if len(cands) > 1:
             problems[stream] = (f"{len(cands)} candidates: {_describe(cands)}; choose one "
                                 f"with {flag}")
@@ -267,7 +338,8 @@ def select(log: Log, config: StreamConfig | None = None) -> Selection:
         custom = [t for t in infos if is_custom(t.msgtype)]
         hints = []
         if stream == "pose" and tf:
-            hints.append(f"tf topics {_describe(tf)} need --child-frame")
+            hints.append(f"tf topics {_describe(tf)}: give --pose-frame CHILD (and "
+                         "--base-frame PARENT; dsreplay inspect lists the tf tree)")
         if custom:
             hints.append(f"custom types {_describe(custom[:5])} need {flag} and "
                          f"{FIELD_FLAGS[stream]}")

@@ -1,0 +1,213 @@
+"""F_ext as the law needs it: in the base frame, without the sensor's bias and the tool's
+weight (:func:`prepare_wrench`).
+
+F/T sensors report the wrench in their own frame (``header.frame_id``, e.g. ``ft_sensor``),
+with an offset of several newtons and the tool's weight in it. The adaptation gate thresholds
+||F_ext||, so the bias must go before the gate. In the sensor frame, per sample:
+
+    F_s = F_measured - bias - R_bs^T m g,    tau_s = tau_measured - bias_tau - c x (R_bs^T m g)
+
+(m = ``streams.tool_mass``, c = ``streams.tool_com`` in the sensor frame, g = (0, 0, -9.81)
+in the base frame), then F_base = R_bs F_s and tau_base = R_bs tau_s (torque about the
+sensor origin, in base axes), with R_bs the rotation base <- sensor from the tf tree.
+
+``streams.wrench_bias = "auto"`` estimates the bias from the quiet periods: among calm
+half-second blocks (low spread), the densest cluster of block medians, refined on the samples
+whose ||F - bias|| stays below half the gate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from dsreplay.errors import ConfigError
+from dsreplay.readers import Series
+from dsreplay.streams.tf import TfTree
+
+FloatArray = NDArray[np.float64]
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+"""Gravity in the base frame [m/s^2] (z up)."""
+
+QUIET_BLOCK_S = 0.5
+"""Length of the blocks the quiet-period estimator looks at [s]."""
+
+BIAS_WARN_FRACTION = 0.5
+"""Warn when the quiet-period force exceeds this fraction of the gate (wrench_bias none)."""
+
+WrenchFrame = Literal["auto", "as-logged"]
+
+
+@dataclass(frozen=True)
+class WrenchOptions:
+    """``streams.wrench_frame``, ``wrench_bias``, ``tool_mass``, ``tool_com`` and the gate."""
+
+    frame: WrenchFrame = "auto"
+    bias: str | tuple[float, ...] = "none"
+    tool_mass: float | None = None
+    tool_com: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gate: float = 10.0
+
+
+def check_options(frame: Any = "auto", bias: Any = "none", tool_mass: Any = None,
+                  tool_com: Any = None) -> tuple[WrenchFrame, str | tuple[float, ...],
+                                                 float | None, tuple[float, float, float]]:
+    """Validate the wrench keys (raises :class:`ConfigError` naming the key)."""
+    if frame not in ("auto", "as-logged"):
+        raise ConfigError("streams.wrench_frame", f"must be \"auto\" or \"as-logged\", "
+                          f"not {frame!r}")
+    b: str | tuple[float, ...]
+    if isinstance(bias, str):
+        if bias not in ("none", "auto"):
+            raise ConfigError("streams.wrench_bias", f"must be \"none\", \"auto\" or "
+                              f"[fx, fy, fz] (optionally with tx, ty, tz), not {bias!r}")
+        b = bias
+    else:
+        try:
+            b = tuple(float(x) for x in bias)
+        except (TypeError, ValueError):
+            raise ConfigError("streams.wrench_bias", f"must be \"none\", \"auto\" or "
+                              f"[fx, fy, fz], not {bias!r}") from None
+        if len(b) not in (3, 6) or not np.isfinite(b).all():
+            raise ConfigError("streams.wrench_bias", f"needs 3 (force) or 6 (force, torque) "
+                              f"finite numbers, got {list(bias)!r}")
+    m: float | None = None
+    if tool_mass is not None:
+        if isinstance(tool_mass, bool) or not isinstance(tool_mass, int | float) or not (
+                np.isfinite(tool_mass) and tool_mass >= 0):
+            raise ConfigError("streams.tool_mass", f"must be a mass >= 0 [kg], "
+                              f"not {tool_mass!r}")
+        m = float(tool_mass)
+    com = (0.0, 0.0, 0.0)
+    if tool_com is not None:
+        try:
+            c = tuple(float(x) for x in tool_com)
+        except (TypeError, ValueError):
+            c = ()
+        if len(c) != 3 or not np.isfinite(c).all():
+            raise ConfigError("streams.tool_com", f"must be [x, y, z] in the sensor frame "
+                              f"[m], not {tool_com!r}")
+        com = (c[0], c[1], c[2])
+    return frame, b, m, com
+
+
+def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArray, int]:
+    """Bias (6,) estimated from the quiet periods of ``wrench`` (N, 6) and how many samples
+    it rests on (torque NaN where the wrench has none)."""
+    n = wrench.shape[0]
+    f = wrench[:, :3]
+    if n < 4:
+        return np.nanmedian(wrench, axis=0), n
+    span = float(t[-1] - t[0])
+    w = int(np.clip(round(QUIET_BLOCK_S * (n - 1) / span) if span > 0 else 5, 3, n // 2))
+    k = n // w
+    blocks = f[: k * w].reshape(k, w, 3)
+    spread = np.sqrt(np.nansum(np.nanvar(blocks, axis=1), axis=1))
+    med = np.nanmedian(blocks, axis=1)
+    calm = np.flatnonzero(spread <= np.nanmedian(spread))
+    if calm.shape[0] > 2000:  # pairwise distances below: bound the work
+        calm = calm[np.linspace(0, calm.shape[0] - 1, 2000).astype(int)]
+    m = med[calm]
+    radius = 0.25 * max(gate, 1e-6)
+    d = np.linalg.norm(m[:, None, :] - m[None, :, :], axis=2)
+    near = d <= radius
+    best = int(np.argmax(near.sum(axis=1)))
+    b = np.mean(m[near[best]], axis=0)
+    quiet = np.ones(n, dtype=bool)
+    for _ in range(5):
+        quiet = np.linalg.norm(f - b, axis=1) < 0.5 * gate
+        if quiet.sum() < 4:
+            break
+        nb = np.median(f[quiet], axis=0)
+        if np.allclose(nb, b, atol=1e-9):
+            break
+        b = nb
+    q = quiet if quiet.sum() >= 4 else np.ones(n, dtype=bool)
+    tb = (np.median(wrench[q, 3:], axis=0) if np.isfinite(wrench[q, 3:]).all()
+          else np.full(3, np.nan))
+    return np.concatenate([b, tb]), int(q.sum())
+
+
+def _fmt(v: Sequence[float] | FloatArray) -> str:
+    return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
+
+
+def prepare_wrench(series: Series, tree: TfTree | None, base: str | None,
+                   opts: WrenchOptions) -> tuple[Series, list[str], list[str], dict[str, Any]]:
+    """Bias, tool weight and frame of the wrench series.
+
+    Returns the new series (frame_id = the base when rotated), notes (what was done),
+    warnings, and a JSON-ready summary for ``Streams.info["wrench"]``."""
+    frame = series.frame_id.strip().strip("/")
+    base_n = base.strip().strip("/") if base else None
+    w = np.array(series.values, dtype=np.float64)
+    if w.shape[1] == 3:
+        w = np.column_stack([w, np.full((w.shape[0], 3), np.nan)])
+    notes: list[str] = []
+    warnings: list[str] = []
+    info: dict[str, Any] = {"topic": series.topic, "frame_logged": frame, "frame": frame,
+                            "rotated": False, "bias": None, "bias_source": "none",
+                            "tool_mass": opts.tool_mass}
+    rot: Rotation | None = None
+    can_rotate = (tree is not None and base_n is not None and frame and frame != base_n
+                  and frame in tree and base_n in tree and tree.root(frame) == tree.root(base_n))
+    if opts.frame == "auto" and can_rotate:
+        assert tree is not None and base_n is not None
+        rot = tree.rotation(frame, base_n, series.t_ns)
+    elif opts.frame == "auto" and frame and base_n and frame != base_n:
+        where = "in the tf tree" if tree is not None and tree.edges else "(the log has no tf)"
+        warnings.append(f"wrench {series.topic}: frame_id {frame!r} differs from the base "
+                        f"frame {base_n!r} and no transform links them {where}: used as logged")
+    topic = series.topic
+    if opts.tool_mass:
+        g_s = (rot.inv().apply(opts.tool_mass * GRAVITY) if rot is not None
+               else np.broadcast_to(opts.tool_mass * GRAVITY, (w.shape[0], 3)))
+        w[:, :3] -= g_s
+        w[:, 3:] -= np.cross(np.asarray(opts.tool_com), g_s)
+        notes.append(f"wrench {topic}: removed the tool's weight ({opts.tool_mass:g} kg, "
+                     f"centre of mass {_fmt(opts.tool_com)} m in {frame or 'the sensor frame'})")
+    if opts.bias == "auto":
+        b, nq = quiet_bias(w, series.t, opts.gate)
+        w -= np.nan_to_num(b)
+        info.update(bias=[float(x) for x in b], bias_source="auto", quiet_samples=nq)
+        notes.append(f"wrench {topic}: bias {_fmt(b[:3])} N"
+                     + (f", {_fmt(b[3:])} N m" if np.isfinite(b[3:]).all() else "")
+                     + f" (streams.wrench_bias = \"auto\", from {nq} quiet samples below half "
+                     f"the {opts.gate:g} N gate) removed in {frame or 'the logged frame'}")
+    elif isinstance(opts.bias, tuple):
+        b = np.zeros(6)
+        b[: len(opts.bias)] = opts.bias
+        w -= b
+        info.update(bias=[float(x) for x in b], bias_source="config")
+        notes.append(f"wrench {topic}: bias {_fmt(b[:3])} N (streams.wrench_bias) removed")
+    else:
+        b, nq = quiet_bias(w, series.t, opts.gate)
+        fb = float(np.linalg.norm(b[:3]))
+        if fb > BIAS_WARN_FRACTION * opts.gate:
+            opened = (" -- above the gate, which then stays open whenever nobody touches "
+                      "the robot" if fb > opts.gate else "")
+            warnings.append(f"wrench {topic}: the force in quiet periods is {_fmt(b[:3])} N "
+                            f"(|F| = {fb:.3g} N, gate {opts.gate:g} N){opened}; a sensor bias? "
+                            "set streams.wrench_bias = \"auto\" (or [fx, fy, fz])")
+    if rot is not None:
+        w[:, :3] = rot.apply(w[:, :3])
+        if np.isfinite(w[:, 3:]).all():
+            w[:, 3:] = rot.apply(w[:, 3:])
+        info.update(rotated=True, frame=base_n)
+        notes.append(f"wrench {topic}: rotated from {frame!r} into the base frame {base_n!r} "
+                     "through tf (streams.wrench_frame = \"auto\"; \"as-logged\" keeps the "
+                     "sensor's axes)")
+    if series.values.shape[1] == 3:
+        w = w[:, :3]
+    out = replace(series, values=np.ascontiguousarray(w),
+                  frame_id=base_n if rot is not None and base_n else series.frame_id)
+    return out, notes, warnings, info
+
+
+__all__ = ["GRAVITY", "WrenchOptions", "check_options", "prepare_wrench", "quiet_bias"]
