@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -161,6 +161,28 @@ def robot_theta_samples(streams: Streams, result: ReplayResult,
     return result.theta_at(streams.t - streams.t[0]), "replay"
 
 
+def nearest_ellipse(est: BatchEstimate, theta: FloatArray, params: Parameters
+                    ) -> BatchEstimate:
+    """Theta* of a polishing task in the form nearest ``theta`` (normalised distance).
+
+    (a, b, phi) and (b, a, phi + pi/2) give the same field, as do phi and phi + pi; the
+    convergence verdict compares Theta(t) with the equivalent Theta* it can reach."""
+    ts, ci = est.theta_star, est.theta_star_ci
+    best, best_d = (ts, ci), np.inf
+    for swap in (False, True):
+        for k in (-2, -1, 0, 1, 2):
+            c, w = ts.copy(), ci.copy()
+            if swap:
+                c[2], c[3], w[2], w[3] = ts[3], ts[2], ci[3], ci[2]
+            c[4] = ts[4] + (np.pi / 2 if swap else 0.0) + k * np.pi
+            if np.any(c < params.lower - 1e-9) or np.any(c > params.upper + 1e-9):
+                continue
+            d = float(np.linalg.norm(((c - theta) / params.span)[est.fitted]))
+            if d < best_d:
+                best, best_d = (c, w), d
+    return replace(est, theta_star=best[0], theta_star_ci=best[1])
+
+
 def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float) -> list[str]:
     """Fitted parameters whose estimate lies within ``frac`` of the range of a bound."""
     if est is None:
@@ -222,6 +244,8 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
                                       alpha=cfg.alpha)
             if not est.success:
                 missing = f"the fit of Eq. 8 failed: {est.message}"
+            if task.settings.get("ds") == "polishing":
+                est = nearest_ellipse(est, theta_end, params)
         at_bound = _at_bound(est, params, cfg.at_bound_tolerance)
         if info is not None and ccols.size:
             G, T = gram(result.t, info, seg.t_start, seg.t_end)
