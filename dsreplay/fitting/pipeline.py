@@ -16,6 +16,7 @@ import numpy as np
 from dsreplay import __version__
 from dsreplay.adaptation.replay import ReplayResult, replay
 from dsreplay.analysis.analyze import Analysis, analyze
+from dsreplay.analysis.diagnostics import diagnose
 from dsreplay.ds.base import Task
 from dsreplay.ds.polishing import ellipse_errors
 from dsreplay.errors import ConfigError
@@ -131,8 +132,11 @@ def build_results(fr_config: FitConfig, task: Task, streams: Streams, result: Re
 
 def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any] | None = None,
                 truth: dict[str, Any] | None = None, command: list[str] | None = None,
-                progress: Progress | None = None, load_report: Any = None) -> FitResult:
-    """Velocity, replay and analysis over streams already loaded."""
+                progress: Progress | None = None, load_report: Any = None,
+                embedded: Mapping[str, Any] | None = None) -> FitResult:
+    """Velocity, replay and analysis over streams already loaded.
+
+    ``embedded``: the config the log embeds, to warn about hyper-parameters far from it."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     if progress:
@@ -160,6 +164,9 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
     results = build_results(config, task, streams, result, analysis, load_info or {}, truth,
                             command)
     results["timing_s"] = timings
+    results["warnings"] = [*streams.info.get("warnings", []), *diagnose(
+        task, streams, analysis, config.hyper, embedded=embedded,
+        bias_key="streams.wrench_bias" if hasattr(config.streams, "wrench_bias") else None)]
     if progress:
         progress("done", 1.0)
     return FitResult(config, task, streams, result, analysis, results, load_report, truth,
@@ -200,7 +207,7 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
     load_info = report.to_dict()
     load_info.pop("metadata", None)  # config and truth are reported on their own
     fr = fit_streams(streams, cfg, load_info=load_info, truth=truth, command=command,
-                     progress=progress, load_report=report)
+                     progress=progress, load_report=report, embedded=embedded)
     fr.timings["read"] = read_s
     fr.results["timing_s"] = fr.timings
     return fr
