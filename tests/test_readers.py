@@ -714,3 +714,110 @@ def test_external_files_are_not_copied() -> None:
     root = Path(__file__).resolve().parent.parent
     names = {p.name for p in root.rglob("*.bag") if ".venv" not in p.parts}
     assert "Test_st_7.bag" not in names and "calib_0308.bag" not in names
+
+
+# -- bulk containers (ROS 1 index, sqlite3 queries) against rosbags ------------------------
+
+
+def _every_layout(n: int = 300) -> list[TopicData]:
+    """Every type the writers support, including the ones without a fixed layout."""
+    topics = robot_topics(n)
+    t = topics[0].t
+    rng = np.random.default_rng(3)
+    topics += [
+        TopicData("/robot/joints", "sensor_msgs/msg/JointState", t[::5],
+                  {"name": ["j1", "j2"], "position": rng.normal(size=(len(t[::5]), 2)),
+                   "velocity": rng.normal(size=(len(t[::5]), 2))}),
+        TopicData("/robot/note", "std_msgs/msg/String", t[::60],
+                  {"data": [f"note {i}" for i in range(len(t[::60]))]}),
+        TopicData("/robot/empty_frame", "geometry_msgs/msg/WrenchStamped", t[::3],
+                  {"force": rng.normal(size=(len(t[::3]), 3))}, ""),
+    ]
+    return topics
+
+
+def _same_series(a: object, b: object) -> None:
+    for name in ("columns", "frame_id", "kind", "msgtype", "text"):
+        assert getattr(a, name) == getattr(b, name), name
+    np.testing.assert_array_equal(a.values, b.values)  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(a.t_ns, b.t_ns)  # type: ignore[attr-defined]
+    sa, sb = a.stats, b.stats  # type: ignore[attr-defined]
+    assert (sa.messages, sa.samples, sa.time_source) == (sb.messages, sb.samples,
+                                                          sb.time_source)
+
+
+def _containers_agree(path: Path) -> int:
+    """Every topic read through the bulk container and through rosbags, with both decoders:
+    the same topics, counts, time ranges, metadata and series."""
+    n = 0
+    with open_log(path) as bulk, open_log(path, container="reference") as ref:
+        assert [(t.topic, t.msgtype, t.count, t.t_start, t.t_end) for t in bulk.topics] == [
+            (t.topic, t.msgtype, t.count, t.t_start, t.t_end) for t in ref.topics]
+        assert bulk.metadata == ref.metadata
+        for t in bulk.topics:
+            kind = natural_kind(t.msgtype)
+            if kind is None or t.count == 0:
+                continue
+            for decoder in ("auto", "reference"):
+                try:
+                    a = bulk.read(t.topic, kind, decoder=decoder)  # type: ignore[arg-type]
+                except (ChildFrameError, DecodeError) as err:
+                    with pytest.raises(type(err)):
+                        ref.read(t.topic, kind, decoder=decoder)  # type: ignore[arg-type]
+                    continue
+                _same_series(a, ref.read(t.topic, kind, decoder=decoder))  # type: ignore[arg-type]
+                n += 1
+    return n
+
+
+@pytest.mark.parametrize(("fmt", "compression"), [
+    ("ros1", "none"), ("ros1", "bz2"), ("ros1", "lz4"), ("ros2-sqlite3", "none")])
+def test_bulk_containers_equal_rosbags_on_every_layout(tmp_path: Path, fmt: str,
+                                                       compression: str) -> None:
+    topics = _every_layout()
+    path = write_log(log_path(tmp_path, fmt), topics, format=fmt,  # type: ignore[arg-type]
+                     metadata={"dsreplay.test": {"k": "v"}},
+                     ros1_compression=compression)  # type: ignore[arg-type]
+    with open_log(path) as log:
+        src = type(log._source).__name__
+        assert src == ("Ros1IndexSource" if fmt == "ros1" else "Ros2Source")
+        pose = log.read("/robot/ee_pose")
+        assert pose.stats.decoder == "bulk" and pose.n == 300
+        np.testing.assert_array_equal(pose.values[:, :3], topics[0].fields["position"])
+    assert _containers_agree(path) >= 9
+
+
+def test_bulk_ros1_reads_in_chunks_and_falls_back_without_index(tmp_path: Path) -> None:
+    """A bag of many chunks is read chunk by chunk; a bag without an index goes to rosbags
+    (and its recovery scan), with the same series."""
+    path = write_log(tmp_path / "many.bag", robot_topics(20_000, extras=False),
+                     format="ros1")
+    assert _containers_agree(path) >= 3
+    data = path.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    with open_log(cut) as log:
+        assert type(log._source).__name__ == "Ros1Source"
+        part = log.read("/robot/ee_pose")
+    with open_log(path) as log:
+        whole = log.read("/robot/ee_pose")
+    assert 0 < part.n < whole.n
+    np.testing.assert_array_equal(part.values, whole.values[: part.n])
+
+
+@needs_external
+@pytest.mark.parametrize("rel", sorted(str(e["path"]) for e in ENTRIES
+                                       if str(e["path"]).endswith((".bag", ".db3"))
+                                       and "error" not in e and str(e["path"]) not in REFUSED))
+def test_external_bulk_containers_equal_rosbags(rel: str) -> None:
+    """Third-party ROS 1 and sqlite3 bags: the bulk containers agree with rosbags."""
+    path = EXTERNAL / rel
+    if not path.exists() or path.stat().st_size > 50_000_000:
+        pytest.skip("absent or large")
+    try:
+        open_log(path, container="reference").close()
+    except EmptyLogError:
+        with pytest.raises(EmptyLogError):
+            open_log(path)
+        return
+    _containers_agree(path)

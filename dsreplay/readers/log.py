@@ -60,6 +60,7 @@ METADATA_TOPIC = "/dsreplay/metadata"
 """std_msgs/String topic holding the log metadata as JSON (bags have no metadata records)."""
 
 Decoder = Literal["auto", "reference"]
+Container = Literal["bulk", "reference"]
 
 _NO_STAMP = np.iinfo(np.int64).min
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -608,7 +609,7 @@ def _sniff(path: Path) -> bytes:
         raise LogFormatError(f"{path}: cannot read ({err.strerror})") from None
 
 
-def _bag_folder(path: Path) -> tuple[str, RawSource]:
+def _bag_folder(path: Path, container: Container = "bulk") -> tuple[str, RawSource]:
     from ruamel.yaml import YAML
 
     meta = path / "metadata.yaml"
@@ -643,14 +644,15 @@ def _bag_folder(path: Path) -> tuple[str, RawSource]:
         return fmt, McapSource(files, fmt)
     from dsreplay.readers.rosbagsrc import Ros2Source
 
-    return fmt, Ros2Source(path, fmt)
+    return fmt, Ros2Source(path, fmt, bulk=container == "bulk")
 
 
-def _open_source(path: Path) -> tuple[str, RawSource | None, tuple[IntArray, list[TableTopic]]
-                                      | None, list[str]]:
+def _open_source(path: Path, container: Container = "bulk"
+                 ) -> tuple[str, RawSource | None, tuple[IntArray, list[TableTopic]] | None,
+                            list[str]]:
     if path.is_dir():
         if (path / "metadata.yaml").exists():
-            fmt, src = _bag_folder(path)
+            fmt, src = _bag_folder(path, container)
             return fmt, src, None, []
         inside = sorted(p.name for p in path.iterdir()
                         if p.suffix in (".mcap", ".db3", ".bag", ".csv", ".parquet"))
@@ -659,7 +661,7 @@ def _open_source(path: Path) -> tuple[str, RawSource | None, tuple[IntArray, lis
         raise LogFormatError(f"{path} is a folder without metadata.yaml, so not a ROS 2 bag"
                              f"{hint}")
     if path.name == "metadata.yaml":
-        return _open_source(path.parent)
+        return _open_source(path.parent, container)
     if path.stat().st_size == 0:
         raise EmptyLogError(f"{path} is a zero-byte file: nothing was recorded (was the "
                             "recorder killed before writing?)")
@@ -672,11 +674,19 @@ def _open_source(path: Path) -> tuple[str, RawSource | None, tuple[IntArray, lis
     if head.startswith(_BAG_MAGIC):
         from dsreplay.readers.rosbagsrc import Ros1Source
 
+        if container == "bulk":
+            from dsreplay.readers.ros1scan import IndexUnusableError, Ros1IndexSource
+
+            try:
+                return "ros1", Ros1IndexSource(path), None, []
+            except IndexUnusableError:  # no index, damaged, unusual: rosbags and its recovery
+                pass
         return "ros1", Ros1Source(path), None, []
     if head.startswith(_SQLITE_MAGIC):
         from dsreplay.readers.rosbagsrc import Ros2Source
 
-        return "ros2-sqlite3", Ros2Source(path, "ros2-sqlite3"), None, []
+        return ("ros2-sqlite3", Ros2Source(path, "ros2-sqlite3", bulk=container == "bulk"),
+                None, [])
     if suffix in (".csv", ".parquet", ".pq") or head.startswith(_PARQUET_MAGIC):
         fmt = "csv" if suffix == ".csv" else "parquet"
         t_ns, topics, warns = read_table(path)
@@ -709,8 +719,13 @@ def _metadata_topic(log: Log) -> None:
         log.warnings.append(f"{name}: metadata is not readable JSON ({err})")
 
 
-def open_log(path: str | Path, *, allow_empty: bool = False) -> Log:
+def open_log(path: str | Path, *, allow_empty: bool = False,
+             container: Container = "bulk") -> Log:
     """Open a log file or bag folder, detecting its format from its content.
+
+    ``container="reference"`` reads ROS 1 and sqlite3 bags through rosbags message by
+    message (the reference the bulk readers are tested against); ``"bulk"`` (the default)
+    reads their indexes and tables in bulk.
 
     Raises:
         EmptyLogError: zero-byte file, or no messages (unless ``allow_empty``).
@@ -721,7 +736,7 @@ def open_log(path: str | Path, *, allow_empty: bool = False) -> Log:
     if not p.exists():
         raise LogFormatError(f"{p}: no such file or folder")
     try:
-        fmt, src, table, warns = _open_source(p)
+        fmt, src, table, warns = _open_source(p, container)
     except DsreplayError:
         raise
     except Exception as err:  # safety net: never let a library exception escape

@@ -1,5 +1,15 @@
-"""Recovery reader for ROS 1 bags whose index is missing or damaged.
+"""ROS 1 bags read from their records: the bulk indexed reader and the recovery scan.
 
+:class:`Ros1IndexSource` reads an indexed bag in bulk: the index (connection and chunk info
+records, then each chunk's index data records) is parsed with numpy, one array per chunk and
+connection instead of one Python object per message, and each chunk is decompressed once
+and its messages handed over as one :class:`RawPiece` (offsets into the chunk), so the
+fixed-layout decoders decode them without a per-message loop. It raises
+:class:`IndexUnusableError` where the bag is not what it expects (no index, another version, out
+of order entries); the caller then uses rosbags (``rosbagsrc.Ros1Source``), which is also
+the reference it is tested against.
+
+:class:`Ros1ScanSource` recovers bags whose index is missing or damaged.
 rosbags needs the index written when a recording is closed. A bag cut short by a crash
 (``rosbag record`` killed, disk full) has none, so this module walks the records from the
 start instead (``header_len u32, header, data_len u32, data``), decompresses chunks (none,
@@ -9,10 +19,14 @@ bz2, lz4; the readable prefix of a cut chunk too) and keeps every complete messa
 from __future__ import annotations
 
 import bz2
+import contextlib
 import mmap
 import struct
 from collections.abc import Collection, Generator, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from dsreplay.readers.errors import EmptyLogError, LogFormatError
 from dsreplay.readers.model import normalise_msgtype
@@ -22,7 +36,9 @@ MAGIC = b"#ROSBAG V2.0\n"
 
 OP_MSGDATA = 0x02
 OP_BAGHEADER = 0x03
+OP_INDEXDATA = 0x04
 OP_CHUNK = 0x05
+OP_CHUNKINFO = 0x06
 OP_CONNECTION = 0x07
 
 _U32 = struct.Struct("<I")
@@ -244,4 +260,225 @@ class Ros1ScanSource:
         """Nothing to release (payloads were copied at open)."""
 
 
-__all__ = ["Ros1ScanSource", "records"]
+class IndexUnusableError(Exception):
+    """The bag's index cannot be used by the bulk reader (use rosbags instead)."""
+
+
+_ENTRY = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("off", "<u4")])
+
+
+@dataclass
+class _Chunk:
+    pos: int
+    data_start: int
+    data_len: int
+    compression: bytes
+    entries: dict[int, np.ndarray]  # connection id -> index entries (sec, nsec, off)
+
+
+def _op(fields: dict[str, bytes]) -> int:
+    return fields.get("op", b"\x00")[0] if fields.get("op") else 0
+
+
+def _u64(fields: dict[str, bytes], key: str) -> int | None:
+    v = fields.get(key)
+    return int(struct.unpack("<Q", v)[0]) if v is not None and len(v) == 8 else None
+
+
+def _gather_u32(buf: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Little-endian uint32 at byte offsets ``at`` of ``buf``."""
+    b = buf[at[:, None] + np.arange(4)].astype(np.uint32)
+    return b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16) | (b[:, 3] << 24)
+
+
+class Ros1IndexSource:
+    """An indexed ROS 1 bag read in bulk (see the module docstring)."""
+
+    format = "ros1"
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.damage = Damage()
+        self.warnings: list[str] = []
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.channels: list[RawChannel] = []
+        self._fh = path.open("rb")
+        try:
+            self._mm = mmap.mmap(self._fh.fileno(), 0, access=mmap.ACCESS_READ)
+        except (ValueError, OSError) as err:
+            self._fh.close()
+            raise IndexUnusableError(str(err)) from None
+        try:
+            self._open()
+        except IndexUnusableError:
+            self.close()
+            raise
+        except (_CutError, struct.error, IndexError, ValueError, UnicodeDecodeError) as err:
+            self.close()
+            raise IndexUnusableError(f"{type(err).__name__}: {err}") from None
+
+    def _record(self, pos: int) -> tuple[dict[str, bytes], int, int, int]:
+        """(fields, data start, data length, end) of the record at ``pos``."""
+        mm, size = self._mm, len(self._mm)
+        if pos + 4 > size:
+            raise IndexUnusableError(f"a record at byte {pos} lies past the end of the file")
+        (hlen,) = _U32.unpack_from(mm, pos)
+        hend = pos + 4 + hlen
+        if hend + 4 > size:
+            raise IndexUnusableError(f"the record at byte {pos} is cut")
+        fields = _fields(mm, pos + 4, hend)
+        (dlen,) = _U32.unpack_from(mm, hend)
+        if hend + 4 + dlen > size:
+            raise IndexUnusableError(f"the record at byte {pos} is cut")
+        return fields, hend + 4, dlen, hend + 4 + dlen
+
+    def _open(self) -> None:
+        mm = self._mm
+        if mm[: len(MAGIC)] != MAGIC:
+            raise IndexUnusableError("no '#ROSBAG V2.0' magic")
+        head, _ds, _dl, _end = self._record(len(MAGIC))
+        if _op(head) != OP_BAGHEADER or head.get("encryptor"):
+            raise IndexUnusableError("no plain bag header record")
+        index_pos = _u64(head, "index_pos")
+        conn_count = _u32(head, "conn_count")
+        chunk_count = _u32(head, "chunk_count")
+        if not index_pos or conn_count is None or chunk_count is None:
+            raise IndexUnusableError("the bag is not indexed")
+        pos = index_pos
+        conns: dict[int, RawChannel] = {}
+        for _ in range(conn_count):
+            fields, ds, dl, pos = self._record(pos)
+            if _op(fields) != OP_CONNECTION:
+                raise IndexUnusableError("the index holds no connection record where expected")
+            cid = _u32(fields, "conn")
+            inner = _fields(mm, ds, ds + dl)
+            if cid is None or "type" not in inner:
+                raise IndexUnusableError("a connection record lacks conn or type")
+            topic = (fields.get("topic") or inner.get("topic") or b"").decode("utf-8")
+            topic = f"{'/' * (topic[:1] == '/')}{'/'.join(x for x in topic.split('/') if x)}"
+            conns[cid] = RawChannel(
+                key=cid, topic=topic, msgtype=normalise_msgtype(inner["type"].decode("utf-8")),
+                encoding="ros1", schema_encoding="ros1msg",
+                schema=inner.get("message_definition", b"").decode("utf-8"))
+        infos: list[tuple[int, int]] = []
+        for _ in range(chunk_count):
+            fields, ds, dl, pos = self._record(pos)
+            if _op(fields) != OP_CHUNKINFO or _u32(fields, "ver") != 1:
+                raise IndexUnusableError("the index holds no chunk info record where expected")
+            cpos, count = _u64(fields, "chunk_pos"), _u32(fields, "count")
+            if cpos is None or count is None or dl != 8 * count:
+                raise IndexUnusableError("a chunk info record is malformed")
+            infos.append((cpos, count))
+        self._chunks: list[_Chunk] = []
+        per_conn: dict[int, list[np.ndarray]] = {}
+        for cpos, count in infos:
+            fields, ds, dl, pos = self._record(cpos)
+            if _op(fields) != OP_CHUNK:
+                raise IndexUnusableError(f"no chunk at byte {cpos}")
+            entries: dict[int, np.ndarray] = {}
+            for _ in range(count):
+                f2, ds2, dl2, pos = self._record(pos)
+                cid, n = _u32(f2, "conn"), _u32(f2, "count")
+                if (_op(f2) != OP_INDEXDATA or _u32(f2, "ver") != 1 or cid is None
+                        or n is None or dl2 != 12 * n or cid not in conns):
+                    raise IndexUnusableError("an index data record is malformed")
+                e = np.frombuffer(mm, dtype=_ENTRY, count=n, offset=ds2).copy()
+                entries[cid] = e
+                per_conn.setdefault(cid, []).append(e)
+            self._chunks.append(_Chunk(cpos, ds, dl, fields.get("compression", b"none"),
+                                       entries))
+        self._times: dict[int, np.ndarray] = {}
+        for cid, ch in conns.items():
+            parts = per_conn.get(cid, [])
+            if parts:
+                t = np.concatenate([p["sec"].astype(np.int64) * 1_000_000_000
+                                    + p["nsec"].astype(np.int64) for p in parts])
+                if t.shape[0] > 1 and bool((np.diff(t) < 0).any()):
+                    raise IndexUnusableError(f"{ch.topic}: index entries out of time order")
+                ch.count = int(t.shape[0])
+                ch.t_start_ns, ch.t_end_ns = int(t[0]), int(t[-1])
+            self.channels.append(ch)
+
+    def _decompress(self, c: _Chunk) -> np.ndarray:
+        raw = self._mm[c.data_start : c.data_start + c.data_len]
+        if c.compression == b"none":
+            return np.frombuffer(raw, dtype=np.uint8)
+        if c.compression == b"bz2":
+            return np.frombuffer(bz2.decompress(raw), dtype=np.uint8)
+        if c.compression == b"lz4":
+            import lz4.frame
+
+            return np.frombuffer(lz4.frame.decompress(raw), dtype=np.uint8)
+        raise IndexUnusableError(f"chunk compression {c.compression!r} is not supported")
+
+    def pieces(self, keys: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
+        """Messages of ``keys``: one piece per chunk and connection, in time order."""
+        want = set(keys)
+        for c in self._chunks:
+            mine = [k for k in sorted(c.entries) if k in want]
+            if not mine:
+                continue
+            try:
+                buf = self._decompress(c)
+                got = [(k, self._piece(buf, c.entries[k])) for k in mine]
+            except Exception as err:  # bz2/lz4 errors, IndexUnusableError: a damaged chunk
+                n = 0
+                for k in mine:
+                    n += int(c.entries[k].shape[0])
+                    self.damage.messages_lost[k] = (self.damage.messages_lost.get(k, 0)
+                                                    + int(c.entries[k].shape[0]))
+                self.damage.add(f"{self.path.name}: the chunk at byte {c.pos} is damaged "
+                                f"({type(err).__name__}: {str(err)[:120]}); its {n} messages "
+                                "are lost", c.data_len)
+                continue
+            yield from got
+
+    def _piece(self, buf: np.ndarray, e: np.ndarray) -> RawPiece:
+        """The messages at the index entries ``e`` of the decompressed chunk ``buf``."""
+        t = e["sec"].astype(np.int64) * 1_000_000_000 + e["nsec"].astype(np.int64)
+        off = e["off"].astype(np.int64)
+        size = buf.shape[0]
+        if off.shape[0] and int(off.max()) + 8 <= size:
+            hlen = _gather_u32(buf, off).astype(np.int64)
+            h0 = int(hlen[0])
+            dl_at = off + 4 + hlen
+            if bool((hlen == h0).all()) and int(dl_at.max()) + 4 <= size:
+                dlen = _gather_u32(buf, dl_at).astype(np.int64)
+                start = dl_at + 4
+                op_at = bytes(buf[off[0] + 4 : off[0] + 4 + h0]).find(b"op=")
+                if (op_at >= 0 and int((start + dlen).max()) <= size
+                        and bool((buf[off + 4 + op_at + 3] == OP_MSGDATA).all())):
+                    return RawPiece(t, buf, start, dlen)
+        return self._walk(buf, t, off)
+
+    def _walk(self, buf: np.ndarray, t: np.ndarray, off: np.ndarray) -> RawPiece:
+        """Irregular records (connection records before a message, ...): one at a time."""
+        data = buf.tobytes()
+        starts: list[int] = []
+        sizes: list[int] = []
+        for o in off.tolist():
+            gen = records(data, int(o), len(data))
+            for fields, ds, dl, _st in gen:
+                if _op(fields) == OP_CONNECTION:
+                    continue
+                if _op(fields) != OP_MSGDATA:
+                    raise IndexUnusableError("an index entry does not point at a message record")
+                starts.append(ds)
+                sizes.append(dl)
+                break
+            else:
+                raise IndexUnusableError("an index entry points at a cut record")
+        return RawPiece(t, buf, np.asarray(starts, dtype=np.int64),
+                        np.asarray(sizes, dtype=np.int64))
+
+    def close(self) -> None:
+        """Release the file."""
+        mm = getattr(self, "_mm", None)
+        if mm is not None:
+            with contextlib.suppress(BufferError):  # a piece still references it
+                mm.close()
+            self._mm = None  # type: ignore[assignment]
+        self._fh.close()
+
+
+__all__ = ["IndexUnusableError", "Ros1IndexSource", "Ros1ScanSource", "records"]

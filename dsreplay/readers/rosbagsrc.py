@@ -10,13 +10,16 @@ cannot use a ROS 1 bag's index (a bag cut short has none), :mod:`.ros1scan` reco
 from __future__ import annotations
 
 import contextlib
+import itertools
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dsreplay.readers.errors import EmptyLogError, LogFormatError, UnsupportedEncodingError
 from dsreplay.readers.model import normalise_msgtype
-from dsreplay.readers.raw import Damage, PieceCollector, RawChannel, RawPiece
+from dsreplay.readers.raw import PIECE_SIZE, Damage, PieceCollector, RawChannel, RawPiece
 from dsreplay.readers.ros1scan import Ros1ScanSource
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
@@ -124,6 +127,17 @@ class Ros1Source:
             self.reader = None
 
 
+def _pack(times: tuple[int, ...], payloads: tuple[bytes, ...]) -> RawPiece:
+    """:meth:`RawPiece.from_payloads`, with C-level loops."""
+    n = len(payloads)
+    sizes = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
+    start = np.zeros(n, dtype=np.int64)
+    if n > 1:
+        np.cumsum(sizes[:-1], out=start[1:])
+    buf = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+    return RawPiece(np.fromiter(times, dtype=np.int64, count=n), buf, start, sizes)
+
+
 class Ros2Source:
     """A ROS 2 bag folder (sqlite3 storage, or any compressed bag) or a lone ``.db3``.
 
@@ -133,9 +147,10 @@ class Ros2Source:
     database disagree on them (as in some rosbag2 test bags).
     """
 
-    def __init__(self, path: Path, fmt: str) -> None:
+    def __init__(self, path: Path, fmt: str, *, bulk: bool = False) -> None:
         from rosbags.rosbag2 import Reader
 
+        self.bulk = bulk
         self.format = fmt
         self.path = path
         self.damage = Damage()
@@ -205,6 +220,15 @@ class Ros2Source:
 
         for si, st in enumerate(self._storages()):
             db = getattr(st, "dbconn", None)
+            if self.bulk and db is not None:
+                try:
+                    for tid, n, t0, t1 in self._ranges(db, st):
+                        key = self._map[si].get(tid)
+                        if key is not None:
+                            add(key, n, t0, t1)
+                    continue
+                except Exception:  # damaged database: the aggregate below, or iterating
+                    pass
             try:
                 if db is None:
                     raise LookupError("not an sqlite storage")
@@ -237,6 +261,15 @@ class Ros2Source:
                      if k in want]
             if not conns:
                 continue
+            db = getattr(st, "dbconn", None)
+            if self.bulk and db is not None and not self._message_zstd:
+                try:
+                    yield from self._bulk_pieces(si, db, conns)
+                except Exception as err:  # apsw.CorruptError, zstd errors, ...
+                    self.damage.add(f"{self.path.name}: reading stopped at a damaged record "
+                                    f"({type(err).__name__}: {str(err)[:120]}); kept the "
+                                    "messages before it")
+                continue
             try:
                 for conn, t, data in st.messages(conns):
                     raw = bytes(data)
@@ -254,6 +287,60 @@ class Ros2Source:
                                 f"({type(err).__name__}: {str(err)[:120]}); kept the messages "
                                 "before it")
         yield from col.flush()
+
+    @staticmethod
+    def _ranges(db: Any, st: Any) -> Iterator[tuple[int, int, int, int]]:
+        """(topic id, count, first, last log time) per topic of one sqlite file, without a
+        scan of the messages table: counts from rosbags' open (its own aggregate), first and
+        last times by walking the timestamp index until the topic appears."""
+        for c in st.connections:
+            n = int(getattr(c, "msgcount", 0) or 0)
+            if n == 0:
+                continue
+            q = "SELECT timestamp FROM messages WHERE topic_id = ? ORDER BY timestamp "
+            ((t0,),) = db.execute(q + "LIMIT 1", (c.id,)).fetchall()
+            ((t1,),) = (((t0,),) if n == 1 else
+                        db.execute(q + "DESC LIMIT 1", (c.id,)).fetchall())
+            yield int(c.id), n, int(t0), int(t1)
+
+    def _bulk_pieces(self, si: int, db: Any, conns: list[Any]
+                     ) -> Iterator[tuple[int, RawPiece]]:
+        """One SQL query per channel, fetched PIECE_SIZE rows at a time (the order of
+        rosbags' query, ``ORDER BY timestamp``, restricted to the channel)."""
+        by_key: dict[int, list[int]] = {}
+        for c in conns:
+            by_key.setdefault(self._map[si][c.id], []).append(int(c.id))
+        for key in sorted(by_key):
+            ids = by_key[key]
+            cur = db.execute("SELECT timestamp, data FROM messages WHERE topic_id IN "
+                             f"({','.join('?' * len(ids))}) ORDER BY timestamp", ids)
+            while rows := list(itertools.islice(cur, PIECE_SIZE)):
+                times, payloads = zip(*rows, strict=True)
+                piece = _pack(times, payloads)
+                del rows, times, payloads
+                if self._sniff_zstd:
+                    piece = self._unzstd(piece)
+                yield key, piece
+
+    @staticmethod
+    def _unzstd(piece: RawPiece) -> RawPiece:
+        """Unpack zstd-compressed payloads of a bag without compression metadata."""
+        ok = piece.size >= 4
+        at = piece.start[ok]
+        if not at.shape[0]:
+            return piece
+        head = piece.buf[at[:, None] + np.arange(4)]
+        if not bool((head == np.frombuffer(ZSTD_MAGIC, dtype=np.uint8)).all(axis=1).any()):
+            return piece
+        import zstandard
+
+        zd = zstandard.ZstdDecompressor()
+        out = []
+        for i in range(piece.n):
+            raw = piece.payload(i)
+            out.append(bytes(zd.decompressobj().decompress(raw)) if raw[:4] == ZSTD_MAGIC
+                       else raw)
+        return RawPiece.from_payloads(piece.log_time.tolist(), out)
 
     def close(self) -> None:
         """Close the bag."""

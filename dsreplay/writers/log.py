@@ -36,6 +36,7 @@ from dsreplay.writers.topics import TopicData, payloads, times_ns, validate
 
 LogFormat = Literal["mcap", "ros2-mcap", "ros2-sqlite3", "ros1"]
 McapCompression = Literal["zstd", "lz4", "none"]
+Ros1Compression = Literal["none", "bz2", "lz4"]
 FORMATS: tuple[LogFormat, ...] = ("mcap", "ros2-mcap", "ros2-sqlite3", "ros1")
 
 _MCAP_CHUNK = 1 << 20
@@ -109,7 +110,8 @@ def _write_mcap(path: Path, topics: Sequence[TopicData],
         w.finish()  # type: ignore[no-untyped-call]
 
 
-def _write_rosbags(path: Path, topics: Sequence[TopicData], fmt: LogFormat) -> None:
+def _write_rosbags(path: Path, topics: Sequence[TopicData], fmt: LogFormat,
+                   ros1_compression: Ros1Compression = "none") -> None:
     ros1 = fmt == "ros1"
     store = _typestore(ros1)
     encoding = "ros1" if ros1 else "cdr"
@@ -120,6 +122,9 @@ def _write_rosbags(path: Path, topics: Sequence[TopicData], fmt: LogFormat) -> N
         from rosbags.rosbag1 import Writer as Writer1
 
         writer = Writer1(path)
+        if ros1_compression != "none":
+            writer.set_compression({"bz2": Writer1.CompressionFormat.BZ2,
+                                    "lz4": Writer1.CompressionFormat.LZ4}[ros1_compression])
     else:
         from rosbags.rosbag2 import StoragePlugin
         from rosbags.rosbag2 import Writer as Writer2
@@ -145,11 +150,13 @@ def _tmp_name(path: Path) -> Path:
 
 def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogFormat = "mcap",
               metadata: dict[str, dict[str, str]] | None = None,
-              mcap_compression: McapCompression = "zstd") -> Path:
+              mcap_compression: McapCompression = "zstd",
+              ros1_compression: Ros1Compression = "none") -> Path:
     """Write ``topics`` to ``path`` in ``format``; returns the path written.
 
     ``mcap_compression`` (``"zstd"``, ``"lz4"``, ``"none"``) sets the chunk compression of the
-    ``mcap`` format (lz4 files are larger but decompress several times faster).
+    ``mcap`` format (lz4 files are larger but decompress several times faster);
+    ``ros1_compression`` (``"none"``, ``"bz2"``, ``"lz4"``) that of ``ros1`` bags.
 
     An existing log at ``path`` (a file for ``mcap``/``ros1``, a bag folder with
     ``metadata.yaml`` for the ROS 2 formats) is replaced; anything else there is refused.
@@ -161,6 +168,9 @@ def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogForma
     if mcap_compression not in ("zstd", "lz4", "none"):
         raise LogWriteError(f"unknown mcap compression {mcap_compression!r}; choose zstd, lz4 "
                             "or none")
+    if ros1_compression not in ("none", "bz2", "lz4"):
+        raise LogWriteError(f"unknown ros1 compression {ros1_compression!r}; choose none, bz2 "
+                            "or lz4")
     if format not in FORMATS:
         raise LogWriteError(f"unknown log format {format!r}; choose one of {', '.join(FORMATS)}")
     target = Path(path)
@@ -201,7 +211,7 @@ def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogForma
             _write_mcap(tmp, all_topics, metadata, mcap_compression)
             os.replace(tmp, target)
         else:
-            _write_rosbags(tmp, all_topics, format)
+            _write_rosbags(tmp, all_topics, format, ros1_compression)
             os.replace(tmp, target)
     except DataError:
         _cleanup(tmp)
