@@ -80,8 +80,10 @@ def print_summary(results: dict[str, Any], out_dir: Path) -> None:
     typer.echo(f"{len(segs)} interaction segment(s)")
     for i, s in enumerate(segs):
         pe = s["pe"]
+        cv = s["convergence"]
+        status = cv.get("status") or ("converged" if s["converged"] else "not converged")
         conv = (f"converged after {s['convergence_time']:.1f} s" if s["converged"]
-                else f"not converged ({s['convergence']['reason']})")
+                else status + (f" ({cv['reason']})" if cv.get("reason") else ""))
         typer.echo(f"  [{i}] {s['t_start']:.2f}-{s['t_end']:.2f} s, adapting "
                    f"{','.join(s['adapted']) or 'nothing'}: {conv}")
         sel = [names.index(n) for n in s["adapted"]]
@@ -89,14 +91,24 @@ def print_summary(results: dict[str, Any], out_dir: Path) -> None:
         if s.get("theta_star"):
             typer.echo("      theta* " + _fmt_vec(sub, [s["theta_star"][j] for j in sel],
                                                   [s["theta_star_ci"][j] for j in sel]))
+        for n in (s.get("estimate") or {}).get("at_bound", []):
+            lo, hi = results["task"]["params"][n]["min"], results["task"]["params"][n]["max"]
+            typer.echo(f"      {n} on its bound: the intent lies outside [{lo:g}, {hi:g}] or "
+                       "is not identified")
         typer.echo(f"      PE {'satisfied' if pe['satisfied'] else 'NOT satisfied'}: rank "
                    f"{pe['rank']}/{pe['size']}, lambda_min {pe['min_eigenvalue']:.3g}"
                    + (f", unexcited: {'; '.join(u['label'] for u in pe['unexcited'])}"
-                      if pe["unexcited"] else ""))
+                      if pe["unexcited"] else "")
+                   + (f" (worst {pe['window']:.3g} s window of Eq. 13, "
+                      f"{pe['worst_window'][0]:.2f}-{pe['worst_window'][1]:.2f} s; segment "
+                      f"average rank {pe['average']['rank']}/{pe['average']['size']})"
+                      if pe.get("average") and pe.get("worst_window") else ""))
         ev = s.get("error_vs_truth")
         if ev:
             typer.echo(f"      vs truth: end {json.dumps(_round(ev['theta_end']))}, "
                        f"batch {json.dumps(_round(ev['theta_star']))}")
+    for w in results.get("warnings", []):
+        typer.echo(f"warning: {w}")
     typer.echo(f"results in {out_dir}/")
 
 
@@ -111,12 +123,13 @@ def _layers(config: Path | None) -> list[dict[str, Any]]:
 
 
 def _sets(items: list[str] | None, pose: str | None, twist: str | None,
-          wrench: str | None) -> dict[str, Any]:
+          wrench: str | None, more: dict[str, str] | None = None) -> dict[str, Any]:
     from dsreplay.fitting import parse_set
     from dsreplay.fitting.config import merge
 
     sets = parse_set(items or [])
     topics = {k: v for k, v in (("pose", pose), ("twist", twist), ("wrench", wrench)) if v}
+    topics.update(more or {})
     if topics:
         sets = merge(sets, {"streams": topics})
     return sets
@@ -129,6 +142,35 @@ SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a key:
 PoseOpt = Annotated[str | None, typer.Option("--pose-topic", help="Topic of x_r (pose).")]
 TwistOpt = Annotated[str | None, typer.Option("--twist-topic", help="Topic of xdot_r.")]
 WrenchOpt = Annotated[str | None, typer.Option("--wrench-topic", help="Topic of F_ext.")]
+PoseFieldOpt = Annotated[str | None, typer.Option(
+    "--pose-field", help="Field path of the pose in a custom type (streams.pose_field), e.g. "
+    "O_T_EE (a 4x4 column-major matrix), or a Pose/3/7 numbers; dsreplay inspect lists them.")]
+TwistFieldOpt = Annotated[str | None, typer.Option(
+    "--twist-field", help="Field path of xdot_r in a custom type (streams.twist_field).")]
+WrenchFieldOpt = Annotated[str | None, typer.Option(
+    "--wrench-field", help="Field path of F_ext in a custom type (streams.wrench_field), "
+    "e.g. O_F_ext_hat_K.")]
+PoseFrameOpt = Annotated[str | None, typer.Option(
+    "--pose-frame", help="The pose is this tf frame's (streams.pose_frame), composed through "
+    "/tf and /tf_static; dsreplay inspect lists the tree.")]
+BaseFrameOpt = Annotated[str | None, typer.Option(
+    "--base-frame", help="The frame the pose and the wrench are expressed in "
+    "(streams.base_frame; default: the root of --pose-frame's tree).")]
+ChildFrameOpt = Annotated[str | None, typer.Option(
+    "--child-frame", help="Read one child frame of a tf/TransformStamped pose topic as logged "
+    "(streams.child_frame; no composition).")]
+
+
+def _flags(pose_field: str | None, twist_field: str | None, wrench_field: str | None,
+           pose_frame: str | None, base_frame: str | None, child_frame: str | None
+           ) -> dict[str, str]:
+    """The stream flags as ``streams.*`` keys."""
+    pairs = (("pose_field", pose_field), ("twist_field", twist_field),
+             ("wrench_field", wrench_field), ("pose_frame", pose_frame),
+             ("base_frame", base_frame), ("child_frame", child_frame))
+    return {k: v for k, v in pairs if v}
+
+
 TaskOpt = Annotated[str | None, typer.Option("--task", help="A built-in or registered task "
                                              "with its defaults (polishing, pickplace).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")]
@@ -160,7 +202,10 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder "
                                                  "(default reports/<log name>/).")] = None,
         set_: SetOpt = None, pose_topic: PoseOpt = None, twist_topic: TwistOpt = None,
-        wrench_topic: WrenchOpt = None, quiet: QuietOpt = False,
+        wrench_topic: WrenchOpt = None, pose_field: PoseFieldOpt = None,
+        twist_field: TwistFieldOpt = None, wrench_field: WrenchFieldOpt = None,
+        pose_frame: PoseFrameOpt = None, base_frame: BaseFrameOpt = None,
+        child_frame: ChildFrameOpt = None, quiet: QuietOpt = False,
         no_report: Annotated[bool, typer.Option("--no-report", help="Skip the rerun "
                                                 "recording and the HTML report.")] = False,
         plugin: PluginOpt = None,
@@ -178,18 +223,20 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
             _fail(f"{one}: no such file or folder")
     log = logs[0]
     _plugins(plugin)
+    flags = _flags(pose_field, twist_field, wrench_field, pose_frame, base_frame, child_frame)
     out_dir = out or default_out(log)
     progress = Progress(quiet)
     if demonstration or len(logs) > 1:
         from dsreplay.fitting.demonstration import fit_demonstrations
 
         fr = fit_demonstrations(logs, config_layers=_layers(config), task=task,
-                                sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
+                                sets=_sets(set_, pose_topic, twist_topic, wrench_topic,
+                                           flags),
                                 command=["dsreplay", *sys.argv[1:]], progress=progress,
                                 demonstration=demonstration)
     else:
         fr = run_fit(log, config_layers=_layers(config), task=task,
-                     sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
+                     sets=_sets(set_, pose_topic, twist_topic, wrench_topic, flags),
                      command=["dsreplay", *sys.argv[1:]], progress=progress)
     write_results(fr, out_dir)
     if not no_report:
@@ -224,7 +271,10 @@ def _write_views(fr: Any, out_dir: Path, progress: Progress) -> None:
 @friendly
 def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
             config: ConfigOpt = None, pose_topic: PoseOpt = None, twist_topic: TwistOpt = None,
-            wrench_topic: WrenchOpt = None,
+            wrench_topic: WrenchOpt = None, set_: SetOpt = None,
+            pose_field: PoseFieldOpt = None, twist_field: TwistFieldOpt = None,
+            wrench_field: WrenchFieldOpt = None, pose_frame: PoseFrameOpt = None,
+            base_frame: BaseFrameOpt = None, child_frame: ChildFrameOpt = None,
             as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
             ) -> None:
     """Topics, types, counts, rates, duration, and the streams fit would use."""
@@ -232,7 +282,9 @@ def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
 
     if not log.exists():
         _fail(f"{log}: no such file or folder")
-    sets = _sets(None, pose_topic, twist_topic, wrench_topic).get("streams", {})
+    sets = _sets(set_, pose_topic, twist_topic, wrench_topic, _flags(
+        pose_field, twist_field, wrench_field, pose_frame, base_frame, child_frame)
+                 ).get("streams", {})
     cfg_streams = (_layers(config)[0].get("streams", {}) if config else {})
     info = inspect_log(log, {**cfg_streams, **sets})
     if as_json:
@@ -256,10 +308,31 @@ def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
             typer.echo(f"  {k:<7} <- {v.get('topic')} ({v.get('type')})")
         else:
             typer.echo(f"  {k:<7} <- {v if v is not None else '(none: estimated/absent)'}")
+    for note in info.get("notes", []):
+        typer.echo(f"  note: {note}")
+    _print_tf_and_fields(info)
     if info.get("selection_error"):
         typer.echo(f"cannot choose the streams: {info['selection_error']}")
     for w in info.get("warnings", []):
         typer.echo(f"  warning: {w}")
+
+
+def _print_tf_and_fields(info: dict[str, Any]) -> None:
+    rows = info.get("tf") or []
+    if rows:
+        typer.echo("tf tree (frame <- parent; use --pose-frame FRAME --base-frame FRAME):")
+        for r in sorted(rows, key=lambda r: (r["root"], r["frame"])):
+            if r["parent"] is None:
+                typer.echo(f"  {r['frame']:<28} (root)")
+                continue
+            how = "static" if r["static"] else (f"{r['rate']:.1f} Hz" if r["rate"]
+                                                else "1 sample")
+            typer.echo(f"  {r['frame']:<28} <- {r['parent']:<24} {how:<10} {r['topic']}")
+    for topic, fields in (info.get("fields") or {}).items():
+        typer.echo(f"numeric fields of {topic} (--pose-field / --twist-field / "
+                   "--wrench-field):")
+        for name, shape in fields.items():
+            typer.echo(f"  {name:<32} {'x'.join(map(str, shape)) if shape else 'scalar'}")
 
 
 @app.command()
@@ -369,7 +442,10 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
           workers: Annotated[int, typer.Option("--workers", help="Local worker processes.")]
           = 2,
           set_: SetOpt = None, pose_topic: PoseOpt = None, twist_topic: TwistOpt = None,
-          wrench_topic: WrenchOpt = None, quiet: QuietOpt = False,
+          wrench_topic: WrenchOpt = None, pose_field: PoseFieldOpt = None,
+          twist_field: TwistFieldOpt = None, wrench_field: WrenchFieldOpt = None,
+          pose_frame: PoseFrameOpt = None, base_frame: BaseFrameOpt = None,
+          child_frame: ChildFrameOpt = None, quiet: QuietOpt = False,
           plugin: PluginOpt = None) -> None:
     """Compare hyper-parameters: every configuration a full fit on streams read once."""
     from dsreplay.fitting import fit as run_fit
@@ -388,7 +464,9 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
     out_dir = out or default_out(log).with_name(default_out(log).name + "-sweep")
     progress = Progress(quiet)
     fr = run_fit(log, config_layers=_layers(config), task=task,
-                 sets=_sets(set_, pose_topic, twist_topic, wrench_topic),
+                 sets=_sets(set_, pose_topic, twist_topic, wrench_topic, _flags(
+                     pose_field, twist_field, wrench_field, pose_frame, base_frame,
+                     child_frame)),
                  command=["dsreplay", *sys.argv[1:]], progress=progress)
     from tqdm import tqdm
 
