@@ -110,7 +110,8 @@ def poor_fit(analysis: Analysis, streams: Streams) -> list[str]:
 
 def wrench_bias(analysis: Analysis, streams: Streams, threshold: float,
                 key: str | None) -> list[str]:
-    """A quiet-period force (outside every segment and under the gate) far from zero."""
+    """A quiet-period force (outside every segment and under the gate) far from zero: its
+    median and its 10 % quantile both above max(1 N, 0.2 * threshold)."""
     ts = streams.t - streams.t[0]
     quiet = streams.force_norm <= threshold
     for rep in analysis.segments:
@@ -121,7 +122,9 @@ def wrench_bias(analysis: Analysis, streams: Streams, threshold: float,
         return []
     med = np.median(f, axis=0)
     norm = float(np.linalg.norm(med))
-    if norm <= max(1.0, 0.2 * threshold):
+    floor = max(1.0, 0.2 * threshold)
+    # a bias is there all the time: even the quietest tenth of the samples carries it
+    if norm <= floor or float(np.quantile(np.linalg.norm(f, axis=1), 0.1)) <= floor:
         return []
     fix = (f"set {key} (the sensor's offset)" if key else
            "subtract the sensor's offset from the wrench before fitting")
