@@ -22,11 +22,14 @@ from dsreplay.analysis.analyze import AnalysisConfig
 from dsreplay.ds.base import Task
 from dsreplay.ds.registry import make_task
 from dsreplay.errors import ConfigError
+from dsreplay.streams.validate import Limits
+from dsreplay.streams.wrench import check_options as check_wrench_options
 from dsreplay.velocity.config import VelocityConfig
 
 SECTIONS = ("streams", "task", "adaptation", "velocity", "analysis")
 STREAM_KEYS = ("pose", "twist", "wrench", "axes", "time_source", "child_frame", "pose_field",
-               "twist_field", "wrench_field", "theta", "mode", "xdot_d")
+               "twist_field", "wrench_field", "theta", "mode", "xdot_d", "pose_frame",
+               "base_frame", "wrench_frame")  # strings; wrench_bias, tool_mass, tool_com: H4
 TASK_KEYS = ("kind", "ds", "params", "targets", "mode")  # mode: online | demonstration
 
 #: The task's default hyper-parameters, where the paper gives them (Sec. III).
@@ -102,6 +105,13 @@ class StreamsSection:
     theta: str | None = None
     mode: str | None = None
     xdot_d: str | None = None
+    pose_frame: str | None = None  # the tf tree (streams/tf.py); wrench keys: streams/wrench.py
+    base_frame: str | None = None
+    wrench_frame: str = "auto"
+    wrench_bias: str | tuple[float, ...] = "none"
+    tool_mass: float | None = None
+    tool_com: tuple[float, float, float] | None = None
+    limits: Limits = field(default_factory=Limits)  # [streams.limits], streams/validate.py
 
 
 @dataclass(frozen=True)
@@ -151,10 +161,15 @@ def _streams(values: Mapping[str, Any]) -> StreamsSection:
                 raise ConfigError("streams.axes", f"must be a list of distinct axes among "
                                   f"x, y, z, got {v!r}")
             vals[key] = tuple(v)
+        elif key == "limits":
+            vals[key] = Limits.from_mapping(v)
         elif key in STREAM_KEYS and v is not None and not isinstance(v, str):
             raise ConfigError(f"streams.{key}", f"must be a string, got {v!r}")
     if vals.get("time_source", "header") not in ("header", "log"):
         raise ConfigError("streams.time_source", "must be 'header' or 'log'")
+    _f, vals["wrench_bias"], vals["tool_mass"], vals["tool_com"] = check_wrench_options(
+        vals.get("wrench_frame", "auto"), vals.get("wrench_bias", "none"),
+        vals.get("tool_mass"), vals.get("tool_com"))
     return _dataclass_from(StreamsSection, vals, "streams")  # type: ignore[no-any-return]
 
 

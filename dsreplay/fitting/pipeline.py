@@ -22,6 +22,7 @@ from dsreplay.ds.polishing import ellipse_errors
 from dsreplay.errors import ConfigError
 from dsreplay.fitting.config import FitConfig, resolve
 from dsreplay.streams.series import Streams
+from dsreplay.streams.validate import validate_streams
 from dsreplay.velocity.api import fill_velocity
 
 Progress = Callable[[str, float], None]
@@ -70,8 +71,9 @@ def package_versions() -> dict[str, str]:
 
 def truth_errors(task: Task, theta: np.ndarray, truth: np.ndarray,
                  cols: list[int]) -> dict[str, float]:
-    """Errors of ``theta`` against the truth: ellipse metrics for polishing, else per target."""
-    if task.settings.get("ds") == "polishing":
+    """Errors of ``theta`` against the truth over the parameters ``cols``: ellipse metrics for
+    polishing when all five are compared, else per mode (norm) and ``max_abs``."""
+    if task.settings.get("ds") == "polishing" and len(cols) == len(task.param_names):
         return ellipse_errors(theta, truth)
     out: dict[str, float] = {}
     for m in task.modes:
@@ -103,11 +105,14 @@ def build_results(fr_config: FitConfig, task: Task, streams: Streams, result: Re
             if ts is not None:
                 star = np.asarray(ts["theta_star"], dtype=np.float64)
                 cols = [names.index(n) for n in rep.adapted]
+                if ts.get("expressed") is not None:  # only what the human demonstrated
+                    cols = [c for c in cols if names[c] in ts["expressed"]]
                 seg["error_vs_truth"] = {
                     "truth_segment": [ts["t_start"], ts["t_end"]],
-                    "theta_end": truth_errors(task, rep.theta_end, star, cols),
+                    "compared": [names[c] for c in cols],
+                    "theta_end": truth_errors(task, rep.theta_end, star, cols) if cols else None,
                     "theta_star": (truth_errors(task, rep.estimate.theta_star, star, cols)
-                                   if rep.estimate is not None else None),
+                                   if rep.estimate is not None and cols else None),
                 }
         segments.append(seg)
     out: dict[str, Any] = {
@@ -121,6 +126,7 @@ def build_results(fr_config: FitConfig, task: Task, streams: Streams, result: Re
         "replay": {"updates": int(result.t.size), "adapting_updates": int(result.gate.sum()),
                    "engine": result.engine, "robot_theta": analysis.robot_theta_source},
         "velocity": streams.info.get("velocity_estimation", {}),
+        "streams": {"rejected": streams.info.get("rejected", {})},
         "segments": segments,
         "config": fr_config.as_dict(),
         "provenance": {"command": command or [], "versions": package_versions()},
@@ -128,6 +134,46 @@ def build_results(fr_config: FitConfig, task: Task, streams: Streams, result: Re
     if truth is not None:
         out["ground_truth"] = truth
     return out
+
+
+def _guard_inputs(streams: Streams, config: FitConfig, load_info: dict[str, Any] | None,
+                  truth: dict[str, Any] | None) -> tuple[Streams, dict[str, Any] | None]:
+    """Streams validated (if not yet), a logged mode the task does not have dropped, and
+    ground truth of the wrong shape ignored; each with a warning in the load warnings."""
+    warns: list[str] = []
+    if "rejected" not in streams.info:
+        streams, warns = validate_streams(streams, config.streams.limits)
+    n_modes = len(config.build_task(tuple(streams.axes)).modes)
+    mode = streams.extras.get("mode")
+    if mode is not None:
+        m = np.asarray(mode)
+        if (m.dtype.kind not in "fiu" or m.shape != (streams.n,) or not np.isfinite(m).all()
+                or np.any(m != np.round(m)) or m.min() < 0 or m.max() >= n_modes):
+            warns.append(f"the logged mode is not an integer in 0..{n_modes - 1} at every "
+                         "sample; not used (modes from the replay)")
+            streams = replace(streams, extras={k: v for k, v in streams.extras.items()
+                                               if k != "mode"})
+    if truth is not None and not _truth_ok(truth, len(config.build_task(
+            tuple(streams.axes)).param_names)):
+        warns.append("the log's ground truth (dsreplay.ground_truth) is malformed; ignored")
+        truth = None
+    if warns:
+        info_w = [*streams.info.get("warnings", []), *warns]
+        streams = replace(streams, info={**streams.info, "warnings": info_w})
+        if load_info is not None:
+            load_info["warnings"] = [*load_info.get("warnings", []), *warns]
+    return streams, truth
+
+
+def _truth_ok(truth: Any, p: int) -> bool:
+    def num(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+
+    segs = truth.get("segments", []) if isinstance(truth, dict) else None
+    return isinstance(segs, list) and all(
+        isinstance(ts, dict) and num(ts.get("t_start")) and num(ts.get("t_end"))
+        and isinstance(ts.get("theta_star"), list) and len(ts["theta_star"]) == p
+        and all(num(v) for v in ts["theta_star"]) for ts in segs)
 
 
 def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any] | None = None,
@@ -139,6 +185,7 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
     ``embedded``: the config the log embeds, to warn about hyper-parameters far from it."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
+    streams, truth = _guard_inputs(streams, config, load_info, truth)  # H6
     if progress:
         progress("velocity", 0.0)
     streams = fill_velocity(streams, config.velocity)
@@ -173,13 +220,42 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
                      timings)
 
 
+@dataclass
+class _Opened:
+    """A log opened once by :func:`fit`, its sha256 computed in a thread meanwhile (H7)."""
+
+    log: Any
+    digest: Any
+
+    def load(self, config: Any, *, limits: Any = None) -> tuple[Streams, Any]:
+        from dsreplay.streams.load import load_log
+
+        try:
+            return load_log(self.log, config, sha256=self.digest.result(), limits=limits)
+        finally:
+            self.log.close()
+
+
+def _open_once(path: str | Path) -> _Opened:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from dsreplay.readers import open_log
+    from dsreplay.streams.load import sha256_of
+
+    pool = ThreadPoolExecutor(1)  # hashlib releases the GIL: hashing overlaps the reading
+    digest = pool.submit(sha256_of, path)
+    pool.shutdown(wait=False)
+    return _Opened(open_log(path), digest)
+
+
 def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
         task: str | None = None, sets: Mapping[str, Any] | None = None,
         command: list[str] | None = None, progress: Progress | None = None) -> FitResult:
     """Load the log at ``path``, resolve the configuration, replay and analyse."""
-    from dsreplay.streams.load import StreamConfig, load_streams, peek_metadata
+    from dsreplay.streams.load import StreamConfig
 
-    meta = peek_metadata(path)
+    opened = _open_once(path)  # H7: one open for the metadata and the streams
+    meta = opened.log.metadata
     embedded = _record_json(meta, CONFIG_RECORD) or {}
     truth = _record_json(meta, TRUTH_RECORD)
     cfg = resolve([embedded, *config_layers], task, sets)
@@ -201,8 +277,11 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
                               axes=tuple(s.axes or ("x", "y")), time_source=s.time_source,
                               child_frame=s.child_frame, pose_field=s.pose_field,
                               twist_field=s.twist_field, wrench_field=s.wrench_field,
-                              extras=extras)
-    streams, report = load_streams(path, stream_cfg)
+                              extras=extras, pose_frame=s.pose_frame, base_frame=s.base_frame,
+                              wrench_frame=s.wrench_frame, wrench_bias=s.wrench_bias,
+                              tool_mass=s.tool_mass, tool_com=s.tool_com,
+                              force_threshold=cfg.hyper.force_threshold)
+    streams, report = opened.load(stream_cfg, limits=cfg.streams.limits)
     read_s = time.perf_counter() - t0
     load_info = report.to_dict()
     load_info.pop("metadata", None)  # config and truth are reported on their own

@@ -17,15 +17,21 @@ from typing import Any
 
 from dsreplay.errors import DsreplayError
 from dsreplay.readers import Log, ReadRequest, Series, open_log
+from dsreplay.readers.extract import numeric_fields
+from dsreplay.readers.model import TF_TYPES
 from dsreplay.streams.align import AlignInput, align
 from dsreplay.streams.select import (
     AmbiguousStreamsError,
     Selection,
     StreamChoice,
     StreamConfig,
+    is_custom,
     select,
 )
 from dsreplay.streams.series import Streams
+from dsreplay.streams.tf import TfTree, pose_series, read_tf, tf_topics
+from dsreplay.streams.validate import Limits, validate_streams
+from dsreplay.streams.wrench import prepare_wrench
 
 _HASH_BLOCK = 1 << 22
 
@@ -98,11 +104,46 @@ def _report(name: str, c: StreamChoice, s: Series) -> StreamReport:
 
 
 def _requests(sel: Selection, config: StreamConfig) -> list[tuple[str, StreamChoice]]:
-    out: list[tuple[str, StreamChoice]] = [("pose", sel.pose), ("wrench", sel.wrench)]
+    out: list[tuple[str, StreamChoice]] = [("wrench", sel.wrench)]
+    if not _pose_from_tf(sel, config):
+        out.insert(0, ("pose", sel.pose))
     if sel.twist is not None:
         out.append(("twist", sel.twist))
     out.extend((f"extra:{k}", v) for k, v in sorted(sel.extras.items()))
     return out
+
+
+def _pose_from_tf(sel: Selection, config: StreamConfig) -> bool:
+    return bool(config.pose_frame) and sel.pose.msgtype in TF_TYPES and config.pose is None
+
+
+def _tree_and_pose(log: Log, sel: Selection, config: StreamConfig,
+                   by_name: dict[str, Series]) -> tuple[TfTree | None, str | None, list[str]]:
+    """Read the tf tree when the pose or the wrench needs it; put the pose in ``by_name``.
+    Returns the tree, the base frame and notes."""
+    notes: list[str] = []
+    wrench_frame = by_name["wrench"].frame_id.strip("/")
+    from_tf = _pose_from_tf(sel, config)
+    base = config.base_frame.strip("/") if config.base_frame else None
+    if not from_tf:
+        base = base or by_name["pose"].frame_id.strip("/") or None
+    wants_tree = from_tf or (config.wrench_frame == "auto" and bool(wrench_frame)
+                             and wrench_frame != base)
+    topics = tf_topics(log)
+    if not wants_tree or not topics:
+        return None, base, notes
+    tree = read_tf(log, topics, config.time_source)
+    if from_tf:
+        assert config.pose_frame is not None
+        if base is None:
+            if config.pose_frame.strip("/") not in tree:
+                tree.path(config.pose_frame, config.pose_frame)  # raises, naming the frames
+            base = tree.root(config.pose_frame)
+            notes.append(f"pose: no --base-frame given: used {base!r}, the root of "
+                         f"{config.pose_frame.strip('/')!r}'s tf tree")
+        by_name["pose"] = pose_series(tree, config.pose_frame, base, topics,
+                                      sel.pose.count)
+    return tree, base, notes
 
 
 def _dedupe(items: list[str]) -> list[str]:
@@ -115,8 +156,8 @@ def _dedupe(items: list[str]) -> list[str]:
     return out
 
 
-def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = ""
-             ) -> tuple[Streams, LoadReport]:
+def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = "",
+             limits: Limits | Mapping[str, Any] | None = None) -> tuple[Streams, LoadReport]:
     """:func:`load_streams` on an already opened log."""
     config = config or StreamConfig()
     sel = select(log, config)
@@ -127,16 +168,26 @@ def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = ""
         reqs.append(ReadRequest(c.topic, c.kind, config.time_source, child, c.field_path))
     series = log.read_many(reqs)
     by_name = dict(zip([n for n, _c in todo], series, strict=True))
+    tree, base, tf_notes = _tree_and_pose(log, sel, config, by_name)
+    wrench, w_notes, w_warn, w_info = prepare_wrench(by_name["wrench"], tree, base,
+                                                     config.wrench_options)
+    by_name["wrench"] = wrench
+    sel.notes.extend(tf_notes + w_notes)
+    if _pose_from_tf(sel, config):
+        todo.insert(0, ("pose", sel.pose))
     extras = {n.split(":", 1)[1]: s for n, s in by_name.items() if n.startswith("extra:")}
     streams, align_warn = align(AlignInput(
         pose=by_name["pose"], wrench=by_name["wrench"], twist=by_name.get("twist"),
         extras=extras, axes=tuple(config.axes), log_span=log.duration or None))
+    streams, valid_warn = validate_streams(streams, limits)  # H6: values checked on entry
+    align_warn = [*align_warn, *valid_warn]
     reports = {n: _report(n, c, by_name[n]) for n, c in todo}
     warnings = list(log.warnings)
     for n, s in by_name.items():
         warnings.extend(f"{n} {s.topic}: {w}" for w in s.stats.warnings
                         if w not in log.warnings)
     warnings.extend(align_warn)
+    warnings.extend(w_warn)
     warnings = _dedupe(warnings)
     info = dict(streams.info)
     info.update({
@@ -145,6 +196,8 @@ def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = ""
         "streams": {n: asdict(r) for n, r in reports.items()},
         "warnings": warnings,
         "notes": list(sel.notes),
+        "wrench": w_info,
+        "base_frame": base,
     })
     streams = Streams(t=streams.t, position=streams.position, wrench=streams.wrench,
                       velocity=streams.velocity, axes=streams.axes, t0=streams.t0,
@@ -171,7 +224,8 @@ def peek_metadata(path: str | Path) -> dict[str, dict[str, str]]:
         return {k: dict(v) for k, v in log.metadata.items()}
 
 
-def load_streams(path: str | Path, config: StreamConfig | Mapping[str, Any] | None = None
+def load_streams(path: str | Path, config: StreamConfig | Mapping[str, Any] | None = None,
+                 *, limits: Limits | Mapping[str, Any] | None = None
                  ) -> tuple[Streams, LoadReport]:
     """Open ``path``, choose and read the streams, align them on the pose clock.
 
@@ -183,7 +237,27 @@ def load_streams(path: str | Path, config: StreamConfig | Mapping[str, Any] | No
     cfg = _config(config)
     digest = sha256_of(path) if Path(path).exists() else ""
     with open_log(path) as log:
-        return load_log(log, cfg, sha256=digest)
+        return load_log(log, cfg, sha256=digest, limits=limits)
+
+
+def _describe_extras(log: Log, out: dict[str, Any]) -> None:
+    """``out["tf"]``: the tf tree (frame, parent, rate, static); ``out["fields"]``: the
+    numeric fields of custom types with their shapes (what ``--pose-field`` etc. take)."""
+    topics = tf_topics(log)
+    if topics:
+        try:
+            tree = read_tf(log, topics)
+            out["tf"] = tree.describe()
+            out["warnings"].extend(tree.notes)
+        except DsreplayError as err:
+            out["warnings"].append(f"tf: {err}")
+    for t in log.topics:
+        if t.count == 0 or not is_custom(t.msgtype):
+            continue
+        try:
+            out["fields"][t.topic] = numeric_fields(log.first_message(t.topic))
+        except DsreplayError as err:
+            out["warnings"].append(f"{t.topic}: {err}")
 
 
 def inspect_log(path: str | Path, config: StreamConfig | Mapping[str, Any] | None = None
@@ -214,7 +288,10 @@ def inspect_log(path: str | Path, config: StreamConfig | Mapping[str, Any] | Non
             "streams": {},
             "selection_error": None,
             "candidates": {},
+            "tf": [],
+            "fields": {},
         }
+        _describe_extras(log, out)
         try:
             sel = select(log, cfg)
         except AmbiguousStreamsError as err:
