@@ -1,30 +1,103 @@
-"""Offline batch estimate of the intended Theta* over a segment (Eq. 8).
+"""Offline batch estimate of the intended Theta* over a segment (Eq. 8), with calibrated intervals.
 
-The human is modelled as in Eq. 8: xdot_r = (1 - alpha) f(x; Theta_r(t)) + alpha f(x; Theta*)
-+ eta, with Theta_r(t) the robot's own parameters during the segment (logged, or the replay's
-when the robot adapted with the same law). Theta* (the adapted parameters of the modes active
-in the segment) and alpha are found by bounded nonlinear least squares (scipy), seeing the
-whole segment at once; confidence intervals come from the Jacobian at the solution.
-Where alpha is not identifiable (its interval spans more than ``alpha_max_ci``) it is fixed at
-``alpha_fallback`` (1: the human's motion fully expresses the intent) and the fit repeated.
+Human models. ``"eq8"`` is Eq. 8 as printed: xdot_r = (1 - alpha) f(x; Theta_r(t))
++ alpha f(x; Theta*) + eta, with Theta_r(t) the robot's own parameters during the segment
+(logged, or the replay's). ``"eq8-lag"`` adds the impedance controller's first-order lag: a
+human pushing with K_h (f* - xdot) against the damping D of Eq. 2 and the robot's mass M gives
+M xddot + (D + K_h) xdot = D f(x; Theta_r) + K_h f*, i.e.
+
+    xdot_r + tau xddot_r = (1 - alpha) f(x; Theta_r) + alpha f(x; Theta*) + eta,
+
+with alpha = K_h / (D + K_h) and tau = M / (D + K_h). The lag model is fitted as an equation
+error: xddot_r is the Savitzky-Golay derivative of the segment's velocity (a symmetric filter
+over ``accel_window`` seconds, so it adds no lag of its own). Theta* (the adapted parameters of
+the modes active in the segment), alpha and tau are found by bounded nonlinear least squares
+(scipy, trust-region reflective) on at most ``max_samples`` evenly spaced samples.
+
+Model choice (``model="auto"``): the lag model is used when its tau's 95 % interval excludes 0
+(a Wald test with the HAC standard error below); otherwise Eq. 8. On an exact Eq. 8 log tau
+sits on its bound 0 and Eq. 8 is kept; on an impedance-controlled robot tau is the robot's
+mass over D + K_h, tens of milliseconds, and resolved many times over.
+
+Intervals (``ci_method="hac"``). The residuals are serially correlated (velocities smoothed at
+hundreds of Hz, a human whose force noise has a correlation time; taking every k-th sample does
+not make them independent), so the covariance is the sandwich A^-1 Omega A^-1 with A = J^T J
+and Omega the long-run covariance of the per-sample scores s_t = J_t^T r_t. Omega is the
+Newey-West (Bartlett kernel) estimate after VAR(1) prewhitening of the scores (Andrews and
+Monahan 1992, Econometrica 60:953), with the bandwidth of Andrews' (1991, Econometrica 59:817)
+AR(1) plug-in rule, 1.1447 (a(1) n)^(1/3), on the whitened scores. A HAC sandwich was chosen over a
+moving-block bootstrap because it costs one Jacobian instead of hundreds of refits, and
+prewhitening was chosen because the scores are nearly unit-root at these sampling rates,
+where the plain Bartlett kernel is known to under-cover. ``ci_method="iid"`` gives the
+classical s^2 (J^T J)^-1 for comparison. Where alpha is not identifiable (its interval spans
+more than ``alpha_max_ci``) it is fixed at ``alpha_fallback`` (1: the human's motion fully
+expresses the intent) and the fit repeated.
+
+Residual diagnostics report the structure the intervals had to absorb: the lag-1
+autocorrelation, the Ljung-Box Q statistic and its p-value, the effective sample size (n times
+the ratio of the i.i.d. to the HAC variance) and the correlation of the Eq. 8 residual with the
+acceleration (a lag the model misses shows up there).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
+from scipy.signal import savgol_filter
+from scipy.stats import chi2
 
 from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
-from dsreplay.errors import DataError
+from dsreplay.errors import ConfigError, DataError
 
 FloatArray = NDArray[np.float64]
 
 Z95 = 1.959963984540054
+HumanModel = Literal["eq8", "eq8-lag"]
+CIMethod = Literal["hac", "iid"]
+#: Largest tau the lag model may take [s].
+TAU_MAX = 0.5
+#: Largest sliding-friction velocity |c| the lag model may take [m/s].
+FRICTION_MAX = 0.05
+#: Largest constant velocity drift |b| per axis the lag model may take [m/s].
+DRIFT_MAX = 0.05
+#: Spectral radius cap of the VAR(1) prewhitening filter (Andrews-Monahan's adjustment).
+PREWHITEN_MAX = 0.97
+
+
+@dataclass(frozen=True)
+class ResidualDiagnostics:
+    """Structure in the residuals of the chosen model (at the fitted samples).
+
+    Attributes:
+        lag1_autocorrelation: mean over axes of the residuals' lag-1 autocorrelation.
+        ljung_box_q, ljung_box_lags, ljung_box_p: Ljung-Box portmanteau test of whiteness.
+        effective_samples: n times the smallest ratio, over the fitted parameters, of the
+            i.i.d. variance to the HAC variance.
+        acceleration_correlation: correlation of the Eq. 8 residual with xddot (pooled axes).
+        bandwidth: the Newey-West bandwidth used [samples].
+    """
+
+    lag1_autocorrelation: float
+    ljung_box_q: float
+    ljung_box_lags: int
+    ljung_box_p: float
+    effective_samples: float
+    acceleration_correlation: float
+    bandwidth: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: _finite(getattr(self, k)) for k in self.__dataclass_fields__}
+
+
+def _finite(v: Any) -> Any:
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
 
 
 @dataclass(frozen=True)
@@ -32,7 +105,9 @@ class BatchEstimate:
     """Theta* over a segment, in ``param_names`` order.
 
     ``theta_star`` holds the estimate for the fitted parameters and the segment-end value
-    elsewhere; ``theta_star_ci`` the 95% half-widths (NaN where not fitted).
+    elsewhere; ``theta_star_ci`` the 95% half-widths (NaN where not fitted). ``model`` is the
+    human model used (``"eq8"`` or ``"eq8-lag"``, with ``tau`` [s]); ``ci_method`` how the
+    intervals were computed.
     """
 
     theta_star: FloatArray
@@ -45,39 +120,216 @@ class BatchEstimate:
     n_samples: int
     success: bool
     message: str
+    model: str = "eq8"
+    tau: float = 0.0
+    tau_ci: float = float("nan")
+    friction: float = 0.0
+    friction_ci: float = float("nan")
+    drift: FloatArray = field(default_factory=lambda: np.zeros(0))
+    lag_wald: float = float("nan")
+    ci_method: str = "hac"
+    diagnostics: ResidualDiagnostics | None = None
+    theta_star_ci_iid: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "alpha": self.alpha, "alpha_ci": self.alpha_ci, "alpha_fitted": self.alpha_fitted,
-            "rms_residual": self.rms_residual, "n_samples": self.n_samples,
+        out: dict[str, Any] = {
+            "alpha": _finite(self.alpha), "alpha_ci": _finite(self.alpha_ci),
+            "alpha_fitted": self.alpha_fitted,
+            "rms_residual": _finite(self.rms_residual), "n_samples": self.n_samples,
             "success": self.success, "message": self.message,
+            "model": self.model, "tau": _finite(self.tau), "tau_ci": _finite(self.tau_ci),
+            "friction": _finite(self.friction), "friction_ci": _finite(self.friction_ci),
+            "drift": [float(v) for v in self.drift], "lag_wald": _finite(self.lag_wald),
+            "ci_method": self.ci_method,
+            "theta_star_ci_iid": [_finite(float(v)) for v in self.theta_star_ci_iid],
         }
+        out["residuals"] = self.diagnostics.as_dict() if self.diagnostics is not None else None
+        return out
 
 
-def _ci(jac: FloatArray, resid: FloatArray, n_par: int) -> FloatArray:
-    dof = max(1, resid.size - n_par)
-    s2 = float(resid @ resid) / dof
-    jtj = jac.T @ jac
+# --------------------------------------------------------------------------- covariance
+
+
+def _andrews_bandwidth(e: FloatArray) -> int:
+    """Andrews (1991) AR(1) plug-in bandwidth for the Bartlett kernel: 1.1447 (a(1) n)^(1/3)."""
+    n = e.shape[0]
+    num = den = 0.0
+    for c in range(e.shape[1]):
+        y = e[:, c]
+        d = float(y[:-1] @ y[:-1])
+        if d <= 0:
+            continue
+        rho = float(np.clip((y[1:] @ y[:-1]) / d, -0.97, 0.97))
+        s2 = float(np.mean((y[1:] - rho * y[:-1]) ** 2))
+        num += 4 * rho**2 * s2**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        den += s2**2 / (1 - rho) ** 4
+    a1 = num / den if den > 0 else 0.0
+    return int(min(n - 1, max(1, np.ceil(1.1447 * (a1 * n) ** (1 / 3)))))
+
+
+def _bartlett(e: FloatArray, bw: int) -> FloatArray:
+    """Newey-West long-run sum: sum_t e_t e_t^T + sum_l (1 - l/(bw+1)) (G_l + G_l^T)."""
+    omega = e.T @ e
+    for lag in range(1, bw + 1):
+        g = e[lag:].T @ e[:-lag]
+        omega += (1.0 - lag / (bw + 1.0)) * (g + g.T)
+    return np.asarray(omega, dtype=np.float64)
+
+
+def hac_long_run(scores: FloatArray) -> tuple[FloatArray, int]:
+    """Long-run sum of the scores (n, q): VAR(1)-prewhitened Newey-West, recoloured.
+
+    Returns Omega (q, q) with Var(sum_t s_t) ~ Omega, and the bandwidth used.
+    """
+    s = scores
+    q = s.shape[1]
+    s0, s1 = s[:-1], s[1:]
+    gram = s0.T @ s0
     try:
-        cov = np.linalg.pinv(jtj, rcond=1e-12) * s2
+        phi = (s1.T @ s0) @ np.linalg.pinv(gram)
     except np.linalg.LinAlgError:
-        return np.full(n_par, np.inf)
-    d = np.diag(cov)
-    return np.asarray(Z95 * np.sqrt(np.maximum(d, 0.0)), dtype=np.float64)
+        phi = np.zeros((q, q))
+    sv = np.linalg.svd(phi, compute_uv=False)
+    if sv.size and sv[0] > PREWHITEN_MAX:
+        u, d, vt = np.linalg.svd(phi)
+        phi = (u * np.minimum(d, PREWHITEN_MAX)) @ vt
+    e = s1 - s0 @ phi.T
+    bw = _andrews_bandwidth(e)
+    omega_e = _bartlett(e, bw)
+    back = np.linalg.pinv(np.eye(q) - phi)
+    return np.asarray(back @ omega_e @ back.T, dtype=np.float64), bw
+
+
+def sandwich_cov(jac: FloatArray, resid: FloatArray, m: int,
+                 method: CIMethod = "hac") -> tuple[FloatArray, FloatArray, int]:
+    """Covariance of a least-squares estimate: (HAC or i.i.d., i.i.d., bandwidth).
+
+    ``jac`` (n*m, q) and ``resid`` (n*m,) are stacked sample by sample, m values each.
+    """
+    nq = jac.shape[1]
+    n = resid.size // m
+    bread = np.linalg.pinv(jac.T @ jac, rcond=1e-12)
+    dof = max(1, resid.size - nq)
+    cov_iid = bread * float(resid @ resid) / dof
+    if method == "iid" or n < 8:
+        return cov_iid, cov_iid, 0
+    scores = np.einsum("tdq,td->tq", jac.reshape(n, m, nq), resid.reshape(n, m))
+    omega, bw = hac_long_run(scores)
+    cov = bread @ omega @ bread * (resid.size / dof)
+    return np.asarray(cov, dtype=np.float64), cov_iid, bw
+
+
+# --------------------------------------------------------------------------- diagnostics
+
+
+def ljung_box(r: FloatArray, lags: int) -> tuple[float, float]:
+    """Ljung-Box Q over ``lags`` lags (mean over the columns of r) and its chi^2 p-value."""
+    n = r.shape[0]
+    rc = r - r.mean(axis=0)
+    var = np.sum(rc**2, axis=0)
+    var = np.where(var > 0, var, 1.0)
+    q = 0.0
+    for k in range(1, lags + 1):
+        rho = np.sum(rc[k:] * rc[:-k], axis=0) / var
+        q += float(np.mean(rho**2)) / (n - k)
+    q *= n * (n + 2)
+    return q, float(chi2.sf(q, lags))
+
+
+def _lag1(r: FloatArray) -> float:
+    rc = r - r.mean(axis=0)
+    den = np.sum(rc**2, axis=0)
+    ok = den > 0
+    if not ok.any():
+        return float("nan")
+    return float(np.mean(np.sum(rc[1:] * rc[:-1], axis=0)[ok] / den[ok]))
+
+
+def _corr(a: FloatArray, b: FloatArray) -> float:
+    a = a.ravel() - a.mean()
+    b = b.ravel() - b.mean()
+    den = float(np.sqrt((a @ a) * (b @ b)))
+    return float(a @ b) / den if den > 0 else float("nan")
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+def sample_period(t: FloatArray | None, x: FloatArray, xdot: FloatArray) -> float:
+    """The sampling period: from t, else the least-squares fit of x[k+1] - x[k] = dt xdot."""
+    if t is not None and t.size > 1:
+        d = np.diff(t)
+        d = d[d > 0]
+        if d.size:
+            return float(np.median(d))
+    dx = np.diff(x, axis=0)
+    vm = 0.5 * (xdot[1:] + xdot[:-1])
+    den = float(np.sum(vm * vm))
+    return float(np.sum(dx * vm) / den) if den > 0 else 1.0
+
+
+def acceleration(xdot: FloatArray, dt: float, window: float) -> FloatArray:
+    """xddot: Savitzky-Golay derivative (quadratic, ``window`` seconds, odd, >= 5 samples)."""
+    n = xdot.shape[0]
+    w = round(window / dt) | 1
+    w = max(5, min(w, n if n % 2 else n - 1))
+    if w > n or n < 5:
+        return np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64)
+    return np.asarray(savgol_filter(xdot, w, 2, deriv=1, delta=dt, axis=0), dtype=np.float64)
+
+
+def lag_wald(beta: FloatArray, cov: FloatArray) -> float:
+    """Wald statistic beta^T cov^-1 beta of the lag model's (tau, c) against (0, 0)."""
+    return float(beta @ np.linalg.pinv(cov) @ beta)
+
+
+@dataclass(frozen=True)
+class _Fit:
+    z: FloatArray
+    fun: FloatArray
+    jac: FloatArray
+    success: bool
+    message: str
+    cov: FloatArray
+    cov_iid: FloatArray
+    bandwidth: int
+    fit_alpha: bool
+    fit_lag: bool
+    alpha: float
+
+    def half(self, cov: FloatArray | None = None) -> FloatArray:
+        c = self.cov if cov is None else cov
+        return np.asarray(Z95 * np.sqrt(np.maximum(np.diag(c), 0.0)), dtype=np.float64)
 
 
 def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
                         theta_robot: FloatArray, modes: NDArray[np.int64],
                         theta_guess: FloatArray, *, alpha: float | str = "fit",
                         max_samples: int = 2000, alpha_max_ci: float = 0.5,
-                        alpha_fallback: float = 1.0) -> BatchEstimate:
-    """Fit Eq. 8 to one segment's samples: x, xdot (N, m), theta_robot (N, p), modes (N,)."""
+                        alpha_fallback: float = 1.0, t: FloatArray | None = None,
+                        model: str = "auto", ci_method: str = "hac",
+                        accel_window: float = 0.3, outlier_sigma: float = 6.0) -> BatchEstimate:
+    """Fit Eq. 8 (or Eq. 8 with the impedance lag) to one segment's samples.
+
+    x, xdot (N, m), theta_robot (N, p), modes (N,); t (N,) the sample times (without them the
+    sampling period is inferred from x and xdot). ``model``: ``"auto"`` (the lag model when
+    tau's interval excludes 0), ``"eq8"`` or ``"eq8-lag"``; ``ci_method``: ``"hac"`` or
+    ``"iid"``.
+    """
+    if model not in ("auto", "eq8", "eq8-lag"):
+        raise ConfigError("analysis.model", f"must be auto, eq8 or eq8-lag, got {model!r}")
+    if ci_method not in ("hac", "iid"):
+        raise ConfigError("analysis.ci_method", f"must be hac or iid, got {ci_method!r}")
     n = x.shape[0]
     if n < 10:
         raise DataError(f"a segment needs at least 10 samples for the batch estimate, has {n}")
+    m = x.shape[1]
+    dt = sample_period(t, x, xdot)
+    xddot = acceleration(xdot, dt, accel_window)
     if n > max_samples:
         sel = np.linspace(0, n - 1, max_samples).round().astype(int)
-        x, xdot, theta_robot, modes = x[sel], xdot[sel], theta_robot[sel], modes[sel]
+        x, xdot, theta_robot, modes, xddot = (x[sel], xdot[sel], theta_robot[sel], modes[sel],
+                                              xddot[sel])
     cols_set: set[int] = set()
     for md in np.unique(modes):
         for i in task.modes[int(md)].index:
@@ -88,56 +340,119 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     if cols.size == 0:
         return BatchEstimate(theta_guess.copy(), np.full(params.p, np.nan),
                              np.zeros(params.p, dtype=bool), float("nan"), float("nan"), False,
-                             float("nan"), int(x.shape[0]), False, "no adapted parameter")
+                             float("nan"), int(x.shape[0]), False, "no adapted parameter",
+                             model="eq8", ci_method=ci_method,
+                             theta_star_ci_iid=np.full(params.p, np.nan))
     f_robot = task.velocity_modes(x, theta_robot, modes)
     span = np.where(np.isfinite(params.span), params.span, 1.0)
-
-    def run(fit_alpha: bool, alpha_value: float) -> tuple[Any, FloatArray]:
-        def model(z: FloatArray) -> FloatArray:
-            th = theta_guess.copy()
-            th[cols] = params.lower[cols] + z[: cols.size] * span[cols] if np.all(
-                np.isfinite(params.lower[cols])) else z[: cols.size] * span[cols]
-            a = z[-1] if fit_alpha else alpha_value
-            f_star = task.velocity_modes(x, th, modes)
-            return np.asarray(((1.0 - a) * f_robot + a * f_star - xdot).ravel(),
-                              dtype=np.float64)
-
-        finite_lo = bool(np.all(np.isfinite(params.lower[cols])))
-        z0 = ((theta_guess[cols] - params.lower[cols]) / span[cols] if finite_lo
-              else theta_guess[cols] / span[cols])
-        lo = ((params.lower[cols] - params.lower[cols]) / span[cols] if finite_lo
-              else params.lower[cols] / span[cols])
-        hi = ((params.upper[cols] - params.lower[cols]) / span[cols] if finite_lo
-              else params.upper[cols] / span[cols])
-        if fit_alpha:
-            z0 = np.append(z0, 0.8)
-            lo = np.append(lo, 1e-3)
-            hi = np.append(hi, 1.0)
-        z0 = np.clip(z0, lo, hi)
-        res = least_squares(model, z0, bounds=(lo, hi), method="trf", x_scale="jac")
-        ci = _ci(res.jac, res.fun, z0.size)
-        return res, ci
-
-    fit_alpha = alpha == "fit"
-    a_val = 1.0 if fit_alpha else float(alpha)
-    res, ci = run(fit_alpha, a_val)
-    alpha_fitted = fit_alpha
-    a_out = float(res.x[-1]) if fit_alpha else a_val
-    a_ci = float(ci[-1]) if fit_alpha else 0.0
-    if fit_alpha and not a_ci <= alpha_max_ci:
-        res, ci = run(False, alpha_fallback)
-        alpha_fitted = False
-        a_out, a_ci = alpha_fallback, float("nan")
     finite_lo = bool(np.all(np.isfinite(params.lower[cols])))
-    theta = theta_guess.copy()
-    z = res.x[: cols.size]
-    theta[cols] = (params.lower[cols] + z * span[cols]) if finite_lo else z * span[cols]
+    offset = params.lower[cols] if finite_lo else np.zeros(cols.size)
+    nc = cols.size
+    method: CIMethod = "iid" if ci_method == "iid" else "hac"
+
+    def theta_of(z: FloatArray) -> FloatArray:
+        th = theta_guess.copy()
+        th[cols] = offset + z[:nc] * span[cols]
+        return th
+
+    keep = np.ones(x.shape[0], dtype=bool)
+    # the friction direction: the motion's (zero where the tool is nearly still)
+    speed = np.linalg.norm(xdot, axis=1, keepdims=True)
+    vhat = np.where(speed > 1e-3, xdot / np.maximum(speed, 1e-12), 0.0)
+    want_alpha = alpha == "fit"
+    a_val = 1.0 if want_alpha else float(alpha)
+
+    def run(fit_alpha: bool, alpha_value: float, fit_lag: bool,
+            start: FloatArray | None) -> _Fit:
+        xk, xdk, xddk, mk, frk, vk = (x[keep], xdot[keep], xddot[keep], modes[keep],
+                                      f_robot[keep], vhat[keep])
+        nz = nc + int(fit_alpha)
+
+        def resid(z: FloatArray) -> FloatArray:
+            a = z[nc] if fit_alpha else alpha_value
+            f_star = task.velocity_modes(xk, theta_of(z), mk)
+            r = (1.0 - a) * frk + a * f_star - xdk
+            if fit_lag:  # Eq. 8 with the impedance lag, sliding friction and a drift
+                r = r - z[nz] * xddk - z[nz + 1] * vk + z[nz + 2:]
+            return np.asarray(r.ravel(), dtype=np.float64)
+
+        z0 = (theta_guess[cols] - offset) / span[cols]
+        lo = (params.lower[cols] - offset) / span[cols]
+        hi = (params.upper[cols] - offset) / span[cols]
+        if fit_alpha:
+            z0, lo, hi = np.append(z0, 0.8), np.append(lo, 1e-3), np.append(hi, 1.0)
+        if fit_lag:
+            z0 = np.concatenate((z0, [0.01, 0.0], np.zeros(m)))
+            lo = np.concatenate((lo, [0.0, -FRICTION_MAX], np.full(m, -DRIFT_MAX)))
+            hi = np.concatenate((hi, [TAU_MAX, FRICTION_MAX], np.full(m, DRIFT_MAX)))
+        if start is not None:  # warm start from a fit of the nested model
+            k = min(start.size, nc + int(fit_alpha))
+            z0[:k] = start[:k]
+        z0 = np.clip(z0, lo, hi)
+        res = least_squares(resid, z0, bounds=(lo, hi), method="trf", x_scale="jac")
+        cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
+        return _Fit(np.asarray(res.x, dtype=np.float64), np.asarray(res.fun, dtype=np.float64),
+                    np.asarray(res.jac, dtype=np.float64), bool(res.success), str(res.message),
+                    cov, cov_iid, bw, fit_alpha, fit_lag, alpha_value)
+
+    def fit_model(fit_lag: bool, start: FloatArray | None = None) -> _Fit:
+        f = run(want_alpha, a_val, fit_lag, start)
+        if want_alpha and not f.half()[nc] <= alpha_max_ci:
+            f = run(False, alpha_fallback, fit_lag, start)
+        return f
+
+    base = fit_model(False)
+    # Transients (the human's onset and release, where the blend is not yet alpha) are
+    # outliers of Eq. 8: samples whose residual norm lies more than ``outlier_sigma`` robust
+    # standard deviations (1.4826 MAD) above the median are left out and Eq. 8 refitted.
+    norm = np.linalg.norm(base.fun.reshape(-1, m), axis=1)
+    med = float(np.median(norm))
+    mad = 1.4826 * float(np.median(np.abs(norm - med)))
+    out = norm > med + outlier_sigma * max(mad, 1e-12)
+    if 0 < out.sum() < 0.2 * norm.size:
+        keep[np.flatnonzero(keep)[out]] = False
+        base = fit_model(False, base.z)
+    chosen, lag = base, None
+    wald = float("nan")
+    if model in ("auto", "eq8-lag"):
+        lag = fit_model(True, base.z)
+        ne = 2 + m
+        wald = lag_wald(lag.z[-ne:], lag.cov[-ne:, -ne:])
+        if model == "eq8-lag" or wald > float(chi2.ppf(0.95, ne)):
+            chosen = lag
+    use_lag = chosen is lag
+    half = chosen.half()
+    half_iid = chosen.half(chosen.cov_iid)
+    theta = theta_of(chosen.z)
     ci_full = np.full(params.p, np.nan)
-    ci_full[cols] = ci[: cols.size] * span[cols]
+    ci_full[cols] = half[:nc] * span[cols]
+    ci_iid = np.full(params.p, np.nan)
+    ci_iid[cols] = half_iid[:nc] * span[cols]
     fitted = np.zeros(params.p, dtype=bool)
     fitted[cols] = True
-    rms = float(np.sqrt(np.mean(res.fun**2)))
-    msg = str(res.message) + ("" if alpha_fitted or not fit_alpha else
-                              f"; alpha not identifiable, fixed at {alpha_fallback}")
-    return BatchEstimate(theta, ci_full, fitted, a_out, a_ci, alpha_fitted, rms,
-                         int(x.shape[0]), bool(res.success), msg)
+    if chosen.fit_alpha:
+        a_out, a_ci = float(chosen.z[nc]), float(half[nc])
+    else:
+        a_out, a_ci = chosen.alpha, (0.0 if not want_alpha else float("nan"))
+    r = chosen.fun.reshape(-1, m)
+    nn = r.shape[0]
+    var_ratio = np.diag(chosen.cov_iid)[:nc] / np.maximum(np.diag(chosen.cov)[:nc], 1e-300)
+    lags = int(max(1, min(20, nn // 10)))
+    q, p_lb = ljung_box(r, lags)
+    diag = ResidualDiagnostics(
+        lag1_autocorrelation=_lag1(r), ljung_box_q=q, ljung_box_lags=lags, ljung_box_p=p_lb,
+        effective_samples=float(nn * min(1.0, float(np.min(var_ratio)))),
+        acceleration_correlation=_corr(base.fun, xddot[keep]), bandwidth=chosen.bandwidth)
+    rms = float(np.sqrt(np.mean(chosen.fun**2)))
+    msg = chosen.message
+    if want_alpha and not chosen.fit_alpha:
+        msg += f"; alpha not identifiable, fixed at {alpha_fallback}"
+    return BatchEstimate(
+        theta, ci_full, fitted, a_out, a_ci, chosen.fit_alpha, rms, nn, chosen.success, msg,
+        model="eq8-lag" if use_lag else "eq8",
+        tau=float(chosen.z[-m - 2]) if use_lag else 0.0,
+        tau_ci=float(half[-m - 2]) if use_lag else float("nan"),
+        friction=float(chosen.z[-m - 1]) if use_lag else 0.0,
+        friction_ci=float(half[-m - 1]) if use_lag else float("nan"),
+        drift=chosen.z[-m:].copy() if use_lag else np.zeros(m), lag_wald=wald,
+        ci_method=method, diagnostics=diag, theta_star_ci_iid=ci_iid)
