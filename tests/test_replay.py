@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import POLISH_STAR, pickplace_star
@@ -224,3 +226,30 @@ def test_replay_many_matches_single_replays(polishing_log: KinematicLog) -> None
         assert not isinstance(r, Exception)
         assert np.array_equal(r.theta, single.theta)
     assert isinstance(many[-1], DivergenceError)
+
+
+def test_truth_errors_only_for_what_the_human_expressed(tmp_path: Path) -> None:
+    """A human who holds the robot still expresses no intent: that segment's error against
+    the truth is null (not 0.0); a guiding human's segment is compared on what it expressed."""
+    from dsreplay.fitting.pipeline import fit
+    from dsreplay.sim.logfile import write_streams_log
+
+    task = make_task("polishing")
+    hyper = Hyperparameters(epsilon=1.0)
+    its = (interactions([(2.0, 9.0)], POLISH_STAR, hold_still=True)
+           + interactions([(12.0, 24.0)], POLISH_STAR))
+    log = simulate_kinematic(task, KinematicConfig(duration=26.0, interactions=its,
+                                                   hyper=hyper, seed=3))
+    held, guided = log.truth["segments"]
+    assert held["expressed"] == [] and held["gate_time"]["polishing"] > 6.0
+    assert guided["expressed"] == list(task.param_names)
+    path = write_streams_log(tmp_path / "held.mcap", task, hyper, log.streams, log.truth)
+    segs = fit(path).results["segments"]
+    by_truth = {tuple(s["error_vs_truth"]["truth_segment"]): s["error_vs_truth"] for s in segs}
+    ev_held = by_truth[(2.0, 9.0)]
+    assert ev_held["compared"] == []
+    assert ev_held["theta_end"] is None and ev_held["theta_star"] is None
+    ev_guided = by_truth[(12.0, 24.0)]
+    assert ev_guided["compared"] == list(task.param_names)
+    assert set(ev_guided["theta_end"]) == {"centre", "axes", "phi"}
+    assert ev_guided["theta_end"]["centre"] > 0.0

@@ -230,6 +230,48 @@ def test_pickplace_switches_and_adapts_the_pick_target() -> None:
         assert r.theta[-1, k] == r.params.init[k]
 
 
+@pytest.mark.parametrize(("start", "seed"), [(1.0, 0), (1.04, 1), (1.07, 2), (1.1, 3),
+                                             (1.13, 4)])
+def test_pickplace_human_demonstrates_the_pick_intent(start: float, seed: int) -> None:
+    """The human's pick interval opens while the robot is about to reach its pick target
+    (it arrives at ~1.15 s). Before the fix the robot switched to the via DS before the force
+    passed the gate in 4 of these 5 runs, and the human pushed the via DS for 9 s while the
+    truth claimed the pick intent. Now the human waits for the pick DS's next turn and holds
+    it there, and the truth's ``expressed`` says what the log shows."""
+    from dsreplay.sim.run import sim_config
+
+    r = simulate(sim_config(task="pickplace", duration=12.0, intervals=f"{start}-11",
+                            seed=seed))
+    ts = r.truth["segments"][0]
+    assert ts["mode"] == "pick"
+    names = list(r.task.param_names)
+    modes = [m.name for m in r.task.modes]
+    # from the log alone: human engaged (s(t) > 0) with the measured force above the gate
+    on = ((r.envelope > 0) & (np.linalg.norm(r.wrench_base[:, :3], axis=1) > 10.0)
+          & (r.t >= ts["t_start"]) & (r.t <= ts["t_end"]))
+    seconds = {m: float(np.count_nonzero(on & (r.mode == i))) / r.config.log_rate
+               for i, m in enumerate(modes)}
+    assert seconds["pick"] > 4.0  # the pick intent really was demonstrated
+    assert seconds["via"] == 0.0 and seconds["place"] == 0.0  # and nothing else
+    assert ts["gate_time"]["pick"] == pytest.approx(seconds["pick"], abs=0.02)
+    assert ts["expressed"] == ["pick.x", "pick.y"]  # the human presses along z, guides x, y
+    pick = [names.index("pick.x"), names.index("pick.y")]
+    star = np.asarray(ts["theta_star"])[pick]
+    end = r.theta[np.flatnonzero(r.t <= ts["t_end"])[-1], pick]
+    assert np.linalg.norm(end - star) < 0.3 * np.linalg.norm(r.params.init[pick] - star)
+
+
+def test_pickplace_interval_with_no_turn_of_its_ds_expresses_nothing() -> None:
+    """A place interval that closes before the robot runs the place DS: nothing expressed."""
+    cfg = SimConfig.from_dict({"task": "pickplace", "duration": 3.0, "seed": 1, "human": {
+        "interactions": [{"t_start": 0.3, "t_end": 1.0, "mode": "place",
+                          "theta_star": {"place.x": -0.6}}]}})
+    r = simulate(cfg)
+    ts = r.truth["segments"][0]
+    assert ts["engaged"] == [] and ts["expressed"] == [] and ts["gate_time"] == {}
+    assert np.all(r.envelope == 0)
+
+
 def test_other_robosuite_arm_runs() -> None:
     r = simulate(SimConfig(robot="iiwa", duration=4.0, human=NO_HUMAN, settle=0.5))
     assert r.robot == "IIWA" and len(r.joint_names) == 7

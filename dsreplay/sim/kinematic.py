@@ -21,6 +21,7 @@ from dsreplay.adaptation.online import OnlineAdapter
 from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
 from dsreplay.errors import ConfigError
+from dsreplay.sim.truth import can_engage, expressed_parameters
 from dsreplay.streams.series import AXIS_NAMES, Streams
 
 FloatArray = NDArray[np.float64]
@@ -31,8 +32,10 @@ class Interaction:
     """One interval of human guidance toward ``theta_star`` (the whole Theta, p values).
 
     With ``mode`` set (e.g. ``"pick"``), the human waits within the interval until the robot
-    runs that DS and then engages (as in the paper's Fig. 5: the human pulls the robot while it
-    reaches for the picking target); pressing blocks the switch to the next DS.
+    runs that DS, still far enough from its target (:func:`~dsreplay.sim.truth.can_engage`),
+    and then engages (as in the paper's Fig. 5: the human pulls the robot while it reaches for
+    the picking target); pressing blocks the switch to the next DS. Should the robot switch
+    away anyway, the human lets go and waits for the DS's next turn.
     """
 
     t_start: float
@@ -101,9 +104,15 @@ class KinematicLog:
     truth: dict[str, Any]
 
 
-def _active_interaction(t: float, cfg: KinematicConfig, mode_name: str) -> Interaction | None:
+def _active_interaction(t: float, cfg: KinematicConfig, task: Task, mode: int, x: FloatArray,
+                        theta: FloatArray, engaged: Interaction | None) -> Interaction | None:
+    name = task.modes[mode].name
     for it in cfg.interactions:
-        if it.t_start <= t <= it.t_end and (it.mode is None or it.mode == mode_name):
+        if not it.t_start <= t <= it.t_end:
+            continue
+        if it.mode is None:
+            return it
+        if it.mode == name and (it is engaged or can_engage(task, mode, x, theta, cfg.ramp)):
             return it
     return None
 
@@ -146,6 +155,8 @@ def simulate_kinematic(task: Task, cfg: KinematicConfig,
     theta_log = np.empty((n, params.p))
     mode_log = np.empty(n, dtype=np.int64)
     blend = np.zeros(n)
+    engaged_log = np.full(n, -1, dtype=np.int64)
+    order = {id(it): k for k, it in enumerate(cfg.interactions)}
     pos_noise = rng.normal(0.0, cfg.position_noise, (n, m))
     vel_noise = rng.normal(0.0, cfg.velocity_noise, (n, m))
     f_noise = rng.normal(0.0, cfg.force_noise, (n, 3))
@@ -157,9 +168,10 @@ def simulate_kinematic(task: Task, cfg: KinematicConfig,
     for i in range(n):
         theta = adapter.theta
         mode = adapter.mode
-        it = _active_interaction(float(t[i]), cfg, task.modes[mode].name)
-        if it is None and engaged is not None and t[i] <= engaged.t_end:
-            it = engaged  # keep holding on while the DS switches under the human's hands
+        it = _active_interaction(float(t[i]), cfg, task, mode, x, theta, engaged)
+        if it is None and engaged is not None and engaged.mode is None \
+                and t[i] <= engaged.t_end:
+            it = engaged  # a DS-agnostic human keeps holding on through a switch
         if it is not engaged:
             engaged, engaged_at = it, float(t[i])
         a = _ramp(float(t[i]), engaged_at, it, cfg.ramp) if it is not None else 0.0
@@ -183,6 +195,7 @@ def simulate_kinematic(task: Task, cfg: KinematicConfig,
         theta_log[i] = theta
         mode_log[i] = mode
         blend[i] = a
+        engaged_log[i] = order[id(it)] if it is not None else -1
         if it is not None:
             on = a / it.alpha if it.alpha > 0 else 1.0
             f3 = np.zeros(3)
@@ -206,22 +219,39 @@ def simulate_kinematic(task: Task, cfg: KinematicConfig,
     velocity[:, axis_idx] = vel + vel_noise
     wrench = np.zeros((n, 6))
     wrench[:, :3] = force + f_noise
-    truth = ground_truth(task, cfg, params)
+    gate = np.linalg.norm(wrench[:, :3], axis=1) > cfg.hyper.force_threshold
+    truth = ground_truth(task, cfg, params, (t, gate, mode_log, engaged_log))
     streams = Streams(t=t, position=position, wrench=wrench, velocity=velocity,
                       axes=task.axes, extras={"theta": theta_log, "mode": mode_log},
                       info={"source": "dsreplay.sim.kinematic"})
     return KinematicLog(streams, theta_log, mode_log, blend, truth)
 
 
-def ground_truth(task: Task, cfg: KinematicConfig, params: Parameters) -> dict[str, Any]:
-    """The truth as stored in logs: ``{"segments": [{"t_start", "t_end", "theta_star"}]}``."""
+Trace = tuple[FloatArray, NDArray[np.bool_], NDArray[np.int64], NDArray[np.int64]]
+
+
+def ground_truth(task: Task, cfg: KinematicConfig, params: Parameters,
+                 trace: Trace | None = None) -> dict[str, Any]:
+    """The truth as stored in logs: ``{"segments": [{"t_start", "t_end", "theta_star"}]}``.
+
+    With ``trace`` = (t, gate, mode, engaged interaction) per sample, each segment gains
+    ``expressed`` (:func:`~dsreplay.sim.truth.expressed_parameters`; the human blends the
+    velocity on every DS axis; nothing for a human holding still or with alpha = 0) and
+    ``gate_time`` (seconds with the gate on per DS while engaged in it).
+    """
+    segments = []
+    for i, it in enumerate(cfg.interactions):
+        seg: dict[str, Any] = {"t_start": it.t_start, "t_end": it.t_end,
+                               "theta_star": list(it.theta_star), "alpha": it.alpha,
+                               "hold_still": it.hold_still, "mode": it.mode}
+        if trace is not None:
+            names, times = expressed_parameters(task, *trace, i)
+            seg["expressed"] = [] if it.hold_still or it.alpha == 0 else names
+            seg["gate_time"] = times
+        segments.append(seg)
     return {
         "param_names": list(params.names),
-        "segments": [
-            {"t_start": it.t_start, "t_end": it.t_end, "theta_star": list(it.theta_star),
-             "alpha": it.alpha, "hold_still": it.hold_still, "mode": it.mode}
-            for it in cfg.interactions
-        ],
+        "segments": segments,
         "theta0": params.init.tolist(),
         "simulator": "kinematic",
         "rate": cfg.rate,

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from dsreplay.ds.base import Task
 from dsreplay.errors import ConfigError
+from dsreplay.sim.truth import can_engage
 
 FloatArray = NDArray[np.float64]
 
@@ -40,8 +41,10 @@ class Interaction:
     """One interval of human guidance toward ``theta_star`` (the whole Theta, p values).
 
     With ``mode`` set (e.g. ``"pick"``), the human waits within [t_start, t_end] until the robot
-    runs that DS, then engages until t_end (pressing blocks the switch to the next DS, as in
-    the paper's post-condition).
+    runs that DS *and* is still far enough from its target to be held there
+    (:func:`~dsreplay.sim.truth.can_engage`), then engages until t_end: pressing blocks the
+    switch to the next DS (the paper's post-condition). Should the robot switch away anyway,
+    the human lets go and waits for the DS's next turn within the interval.
     """
 
     t_start: float
@@ -145,9 +148,16 @@ class Human:
         self._thetas = [np.asarray(it.theta_star, dtype=np.float64)
                         for it in cfg.interactions]
 
-    def _active(self, t: float, mode_name: str) -> int:
+    def _active(self, t: float, mode: int, x: FloatArray, theta: FloatArray | None) -> int:
+        mode_name = self.task.modes[mode].name
         for i, it in enumerate(self.cfg.interactions):
-            if it.t_start <= t <= it.t_end and (it.mode is None or it.mode == mode_name):
+            if not it.t_start <= t <= it.t_end:
+                continue
+            if it.mode is None:
+                return i
+            if it.mode != mode_name:
+                continue
+            if i == self.engaged_index or can_engage(self.task, mode, x, theta, self.cfg.ramp):
                 return i
         return -1
 
@@ -160,16 +170,18 @@ class Human:
         r = min(1.0, (t - self.engaged_at) / ramp, (it.t_end - t) / ramp)
         return float(0.5 - 0.5 * math.cos(math.pi * max(0.0, r)))
 
-    def force(self, t: float, x: FloatArray, v: FloatArray, mode: int) -> tuple[FloatArray, float]:
+    def force(self, t: float, x: FloatArray, v: FloatArray, mode: int,
+              theta: FloatArray | None = None) -> tuple[FloatArray, float]:
         """The human's force on the tool (base_link, 3-D) at time ``t`` and s(t).
 
         ``x`` and ``v`` are the TCP's true position and velocity (base_link, 3-D); ``mode`` the
-        robot's active DS (the human means that DS, with their parameters Theta*).
+        robot's active DS (the human means that DS, with their parameters Theta*); ``theta``
+        the robot's Theta(t), which tells the human where the robot heads (engagement rule).
         """
-        mode_name = self.task.modes[mode].name
-        i = self._active(t, mode_name)
-        if i < 0 and self.engaged is not None and t <= self.engaged.t_end:
-            i = self.engaged_index  # keep holding on while the DS switches under the hands
+        i = self._active(t, mode, x[self.axis_index], theta)
+        if (i < 0 and self.engaged is not None and self.engaged.mode is None
+                and t <= self.engaged.t_end):
+            i = self.engaged_index  # a DS-agnostic human keeps holding on through a switch
         if i != self.engaged_index:
             if self.engaged is not None:
                 self._close(t)

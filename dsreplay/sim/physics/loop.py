@@ -38,6 +38,7 @@ from dsreplay.sim.physics.fastds import point_velocity
 from dsreplay.sim.physics.human import Human
 from dsreplay.sim.physics.sensor import ForceTorqueSensor, contact_force
 from dsreplay.sim.physics.world import World, build_world, tool_down_rotation
+from dsreplay.sim.truth import expressed_parameters, guided_axes
 from dsreplay.streams.series import AXIS_NAMES, Streams
 
 FloatArray = NDArray[np.float64]
@@ -209,7 +210,7 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
         t = k * dt
         mujoco.mj_step1(m, d)
         s = ctl.read()
-        f_h, env = human.force(t, s.x, s.v, adapter.mode)
+        f_h, env = human.force(t, s.x, s.v, adapter.mode, adapter.theta)
         d.xfrc_applied[tool, :3] = f_h if identity_base else base_rot @ f_h
         # xdot_d = f(x_r; Theta(t)) of the active DS (== adapter.desired_velocity, faster)
         xdot_d = ctl.desired_velocity(s, field(s.x[axis_idx], adapter.theta, adapter.mode))
@@ -238,6 +239,8 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
             rec.human[j] = f_h
             rec.contact[j] = contact_force(world, buf6)
             rec.env[j] = env
+            rec.engaged[j] = human.engaged_index
+            rec.fnorm[j] = fnorm
             j += 1
         if progress is not None and k % report == 0:
             progress(k / n_ticks)
@@ -249,7 +252,9 @@ def simulate(config: SimConfig, progress: Progress | None = None) -> SimResult:
         rec.qd += rng.normal(0.0, sc.joint_velocity_noise, rec.qd.shape)
     wrench_base = rec.wrench.copy() if sc.frame == "base" else _sensor_to_base(
         world, rec.wrench, rec.quat)
-    truth = ground_truth(cfg, task, params, human, world)
+    gate = rec.fnorm > hyper.force_threshold
+    truth = ground_truth(cfg, task, params, human, world,
+                         (rec.t, gate, rec.mode, rec.engaged, axis_idx))
     return SimResult(
         config=cfg, task=task, params=params, hyper=hyper, t=rec.t, position=rec.pos,
         orientation=rec.quat, linear=rec.lin, angular=rec.ang, wrench=rec.wrench,
@@ -301,6 +306,8 @@ class _Recorder:
         self.human: FloatArray = np.empty((n, 3))
         self.contact: FloatArray = np.empty((n, 3))
         self.env: FloatArray = np.empty(n)
+        self.engaged: NDArray[np.int64] = np.empty(n, dtype=np.int64)
+        self.fnorm: FloatArray = np.empty(n)
 
 
 def _sensor_to_base(world: World, wrench: FloatArray, quat_xyzw: FloatArray) -> FloatArray:
@@ -324,9 +331,17 @@ def _sensor_to_base(world: World, wrench: FloatArray, quat_xyzw: FloatArray) -> 
     return out
 
 
+Trace = tuple[FloatArray, NDArray[np.bool_], NDArray[np.int64], NDArray[np.int64], list[int]]
+
+
 def ground_truth(cfg: SimConfig, task: Task, params: Parameters, human: Human,
-                 world: World) -> dict[str, Any]:
-    """The ``dsreplay.ground_truth`` record: intents per interval and the human model."""
+                 world: World, trace: Trace | None = None) -> dict[str, Any]:
+    """The ``dsreplay.ground_truth`` record: intents per interval and the human model.
+
+    With ``trace`` = (t, gate, mode, engaged interaction, DS axis indices) per logged sample,
+    each segment gains ``expressed`` (the parameter names the human really demonstrated,
+    :func:`~dsreplay.sim.truth.expressed_parameters`) and ``gate_time`` (seconds with the
+    gate on per DS while engaged in it)."""
     h = human.cfg
     gains = cfg.gains
     assert gains is not None
@@ -336,12 +351,19 @@ def ground_truth(cfg: SimConfig, task: Task, params: Parameters, human: Human,
     segments = []
     for i, it in enumerate(h.interactions):
         spans = engaged.get(i, [])
+        extra: dict[str, Any] = {}
+        if trace is not None:
+            t, gate, mode, eng, axis_idx = trace
+            names, times = expressed_parameters(
+                task, t, gate, mode, eng, i, guided_axes(axis_idx, h.press_direction, h.press))
+            extra = {"expressed": names if h.k_h > 0 else [], "gate_time": times}
         segments.append({
             "t_start": float(it.t_start), "t_end": float(it.t_end),
             "theta_star": [float(v) for v in it.theta_star], "mode": it.mode,
             "engaged": spans,
             "engaged_start": spans[0][0] if spans else None,
             "engaged_end": spans[-1][1] if spans else None,
+            **extra,
         })
     sc = cfg.sensor
     return {
