@@ -101,6 +101,7 @@ def sample() -> dict[str, Any]:
         twist = log.read("/lwr/ee_twist")
         theta = log.read("/dsreplay/theta")
         mode = log.read("/dsreplay/mode")
+        xdot_d = log.read("/dsreplay/xdot_d")
         meta = {k: dict(v) for k, v in log.metadata.items()}
     cfg = json.loads(meta["dsreplay.config"]["json"])
     cfg["streams"] = {"axes": cfg["streams"].get("axes", ["x", "y"])}
@@ -116,7 +117,7 @@ def sample() -> dict[str, Any]:
     w = wrench.values - np.median(wrench.values[quiet], axis=0)
     return {"t_ns": pose.t_ns[sl], "pose": pose.values[sl], "wrench": w[sl],
             "twist": twist.values[sl], "theta": theta.values[sl], "mode": mode.values[sl],
-            "meta": meta}
+            "xdot_d": xdot_d.values[sl], "meta": meta}
 
 
 def chain(t: np.ndarray, tool: np.ndarray) -> dict[str, np.ndarray]:
@@ -214,6 +215,10 @@ def write_tf_log(path: Path, fmt: str) -> dict[str, Any]:
                      ty["geometry_msgs/msg/TwistStamped"](
                          header=header(ti, "base_link"), twist=ty["geometry_msgs/msg/Twist"](
                              linear=vec(d["twist"][i, :3]), angular=vec(d["twist"][i, 3:])))))
+        msgs.append(("/dsreplay/xdot_d", "geometry_msgs/msg/TwistStamped", ti,
+                     ty["geometry_msgs/msg/TwistStamped"](
+                         header=header(ti, "base_link"), twist=ty["geometry_msgs/msg/Twist"](
+                             linear=vec(d["xdot_d"][i, :3]), angular=vec(d["xdot_d"][i, 3:])))))
         msgs.append(("/dsreplay/theta", "std_msgs/msg/Float64MultiArray", ti,
                      ty["std_msgs/msg/Float64MultiArray"](
                          layout=ty["std_msgs/msg/MultiArrayLayout"](

@@ -129,7 +129,7 @@ class StreamConfig:
         kw: dict[str, Any] = {}
         extras: dict[str, str] = dict(d.get("extras") or {})
         for key, val in d.items():
-            if val is None or val == "" or key == "extras":
+            if val is None or val == "" or key in ("extras", "limits"):  # limits: validate.py
                 continue
             if key in DEFAULT_EXTRAS:
                 extras[key] = str(val)
