@@ -144,6 +144,8 @@ def numeric_fields(msg: Any, prefix: str = "", depth: int = 4) -> dict[str, list
     Geometry sub-messages (pose, twist, wrench, vectors) are listed by their own path too."""
     out: dict[str, list[int]] = {}
     for name in fields_of(msg):
+        if name == "header" and not prefix:  # stamps and seq: not a stream
+            continue
         v = getattr(msg, name, None)
         path = f"{prefix}{name}"
         nums = _numbers(v)

@@ -1,0 +1,77 @@
+"""Logs other projects recorded (../shared/external): custom field paths end to end.
+
+The Franka bag carries ``franka_msgs/FrankaState`` (definition embedded in the bag):
+``O_T_EE`` a column-major 4x4 transform, ``O_F_ext_hat_K`` the estimated external wrench.
+Values are checked against what rosbags decodes on its own.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest_readers import EXTERNAL, needs_external
+from typer.testing import CliRunner
+
+from cli.main import app
+from dsreplay.streams.load import load_streams
+from dsreplay.streams.select import StreamConfig
+
+FRANKA = EXTERNAL / "sebtiburzio_dlo_parameter_id/calibrations/calib_0308/calib_0308.bag"
+
+
+def _rosbags_franka() -> tuple[np.ndarray, np.ndarray]:
+    from rosbags.highlevel import AnyReader
+
+    pos, force = [], []
+    with AnyReader([FRANKA]) as reader:
+        conns = [c for c in reader.connections if c.msgtype.endswith("FrankaState")]
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            pos.append(np.asarray(msg.O_T_EE, dtype=float)[12:15])
+            force.append(np.asarray(msg.O_F_ext_hat_K, dtype=float)[:3])
+    return np.array(pos), np.array(force)
+
+
+@needs_external
+def test_franka_fits_with_field_flags(tmp_path: Path) -> None:
+    if not FRANKA.exists():
+        pytest.skip("Franka bag absent")
+    out = tmp_path / "franka"
+    r = CliRunner().invoke(app, ["fit", str(FRANKA), "--pose-field", "O_T_EE",
+                                 "--wrench-field", "O_F_ext_hat_K", "--no-report", "-q",
+                                 "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    df = pd.read_parquet(out / "streams.parquet")
+    pos, force = _rosbags_franka()
+    assert len(df) == pos.shape[0]
+    # streams.parquet stores float32 where that loses < 1 % of the noise (outputs/results.py)
+    np.testing.assert_allclose(df[["x", "y", "z"]].to_numpy(), pos, rtol=2**-23, atol=0)
+    np.testing.assert_allclose(df[["fx", "fy", "fz"]].to_numpy(), force, rtol=2**-23,
+                               atol=1e-30)
+    s, _rep = load_streams(FRANKA, StreamConfig(pose_field="O_T_EE",
+                                                wrench_field="O_F_ext_hat_K"))
+    np.testing.assert_array_equal(s.position, pos)  # the streams themselves: exactly equal
+    np.testing.assert_array_equal(s.wrench[:, :3], force)
+    res = json.loads((out / "results.json").read_text())
+    st = res["input"]["streams"]
+    assert st["pose"]["field_path"] == "O_T_EE" and st["wrench"]["field_path"] == (
+        "O_F_ext_hat_K")
+
+
+@needs_external
+def test_franka_inspect_lists_fields_and_previews_a_choice() -> None:
+    if not FRANKA.exists():
+        pytest.skip("Franka bag absent")
+    r = CliRunner().invoke(app, ["inspect", str(FRANKA)])
+    assert r.exit_code == 0, r.output
+    assert "O_T_EE" in r.output and "16" in r.output and "--pose-field" in r.output
+    r = CliRunner().invoke(app, ["inspect", str(FRANKA), "--set",
+                                 "streams.pose_field=O_T_EE", "--wrench-field",
+                                 "O_F_ext_hat_K"])
+    assert r.exit_code == 0, r.output
+    assert "pose    <- /franka_state_controller/franka_states" in r.output
+    assert "cannot choose" not in r.output
