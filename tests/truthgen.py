@@ -182,7 +182,7 @@ def polishing_case(*, intent: Mapping[str, float] | Sequence[float],
                    lag_tau: float = 0.0, force: float = 15.0, adapt: bool = True,
                    seed: int = 0, holds: Sequence[tuple[float, float]] = (),
                    lower: Sequence[float] | None = None,
-                   upper: Sequence[float] | None = None) -> Case:
+                   upper: Sequence[float] | None = None, k_h: float = 150.0) -> Case:
     """Simulate a polishing robot adapting online while a human of Eq. 8 pushes.
 
     ``intent`` / ``theta0``: name -> value over the defaults (or 5 values). During
@@ -190,7 +190,8 @@ def polishing_case(*, intent: Mapping[str, float] | Sequence[float],
     presses with ``force`` N (above the gate of 10 N); during ``holds`` (which may lie inside
     an interaction) the robot is held still. ``noise_std`` [m/s]: white eta of Eq. 8;
     ``lag_tau`` [s]: first-order lag of the velocity. ``adapt = False``: the robot's law never
-    steps (but the log still embeds it, so a replay adapts).
+    steps (but the log still embeds it, so a replay adapts). ``k_h`` [N s/m]: the in-plane
+    force per unit of velocity the human imposes (0: the human only presses down).
     """
     th0 = _theta(theta0, THETA0)
     star = _theta(intent, th0)
@@ -236,7 +237,7 @@ def polishing_case(*, intent: Mapping[str, float] | Sequence[float],
         X[i], V[i], TH[i] = x, vi, law.theta
         if pushing or holding:
             push = np.zeros(3)
-            push[:2] = 150.0 * (vi - f_r)
+            push[:2] = k_h * (vi - f_r)
             push[2] = -force
             norm = float(np.linalg.norm(push))
             F[i] = push * (max(norm, force) / norm)

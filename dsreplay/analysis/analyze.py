@@ -183,13 +183,22 @@ def nearest_ellipse(est: BatchEstimate, theta: FloatArray, params: Parameters
     return replace(est, theta_star=best[0], theta_star_ci=best[1])
 
 
-def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float) -> list[str]:
-    """Fitted parameters whose estimate lies within ``frac`` of the range of a bound."""
+def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float,
+              theta_end: FloatArray) -> list[str]:
+    """Fitted parameters whose estimate lies on a bound: within ``frac`` of the range (or
+    its own 95 % half-width) of it, or within 5 % of the range of a bound at which the law's
+    Theta ends clamped (the law pushes past the bound: the intent lies beyond it)."""
     if est is None:
         return []
     span = params.span
-    near = (np.abs(est.theta_star - params.lower) <= frac * span) | (
-        np.abs(params.upper - est.theta_star) <= frac * span)
+    ci = np.where(np.isfinite(est.theta_star_ci), est.theta_star_ci, 0.0)
+    reach = np.maximum(frac * span, 2.0 * ci)
+    to_lo = np.abs(est.theta_star - params.lower)
+    to_hi = np.abs(params.upper - est.theta_star)
+    near = (to_lo <= reach) | (to_hi <= reach)
+    clamp_lo = np.abs(theta_end - params.lower) <= 1e-3 * span
+    clamp_hi = np.abs(params.upper - theta_end) <= 1e-3 * span
+    near |= (clamp_lo & (to_lo <= 0.05 * span)) | (clamp_hi & (to_hi <= 0.05 * span))
     return [n for i, n in enumerate(params.names) if est.fitted[i] and bool(near[i])]
 
 
@@ -246,7 +255,7 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
                 missing = f"the fit of Eq. 8 failed: {est.message}"
             if task.settings.get("ds") == "polishing":
                 est = nearest_ellipse(est, theta_end, params)
-        at_bound = _at_bound(est, params, cfg.at_bound_tolerance)
+        at_bound = _at_bound(est, params, cfg.at_bound_tolerance, theta_end)
         if info is not None and ccols.size:
             G, T = gram(result.t, info, seg.t_start, seg.t_end)
             Gavg = G[np.ix_(ccols, ccols)] / max(T, 1e-12)

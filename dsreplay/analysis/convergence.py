@@ -175,11 +175,17 @@ def judge_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, names: lis
     tail_sel = ts >= T - max(tail * T, min(2.0, T))
     dev_all = u - u_star[None, :]
     params: list[dict[str, Any]] = []
-    tols = np.empty(q)
+    ci_all = np.where(np.isfinite(u_ci), u_ci, np.inf)
+    tols = np.maximum(tolerance, 2.0 * ci_all)
+    ident = (ci_all <= 0.25) & ~np.asarray(at_bound, dtype=bool)
+    # the whole identified vector approaching Theta* (in tolerance units), over the tail
+    scaled = np.linalg.norm(dev_all[:, ident] / tols[ident], axis=1) if ident.any() else None
+    whole_rate = (_fit_rate(ts[tail_sel], np.maximum(scaled[tail_sel], 1e-12))
+                  if scaled is not None else None)
+    approaching = whole_rate is not None and whole_rate > 0
     for j, name in enumerate(names):
-        ci = float(u_ci[j]) if np.isfinite(u_ci[j]) else float("inf")
-        tol = max(tolerance, 2.0 * ci)
-        tols[j] = tol
+        ci = float(ci_all[j])
+        tol = float(tols[j])
         d = np.abs(dev_all[:, j])
         d_end, d_start, d_min = float(d[-1]), float(d[0]), float(d.min())
         rate = _fit_rate(ts[tail_sel], np.maximum(d[tail_sel], 1e-12))
@@ -216,8 +222,11 @@ def judge_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, names: lis
                 status = "diverging"
                 why = (f"{name} moves away from Theta* ({d_min * span[j]:.3g} at best, "
                        f"{d_end * span[j]:.3g} at the end)")
-            elif need is not None and need <= horizon * max(T, 1e-9):
+            elif (need is not None and need <= horizon * max(T, 1e-9)) or (
+                    approaching and t12 is not None and t12 <= horizon * max(T, 1e-9)):
                 status = "converging"
+                need = need if need is not None else t12
+                assert need is not None
                 why = (f"{name} still approaching Theta*: {d_end * span[j]:.3g} to go, about "
                        f"{need:.1f} s more at the observed rate" + (
                            f", {t12:.1f} s by Eq. 12" if t12 is not None else ""))
@@ -228,7 +237,7 @@ def judge_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, names: lis
                     why = f"{dist}: clamped at its bound"
                 elif unexcited[j] > 0.5:
                     why = f"{dist}: its direction is not excited (PE)"
-                elif t12 is None or t12 > horizon * max(T, 1e-9):
+                elif t12 is None or t12 > T:
                     tau = (f"{t12:.0f} s" if t12 is not None else "longer than 1e6 s")
                     why = (f"{dist}: epsilon = {epsilon:g} is too small for this segment "
                            f"({T:.1f} s): Eq. 12 predicts {tau} to reach it")
@@ -243,12 +252,14 @@ def judge_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, names: lis
     reasons = [p["reason"] for p in params if p["reason"]]
     # J at its noise floor: the floor plus the cost the tolerance band allows (Eq. 8:
     # e = alpha S (theta - theta*) + eta), with a factor 2 of slack
-    band = 0.5 * alpha**2 * float(tols @ np.abs(G) @ tols)
+    tj = np.where(ident, tols, 0.0)
+    band = 0.5 * alpha**2 * float(tj @ np.abs(G) @ tj)
     allowed = 2.0 * ((noise_floor or 0.0) + band)
     conv_time = None
     if status == "converged":
         if noise_floor is not None and c1 > allowed:
-            status = "converging"
+            falling = _fit_rate(ts[tail_sel], np.maximum(cost[tail_sel], 1e-300))
+            status = "converging" if falling is not None and falling > 0 else "stalled"
             reasons.append(f"J = {c1:.3g} at the end, above its noise floor {allowed:.3g}")
         else:
             conv_time = max((p["convergence_time"] or 0.0) for p in judged) if judged else None
