@@ -129,7 +129,8 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
         spans = ", ".join(f"{k} {a / 1e9:.3f}..{b / 1e9:.3f} s" for k, (a, b) in ranges.items())
         raise DataError(
             f"the streams do not overlap in time ({spans}); they may use different clocks: "
-            "try time_source='log' (--time-source log) or check the topics")
+            "try streams.time_source = \"log\" (--set streams.time_source=log) or check the "
+            "topics")
     keep = (pose.t_ns >= lo) & (pose.t_ns <= hi)
     clock = pose.t_ns[keep]
     if clock.shape[0] < 2:
