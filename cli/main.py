@@ -20,8 +20,19 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+MESSAGE_LIMIT = 600
+"""Longest error message printed [characters]; wrapped library text is cut to fit."""
+
+
+def one_line(message: str, limit: int = MESSAGE_LIMIT) -> str:
+    """``message`` on one line: whitespace runs (newlines of wrapped library text) collapsed,
+    control characters dropped, at most ``limit`` characters."""
+    text = " ".join("".join(c if c.isprintable() else " " for c in message).split())
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
 def _fail(message: str) -> None:
-    typer.echo(f"dsreplay: error: {message}", err=True)
+    typer.echo(f"dsreplay: error: {one_line(message)}", err=True)
     raise typer.Exit(code=2)
 
 
