@@ -117,15 +117,19 @@ def test_ambiguity_is_one_error_listing_every_stream(tmp_path: Path) -> None:
     err = info.value
     assert isinstance(err, StreamSelectionError)
     msg = str(err)
-    for words in ("--pose-topic", "--wrench-topic", "--twist-topic", "/robot/ee_pose",
-                  "/vicon/obj", "/robot/ft", "/ft2", "/cmd_vel_stamped", "PoseStamped"):
+    for words in ("--pose-topic", "--wrench-topic", "/robot/ee_pose",
+                  "/vicon/obj", "/robot/ft", "/ft2", "PoseStamped"):
         assert words in msg
-    assert set(err.problems) == {"pose", "wrench", "twist"}
+    assert set(err.problems) == {"pose", "wrench"}  # an ambiguous twist is not a problem
     assert ("/ft2", "geometry_msgs/msg/WrenchStamped") in err.candidates["wrench"]
     cfg = StreamConfig(pose="/robot/ee_pose", wrench="/ft2", twist="/robot/ee_twist")
     s, rep = load_streams(path, cfg)
     assert rep.streams["wrench"].topic == "/ft2" and not rep.streams["wrench"].detected
     assert s.velocity is not None
+    # the pose named, the twist detected: the candidate in the pose's namespace, with a note
+    s, rep = load_streams(path, StreamConfig(pose="/robot/ee_pose", wrench="/ft2"))
+    assert rep.streams["twist"].topic == "/robot/ee_twist"
+    assert any("/cmd_vel_stamped" in n and "--twist-topic" in n for n in rep.notes)
 
 
 def test_named_topics_missing_or_wrong_type(tmp_path: Path) -> None:
