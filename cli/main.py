@@ -527,12 +527,25 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
     from dsreplay.fitting import fit as run_fit
 
     res = load_results(dirs[0])
-    src = Path(res.get("input", {}).get("path", ""))
-    if not src.exists():
-        _fail(f"the log behind {dirs[0]} ({src}) is gone; re-rendering needs it")
-    fr = run_fit(src, config_layers=[res.get("config", {})],
-                 command=res.get("provenance", {}).get("command"),
-                 progress=Progress(quiet))
+    demo_logs = res.get("joint", {}).get("logs") if res.get("mode") == "demonstration" else None
+    srcs = [Path(p) for p in demo_logs or [res.get("input", {}).get("path", "")]]
+    for src in srcs:
+        if not src.exists():
+            _fail(f"the log behind {dirs[0]} ({src}) is gone; re-rendering needs it")
+    saved = res.get("config", {})
+    # the saved task section as it was, not merged over the log's embedded one
+    again: dict[str, Any] = ({"task": saved["task"].get("kind"), "sets": {"task": saved["task"]}}
+                             if isinstance(saved.get("task"), dict) else {})
+    if demo_logs:
+        from dsreplay.fitting.demonstration import fit_demonstrations
+
+        fr = fit_demonstrations(srcs, config_layers=[saved], **again,
+                                command=res.get("provenance", {}).get("command"),
+                                progress=Progress(quiet))
+    else:
+        fr = run_fit(srcs[0], config_layers=[saved], **again,
+                     command=res.get("provenance", {}).get("command"),
+                     progress=Progress(quiet))
     _write_views(fr, dirs[0], Progress(quiet))
     if not quiet:
         typer.echo(f"re-rendered {dirs[0]}/report.html and recording.rrd")
