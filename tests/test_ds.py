@@ -105,3 +105,30 @@ def test_registry_errors_name_the_field() -> None:
         make_task("polishing", {"omega": -1.0})
     with pytest.raises(ConfigError, match=r"streams\.axes"):
         make_task("polishing", axes=("x", "y", "z"))
+
+
+def test_attractor_task_is_one_linear_attractor() -> None:
+    task = make_task("attractor", {"kp": 1.5})
+    assert task.param_names == ("target.x", "target.y") and task.mode_names == ("target",)
+    x = np.array([[0.3, -0.1], [0.0, 0.2]])
+    target = np.array([0.1, 0.05])
+    assert np.allclose(task.velocity(x, target), -1.5 * (x - target))  # xdot = -kp (x - g)
+    fast = task.velocity(np.array([10.0, 0.0]), np.zeros(2))
+    assert np.isclose(np.linalg.norm(fast), 1.0)  # the 1 m/s default velocity limit
+    assert make_task("attractor", axes=("x", "y", "z")).p == 3
+    with pytest.raises(ConfigError, match=r"task\.ds\.omega"):
+        make_task("attractor", {"omega": 1.0})
+
+
+def test_attractor_targets_from_the_config() -> None:
+    from dsreplay.fitting import resolve
+
+    cfg = resolve([{"task": {"kind": "attractor", "targets": {
+        "target": {"init": [0.1, 0.2], "min": [-0.5, -0.5], "max": [0.5, 0.5]}}}}])
+    p = cfg.build_task().parameters
+    assert list(p.init) == [0.1, 0.2] and list(p.lower) == [-0.5, -0.5]
+
+
+def test_unknown_task_names_the_ways_to_add_one() -> None:
+    with pytest.raises(ConfigError, match=r"--plugin.*dsreplay\.tasks"):
+        make_task("no-such-task")

@@ -134,3 +134,13 @@ def test_fit_streams_results_and_files(polishing_log: KinematicLog, tmp_path: Pa
     a.pop("timing_s"), b.pop("timing_s")
     assert json.dumps(a) == json.dumps(b)
     assert not list((tmp_path / "out").glob(".*.tmp"))
+
+
+def test_task_mode_is_a_task_key() -> None:
+    from dsreplay.fitting.demonstration import task_mode
+
+    cfg = resolve([{"task": {"kind": "attractor", "mode": "demonstration"}}])
+    assert task_mode(cfg) == "demonstration"
+    assert task_mode(resolve([{}])) == "online"
+    with pytest.raises(ConfigError, match=r"task\.mode"):
+        task_mode(resolve([{"task": {"mode": "offline"}}]))
