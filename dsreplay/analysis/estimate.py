@@ -127,6 +127,7 @@ class BatchEstimate:
     friction_ci: float = float("nan")
     drift: FloatArray = field(default_factory=lambda: np.zeros(0))
     lag_wald: float = float("nan")
+    hausman: float = float("nan")
     ci_method: str = "hac"
     diagnostics: ResidualDiagnostics | None = None
     theta_star_ci_iid: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -140,6 +141,7 @@ class BatchEstimate:
             "model": self.model, "tau": _finite(self.tau), "tau_ci": _finite(self.tau_ci),
             "friction": _finite(self.friction), "friction_ci": _finite(self.friction_ci),
             "drift": [float(v) for v in self.drift], "lag_wald": _finite(self.lag_wald),
+            "hausman": _finite(self.hausman),
             "ci_method": self.ci_method,
             "theta_star_ci_iid": [_finite(float(v)) for v in self.theta_star_ci_iid],
         }
@@ -308,7 +310,8 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
                         max_samples: int = 2000, alpha_max_ci: float = 0.5,
                         alpha_fallback: float = 1.0, t: FloatArray | None = None,
                         model: str = "auto", ci_method: str = "hac",
-                        accel_window: float = 0.3, outlier_sigma: float = 6.0) -> BatchEstimate:
+                        accel_window: float = 0.3, outlier_sigma: float = 6.0,
+                        edge: float = 1.0) -> BatchEstimate:
     """Fit Eq. 8 (or Eq. 8 with the impedance lag) to one segment's samples.
 
     x, xdot (N, m), theta_robot (N, p), modes (N,); t (N,) the sample times (without them the
@@ -326,10 +329,12 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     m = x.shape[1]
     dt = sample_period(t, x, xdot)
     xddot = acceleration(xdot, dt, accel_window)
-    if n > max_samples:
-        sel = np.linspace(0, n - 1, max_samples).round().astype(int)
-        x, xdot, theta_robot, modes, xddot = (x[sel], xdot[sel], theta_robot[sel], modes[sel],
-                                              xddot[sel])
+    stride = -(-n // max_samples)  # every stride-th sample: at most max_samples, h apart
+    h = stride * dt
+    if stride > 1:
+        x, xdot, theta_robot, modes, xddot = (x[::stride], xdot[::stride],
+                                              theta_robot[::stride], modes[::stride],
+                                              xddot[::stride])
     cols_set: set[int] = set()
     for md in np.unique(modes):
         for i in task.modes[int(md)].index:
@@ -355,7 +360,14 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         th[cols] = offset + z[:nc] * span[cols]
         return th
 
+    # The human's onset and release (the blend ramping between 0 and alpha while the motion
+    # turns from f(x; Theta_r) to the blend, which looks like a lag) are left out: ``edge``
+    # seconds at either end, at most a tenth of the segment each.
     keep = np.ones(x.shape[0], dtype=bool)
+    n_edge = min(round(edge / h), x.shape[0] // 10)
+    if n_edge > 0:
+        keep[:n_edge] = False
+        keep[-n_edge:] = False
     # the friction direction: the motion's (zero where the tool is nearly still)
     speed = np.linalg.norm(xdot, axis=1, keepdims=True)
     vhat = np.where(speed > 1e-3, xdot / np.maximum(speed, 1e-12), 0.0)
@@ -402,9 +414,9 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         return f
 
     base = fit_model(False)
-    # Transients (the human's onset and release, where the blend is not yet alpha) are
-    # outliers of Eq. 8: samples whose residual norm lies more than ``outlier_sigma`` robust
-    # standard deviations (1.4826 MAD) above the median are left out and Eq. 8 refitted.
+    # Other transients are outliers of Eq. 8: samples whose residual norm lies more than
+    # ``outlier_sigma`` robust standard deviations (1.4826 MAD) above the median are left out
+    # and Eq. 8 refitted.
     norm = np.linalg.norm(base.fun.reshape(-1, m), axis=1)
     med = float(np.median(norm))
     mad = 1.4826 * float(np.median(np.abs(norm - med)))
@@ -413,12 +425,14 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         keep[np.flatnonzero(keep)[out]] = False
         base = fit_model(False, base.z)
     chosen, lag = base, None
-    wald = float("nan")
+    wald = hausman = float("nan")
     if model in ("auto", "eq8-lag"):
         lag = fit_model(True, base.z)
         ne = 2 + m
         wald = lag_wald(lag.z[-ne:], lag.cov[-ne:, -ne:])
-        if model == "eq8-lag" or wald > float(chi2.ppf(0.95, ne)):
+        hausman = lag_wald(lag.z[:nc] - base.z[:nc], lag.cov[:nc, :nc])
+        if (model == "eq8-lag" or wald > float(chi2.ppf(0.95, ne))
+                or hausman > float(chi2.ppf(0.95, nc))):
             chosen = lag
     use_lag = chosen is lag
     half = chosen.half()
@@ -455,4 +469,5 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         friction=float(chosen.z[-m - 1]) if use_lag else 0.0,
         friction_ci=float(half[-m - 1]) if use_lag else float("nan"),
         drift=chosen.z[-m:].copy() if use_lag else np.zeros(m), lag_wald=wald,
+        hausman=hausman,
         ci_method=method, diagnostics=diag, theta_star_ci_iid=ci_iid)
