@@ -17,6 +17,7 @@ import contextlib
 import mmap
 import os
 import struct
+import zlib
 from collections import deque
 from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -42,6 +43,7 @@ OP_CHUNK = 0x06
 OP_MESSAGE_INDEX = 0x07
 OP_ATTACHMENT = 0x09
 OP_METADATA = 0x0C
+OP_DATA_END = 0x0F
 
 _OPNAMES = {
     0x01: "Header", 0x02: "Footer", 0x03: "Schema", 0x04: "Channel", 0x05: "Message",
@@ -152,6 +154,8 @@ class _Chunk:
     index: dict[int, tuple[NDArray[np.uint64], NDArray[np.uint64]]] = field(default_factory=dict)
     has_index: bool = False
     walked: bool = False
+    crc: int = 0  # CRC-32 of the uncompressed records (0: the writer computed none)
+    index_damaged: bool = False  # a Message Index record was cut or malformed: walk the chunk
 
 
 @dataclass
@@ -172,26 +176,57 @@ def _parse_channel(b: _Buf) -> McapChannel:
     return McapChannel(cid, sid, b.string(), b.string(), b.strmap())
 
 
+MAX_CHUNK_BYTES = 1 << 29
+"""Largest uncompressed chunk this reader inflates (512 MiB; writers use 1-64 MiB)."""
+
+
+class ChunkBoundError(Exception):
+    """A chunk declares, or inflates to, more than it may (internal; becomes a note)."""
+
+
 def decompress(compression: str, data: bytes, usize: int, *, partial: bool = False) -> bytes:
-    """Decompress chunk records; with ``partial`` return the decodable prefix of cut data."""
+    """Decompress chunk records, never past the declared uncompressed size ``usize`` (nor
+    :data:`MAX_CHUNK_BYTES`); with ``partial`` return the decodable prefix of cut data.
+
+    Raises:
+        ChunkBoundError: the chunk declares more than MAX_CHUNK_BYTES or inflates past usize.
+    """
     if compression == "":
         return data
+    if usize > MAX_CHUNK_BYTES:
+        raise ChunkBoundError(f"declares {usize} bytes uncompressed, more than the "
+                              f"{MAX_CHUNK_BYTES >> 20} MiB a chunk may hold")
+    bound = usize
     if compression == "zstd":
         import zstandard
 
-        # One-shot decompression preallocates ``usize``; only trust plausible sizes.
-        if not partial and 0 < usize <= min(1 << 31, 64 * len(data) + (1 << 20)):
-            try:
+        if not partial and usize > 0:
+            try:  # one-shot: allocates at most usize
                 return bytes(zstandard.ZstdDecompressor().decompress(data, max_output_size=usize))
             except zstandard.ZstdError:
-                pass
-        return bytes(zstandard.ZstdDecompressor().decompressobj().decompress(data))
+                pass  # no content size in the frame, or damaged: stream it, bounded
+        out = bytearray()
+        with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as r:
+            while len(out) <= bound:
+                try:
+                    piece = r.read(min(1 << 20, bound + 1 - len(out)))
+                except zstandard.ZstdError:
+                    if partial:
+                        break
+                    raise
+                if not piece:
+                    break
+                out += piece
+        if len(out) > bound:
+            raise ChunkBoundError(f"inflates past its declared {usize} bytes")
+        return bytes(out)
     if compression == "lz4":
         import lz4.frame  # type: ignore[import-untyped]
 
-        if not partial:
-            return bytes(lz4.frame.decompress(data))
-        return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
+        got = bytes(lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=bound + 1))
+        if len(got) > bound:
+            raise ChunkBoundError(f"inflates past its declared {usize} bytes")
+        return got
     raise _UnsupportedError(compression)
 
 
@@ -333,6 +368,8 @@ class McapFile:
             name = _OPNAMES.get(op, f"opcode 0x{op:02x}")
             if end > n:
                 missing = end - n
+                if op == OP_MESSAGE_INDEX and last_chunk is not None:
+                    last_chunk.index_damaged = True  # re-walked from the chunk itself
                 if op == OP_CHUNK:
                     chunk = self._chunk_head(pos, body, n, truncated=True)
                     if chunk is not None:
@@ -385,6 +422,11 @@ class McapFile:
                     self.library = b.string()
                 elif op == OP_ATTACHMENT:
                     self.attachments += 1
+                elif op == OP_DATA_END:
+                    crc = _Buf(mm, body, end).u32()
+                    if crc and zlib.crc32(mm[:pos]) != crc:
+                        self.damage.add(f"{self.path.name}: the data section (bytes 0..{pos}) "
+                                        "fails its CRC check: a record in it is damaged", 0)
                 elif op == OP_FOOTER:
                     self.complete = True
                     if mm[end : end + 8] != MAGIC:
@@ -394,6 +436,8 @@ class McapFile:
             except _MalformedError as err:
                 self.damage.add(f"{self.path.name}: skipped a malformed {name} record at byte "
                                 f"{pos} ({err})", 0)
+                if op == OP_MESSAGE_INDEX and last_chunk is not None:
+                    last_chunk.index_damaged = True
             if op not in (OP_MESSAGE_INDEX, OP_CHUNK):
                 last_chunk = None
             pos = end
@@ -405,7 +449,7 @@ class McapFile:
         try:
             b = _Buf(self.mm, body, end)
             b._need(_CHUNK_HEAD.size)
-            _s, _e, usize, _crc = _CHUNK_HEAD.unpack_from(self.mm, body)
+            _s, _e, usize, crc = _CHUNK_HEAD.unpack_from(self.mm, body)
             comp = b.string()
             declared = b.u64()
         except _MalformedError:
@@ -419,7 +463,8 @@ class McapFile:
             self.damage.add(f"{self.path.name}: Chunk at byte {pos} declares more data than its "
                             "record holds; read what is there", 0)
             truncated = True
-        return _Chunk(pos, rec_start, max(avail, 0), declared, int(usize), comp, truncated)
+        return _Chunk(pos, rec_start, max(avail, 0), declared, int(usize), comp, truncated,
+                      crc=int(crc))
 
     def _message_index(self, chunk: _Chunk | None, body: int, end: int) -> None:
         if chunk is None:
@@ -438,7 +483,14 @@ class McapFile:
         """Chunk records, or ``None`` and a note (pure: safe in worker threads)."""
         raw = self.mm[chunk.rec_start : chunk.rec_start + chunk.avail]
         try:
-            return decompress(chunk.compression, raw, chunk.usize, partial=chunk.truncated), "", 0
+            data = decompress(chunk.compression, raw, chunk.usize, partial=chunk.truncated)
+            if chunk.crc and not chunk.truncated and zlib.crc32(data) != chunk.crc:
+                return None, (f"{self.path.name}: chunk at byte {chunk.pos} fails its CRC check "
+                              "(damaged); its messages are dropped"), chunk.avail
+            return data, "", 0
+        except ChunkBoundError as err:
+            return None, (f"{self.path.name}: chunk at byte {chunk.pos} {err}; its messages "
+                          "are dropped"), chunk.avail
         except _UnsupportedError:
             return None, (f"{self.path.name}: chunk compression {chunk.compression!r} is not "
                           "supported (zstd, lz4 or none); its messages are skipped"), 0
@@ -472,7 +524,8 @@ class McapFile:
         """Walk chunks whose content the top-level records do not describe."""
         chunks = [c for c in self.items if isinstance(c, _Chunk)]
         for c in chunks:
-            if not c.walked and (not c.has_index or any(k not in self.channels for k in c.index)):
+            if not c.walked and (not c.has_index or c.index_damaged
+                                 or any(k not in self.channels for k in c.index)):
                 self._walk(c)
         if any(k not in self.channels for c in chunks for k in c.index):
             for c in chunks:
