@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import sys
@@ -12,6 +13,7 @@ from typing import Annotated, Any, TypeVar
 import typer
 
 from dsreplay.errors import DsreplayError
+from dsreplay.outputs.atomic import OutputFolder
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Replay and analyse physical-interaction adaptation of parameterized "
@@ -36,6 +38,10 @@ def _fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
+_WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS,
+                 errno.ENOTDIR, errno.EISDIR, errno.ENAMETOOLONG, errno.EFBIG)
+
+
 def friendly(fn: F) -> F:
     """Turn dsreplay's own errors into one line on stderr and exit code 2."""
 
@@ -45,6 +51,10 @@ def friendly(fn: F) -> F:
             return fn(*args, **kwargs)
         except DsreplayError as exc:
             _fail(str(exc))
+        except OSError as exc:  # H6: a full disk or an unwritable path is one line
+            if exc.errno not in _WRITE_ERRNOS and "No space left" not in str(exc):
+                raise
+            _fail(f"cannot write {exc.filename or 'the output'}: {exc.strerror or exc}")
         except KeyboardInterrupt:
             typer.echo("dsreplay: interrupted; nothing half-written was left behind", err=True)
             raise typer.Exit(code=130) from None
@@ -236,6 +246,7 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
     _plugins(plugin)
     flags = _flags(pose_field, twist_field, wrench_field, pose_frame, base_frame, child_frame)
     out_dir = out or default_out(log)
+    dest = OutputFolder(out_dir)  # H6: checked and locked now, written aside, swapped in
     progress = Progress(quiet)
     if demonstration or len(logs) > 1:
         from dsreplay.fitting.demonstration import fit_demonstrations
@@ -249,9 +260,10 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         fr = run_fit(log, config_layers=_layers(config), task=task,
                      sets=_sets(set_, pose_topic, twist_topic, wrench_topic, flags),
                      command=["dsreplay", *sys.argv[1:]], progress=progress)
-    write_results(fr, out_dir)
+    write_results(fr, dest.stage)
     if not no_report:
-        _write_views(fr, out_dir, progress)
+        _write_views(fr, dest.stage, progress)
+    dest.commit()
     if not quiet and fr.results.get("mode") == "demonstration":
         from dsreplay.fitting.demonstration import summary_lines
 
@@ -419,6 +431,8 @@ def _grid(items: list[str] | None) -> dict[str, list[Any]]:
             values = tomllib.loads(f"v = [{raw}]")["v"]
         except tomllib.TOMLDecodeError:
             _fail(f"--grid {key}: values must be numbers or booleans, got {raw!r}")
+        if not values:
+            _fail(f"--grid {key}: give at least one value (KEY=V1,V2,...)")
         grid[key.strip()] = values
     return grid
 
@@ -473,6 +487,9 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
     if not g and not random:
         _fail("nothing to sweep: give --grid KEY=V1,V2 (and/or --random N with --range)")
     out_dir = out or default_out(log).with_name(default_out(log).name + "-sweep")
+    if workers < 1:
+        _fail(f"--workers must be at least 1, got {workers}")
+    dest = OutputFolder(out_dir)  # H6: checked and locked now, written aside, swapped in
     progress = Progress(quiet)
     fr = run_fit(log, config_layers=_layers(config), task=task,
                  sets=_sets(set_, pose_topic, twist_topic, wrench_topic, _flags(
@@ -494,7 +511,8 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
                    tick, ground_truth=fr.ground_truth)
     if bar is not None:
         bar.close()
-    paths = write_sweep_outputs(df, out_dir)
+    paths = write_sweep_outputs(df, dest.stage)
+    dest.commit()
     if not quiet:
         ok = int((df["status"] == "ok").sum()) if "status" in df else len(df)
         typer.echo(f"{len(df)} configurations ({ok} ok) -> {out_dir}/ "
@@ -546,7 +564,9 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
         fr = run_fit(srcs[0], config_layers=[saved], **again,
                      command=res.get("provenance", {}).get("command"),
                      progress=Progress(quiet))
-    _write_views(fr, dirs[0], Progress(quiet))
+    dest = OutputFolder(dirs[0], keep=True, option="DIR")  # H6: the set is replaced whole
+    _write_views(fr, dest.stage, Progress(quiet))
+    dest.commit()
     if not quiet:
         typer.echo(f"re-rendered {dirs[0]}/report.html and recording.rrd")
 
