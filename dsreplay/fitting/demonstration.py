@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from dsreplay.adaptation.replay import replay
 from dsreplay.analysis.analyze import analyze
+from dsreplay.analysis.diagnostics import poor_fit, workspace
 from dsreplay.analysis.estimate import BatchEstimate, estimate_theta_star
 from dsreplay.analysis.segments import Segment
 from dsreplay.ds.base import Task
@@ -260,6 +261,9 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
     results["joint"] = {"logs": [str(p) for p in paths], "demonstrations": len(demos),
                         **_estimate_dict(names, joint)}
     results["timing_s"] = timings
+    load_warnings = [w for inf in infos for w in inf.get("warnings", [])]
+    results["warnings"] = list(dict.fromkeys(
+        [*load_warnings, *workspace(the_task, streams.x), *poor_fit(analysis, streams)]))
     if progress:
         progress("done", 1.0)
     return FitResult(cfg, the_task, streams, result, analysis, results, None, None, timings)
@@ -291,6 +295,7 @@ def summary_lines(results: Mapping[str, Any]) -> list[str]:
     lines.append(f"joint theta* over {j['demonstrations']} demonstration(s): "
                  f"{vec(j['theta_star'], j['theta_star_ci'])} (rms residual "
                  f"{j['rms_residual']:.4g} m/s)")
+    lines += [f"warning: {w}" for w in results.get("warnings", [])]
     return lines
 
 
