@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 from scipy.stats import chi2
+from scipy.stats import t as student_t
 
 from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
@@ -126,6 +127,7 @@ class BatchEstimate:
     friction: float = 0.0
     friction_ci: float = float("nan")
     drift: FloatArray = field(default_factory=lambda: np.zeros(0))
+    tau_anisotropy: FloatArray = field(default_factory=lambda: np.zeros(0))
     lag_wald: float = float("nan")
     hausman: float = float("nan")
     ci_method: str = "hac"
@@ -140,7 +142,9 @@ class BatchEstimate:
             "success": self.success, "message": self.message,
             "model": self.model, "tau": _finite(self.tau), "tau_ci": _finite(self.tau_ci),
             "friction": _finite(self.friction), "friction_ci": _finite(self.friction_ci),
-            "drift": [float(v) for v in self.drift], "lag_wald": _finite(self.lag_wald),
+            "drift": [float(v) for v in self.drift],
+            "tau_anisotropy": [float(v) for v in self.tau_anisotropy],
+            "lag_wald": _finite(self.lag_wald),
             "hausman": _finite(self.hausman),
             "ci_method": self.ci_method,
             "theta_star_ci_iid": [_finite(float(v)) for v in self.theta_star_ci_iid],
@@ -280,6 +284,21 @@ def acceleration(xdot: FloatArray, dt: float, window: float) -> FloatArray:
     return np.asarray(savgol_filter(xdot, w, 2, deriv=1, delta=dt, axis=0), dtype=np.float64)
 
 
+def traceless_basis(m: int) -> FloatArray:
+    """A basis (k, m, m) of the symmetric traceless m x m matrices (k = m(m+1)/2 - 1)."""
+    out = []
+    for i in range(m - 1):
+        e = np.zeros((m, m))
+        e[i, i], e[i + 1, i + 1] = 1.0, -1.0
+        out.append(e)
+    for i in range(m):
+        for j in range(i + 1, m):
+            e = np.zeros((m, m))
+            e[i, j] = e[j, i] = 1.0
+            out.append(e)
+    return np.asarray(out, dtype=np.float64).reshape(-1, m, m)
+
+
 def lag_wald(beta: FloatArray, cov: FloatArray) -> float:
     """Wald statistic beta^T cov^-1 beta of the lag model's (tau, c) against (0, 0)."""
     return float(beta @ np.linalg.pinv(cov) @ beta)
@@ -298,10 +317,19 @@ class _Fit:
     fit_alpha: bool
     fit_lag: bool
     alpha: float
+    m: int
 
     def half(self, cov: FloatArray | None = None) -> FloatArray:
+        """95 % half-widths: Student t with the effective sample size's degrees of freedom
+        (n var_iid / var_hac - 1, per parameter) for the HAC covariance, else normal."""
         c = self.cov if cov is None else cov
-        return np.asarray(Z95 * np.sqrt(np.maximum(np.diag(c), 0.0)), dtype=np.float64)
+        sd = np.sqrt(np.maximum(np.diag(c), 0.0))
+        if cov is not None:
+            return np.asarray(Z95 * sd, dtype=np.float64)
+        n = float(self.fun.size)
+        ratio = np.diag(self.cov_iid) / np.maximum(np.diag(self.cov), 1e-300)
+        dof = np.clip(n * np.minimum(ratio, 1.0) / self.m - 1.0, 1.0, None)
+        return np.asarray(student_t.ppf(0.975, dof) * sd, dtype=np.float64)
 
 
 def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
@@ -364,6 +392,7 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     # turns from f(x; Theta_r) to the blend, which looks like a lag) are left out: ``edge``
     # seconds at either end, at most a tenth of the segment each.
     keep = np.ones(x.shape[0], dtype=bool)
+    aniso = traceless_basis(m)
     n_edge = min(round(edge / h), x.shape[0] // 10)
     if n_edge > 0:
         keep[:n_edge] = False
@@ -385,7 +414,8 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
             f_star = task.velocity_modes(xk, theta_of(z), mk)
             r = (1.0 - a) * frk + a * f_star - xdk
             if fit_lag:  # Eq. 8 with the impedance lag, sliding friction and a drift
-                r = r - z[nz] * xddk - z[nz + 1] * vk + z[nz + 2:]
+                r = (r - z[nz] * xddk - z[nz + 1] * vk + z[nz + 2:nz + 2 + m]
+                     - xddk @ np.tensordot(z[nz + 2 + m:], aniso, axes=1))
             return np.asarray(r.ravel(), dtype=np.float64)
 
         z0 = (theta_guess[cols] - offset) / span[cols]
@@ -394,9 +424,12 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         if fit_alpha:
             z0, lo, hi = np.append(z0, 0.8), np.append(lo, 1e-3), np.append(hi, 1.0)
         if fit_lag:
-            z0 = np.concatenate((z0, [0.01, 0.0], np.zeros(m)))
-            lo = np.concatenate((lo, [0.0, -FRICTION_MAX], np.full(m, -DRIFT_MAX)))
-            hi = np.concatenate((hi, [TAU_MAX, FRICTION_MAX], np.full(m, DRIFT_MAX)))
+            na = aniso.shape[0]
+            z0 = np.concatenate((z0, [0.01, 0.0], np.zeros(m + na)))
+            lo = np.concatenate((lo, [0.0, -FRICTION_MAX], np.full(m, -DRIFT_MAX),
+                                 np.full(na, -TAU_MAX)))
+            hi = np.concatenate((hi, [TAU_MAX, FRICTION_MAX], np.full(m, DRIFT_MAX),
+                                 np.full(na, TAU_MAX)))
         if start is not None:  # warm start from a fit of the nested model
             k = min(start.size, nc + int(fit_alpha))
             z0[:k] = start[:k]
@@ -405,7 +438,7 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
         return _Fit(np.asarray(res.x, dtype=np.float64), np.asarray(res.fun, dtype=np.float64),
                     np.asarray(res.jac, dtype=np.float64), bool(res.success), str(res.message),
-                    cov, cov_iid, bw, fit_alpha, fit_lag, alpha_value)
+                    cov, cov_iid, bw, fit_alpha, fit_lag, alpha_value, m)
 
     def fit_model(fit_lag: bool, start: FloatArray | None = None) -> _Fit:
         f = run(want_alpha, a_val, fit_lag, start)
@@ -428,13 +461,14 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     wald = hausman = float("nan")
     if model in ("auto", "eq8-lag"):
         lag = fit_model(True, base.z)
-        ne = 2 + m
+        ne = lag.z.size - nc - int(lag.fit_alpha)
         wald = lag_wald(lag.z[-ne:], lag.cov[-ne:, -ne:])
         hausman = lag_wald(lag.z[:nc] - base.z[:nc], lag.cov[:nc, :nc])
         if (model == "eq8-lag" or wald > float(chi2.ppf(0.95, ne))
                 or hausman > float(chi2.ppf(0.95, nc))):
             chosen = lag
     use_lag = chosen is lag
+    nz = nc + int(chosen.fit_alpha)
     half = chosen.half()
     half_iid = chosen.half(chosen.cov_iid)
     theta = theta_of(chosen.z)
@@ -464,10 +498,12 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     return BatchEstimate(
         theta, ci_full, fitted, a_out, a_ci, chosen.fit_alpha, rms, nn, chosen.success, msg,
         model="eq8-lag" if use_lag else "eq8",
-        tau=float(chosen.z[-m - 2]) if use_lag else 0.0,
-        tau_ci=float(half[-m - 2]) if use_lag else float("nan"),
-        friction=float(chosen.z[-m - 1]) if use_lag else 0.0,
-        friction_ci=float(half[-m - 1]) if use_lag else float("nan"),
-        drift=chosen.z[-m:].copy() if use_lag else np.zeros(m), lag_wald=wald,
+        tau=float(chosen.z[nz]) if use_lag else 0.0,
+        tau_ci=float(half[nz]) if use_lag else float("nan"),
+        friction=float(chosen.z[nz + 1]) if use_lag else 0.0,
+        friction_ci=float(half[nz + 1]) if use_lag else float("nan"),
+        drift=chosen.z[nz + 2:nz + 2 + m].copy() if use_lag else np.zeros(m),
+        tau_anisotropy=chosen.z[nz + 2 + m:].copy() if use_lag else np.zeros(0),
+        lag_wald=wald,
         hausman=hausman,
         ci_method=method, diagnostics=diag, theta_star_ci_iid=ci_iid)
