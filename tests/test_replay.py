@@ -104,7 +104,9 @@ def test_polishing_recovers_intent(polishing_log: KinematicLog) -> None:
     # the truth lies within a few confidence half-widths (CI from the Jacobian)
     assert np.all(np.abs(seg.estimate.theta_star - POLISH_STAR) < 5 * seg.estimate.theta_star_ci
                   + 1e-4)
-    assert seg.pe.satisfied and seg.pe.rank == 5
+    # the segment average excites all 5 (Eq. 13's worst window, seg.pe, is H1's verdict)
+    assert seg.pe_average is not None
+    assert seg.pe_average.satisfied and seg.pe_average.rank == 5
 
 
 def test_pickplace_recovers_targets_and_only_active_ds_adapts(
@@ -131,7 +133,8 @@ def test_pickplace_recovers_targets_and_only_active_ds_adapts(
         online_err = np.linalg.norm(seg.theta_end[sl] - star[sl])
         batch_err = np.linalg.norm(seg.estimate.theta_star[sl] - star[sl])
         assert batch_err < 0.01 and batch_err <= max(online_err, 1e-3)
-        assert seg.pe.satisfied  # 3 targets, 3-D error: PE is easy (Sec. IV)
+        assert seg.pe_average is not None  # 3 targets, 3-D error: PE is easy (Sec. IV)
+        assert seg.pe_average.satisfied
 
 
 def test_gate_off_theta_does_not_move(polishing_log: KinematicLog) -> None:
