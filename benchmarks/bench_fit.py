@@ -1,22 +1,33 @@
-"""``dsreplay fit`` on a 1-hour 500 Hz ROS 2 log (pose + wrench, 3.6M messages).
+"""``dsreplay fit`` end to end, as a user runs it, on 1 hour of 500 Hz pose + wrench (3.6M
+messages) in every format, against the hand-written pipeline measured in the same run.
 
-Issue 3's target: the hand-written pipeline (rosbags deserialising each message, filterpy's
-per-sample loop, the law stepped in numpy) takes about 150 s here (40 s reading, 90 s
-filtering, 20 s replaying); dsreplay must do the same job in at most 5 s (30x), aiming at 2 s,
-with peak memory under 2 GB. The baseline is measured on slices and extrapolated.
+Issue 10's targets (quiet machine): the command with all outputs (results.json, the Parquet
+tables, recording.rrd, report.html) <= 3 s in MCAP / ROS 2 mcap and <= 4 s in ROS 1 /
+sqlite3, >= 50x the hand-written pipeline, peak RSS < 1.5 GB, recording <= 100 MB.
 
-    .venv/bin/python benchmarks/bench_fit.py [--cache /tmp/dsreplay-bench]
+Each fit is a subprocess (``python -m cli.main fit LOG --out DIR``) timed from outside
+(wall clock, peak RSS of the child from ``wait4``); the stage breakdown comes from the
+``timing_s`` of the results.json it writes (read, velocity, replay, analysis, outputs,
+startup = imports before the command began, total). One warm-up fit on the 1-minute sample
+fills numba's cache first. The hand-written pipeline (rosbags deserialising each message,
+filterpy's per-sample Kalman filter + RTS smoother, the law stepped in numpy) is timed on
+slices of the same log in this run and extrapolated to the hour.
+
+    .venv/bin/python benchmarks/bench_fit.py [--format mcap --format ros1 ...]
+        [--cache /tmp/dsreplay-bench] [--no-baseline] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import resource
+import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,17 +35,25 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_replay import hour_log  # noqa: E402
-
-from dsreplay.writers import TopicData, write_log  # noqa: E402
-
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
+FORMATS = ("mcap", "ros2-mcap", "ros2-sqlite3", "ros1")
+TARGET_S = {"mcap": 3.0, "ros2-mcap": 3.0, "ros2-sqlite3": 4.0, "ros1": 4.0}
+SETS = ["--set", "adaptation.epsilon=0.1"]
 
 
-def ensure_log(cache: Path) -> Path:
-    path = cache / "fit_hour_500Hz_ros2-mcap"
+def log_path(cache: Path, fmt: str) -> Path:
+    return cache / f"fit_hour_500Hz_{fmt}{ {'mcap': '.mcap', 'ros1': '.bag'}.get(fmt, '')}"
+
+
+def ensure_log(cache: Path, fmt: str) -> Path:
+    """The hour log of ``fmt``, written once (bench_replay's ellipse, a push every minute)."""
+    path = log_path(cache, fmt)
     if path.exists():
         return path
+    from bench_replay import hour_log
+
+    from dsreplay.writers import TopicData, write_log
+
     s = hour_log()
     t = 1_700_000_000.0 + s.t
     write_log(path, [
@@ -42,25 +61,32 @@ def ensure_log(cache: Path) -> Path:
                   "lwr_base"),
         TopicData(WRENCH, "geometry_msgs/msg/WrenchStamped", t,
                   {"force": s.wrench[:, :3], "torque": s.wrench[:, 3:]}, "lwr_base"),
-    ], format="ros2-mcap")
+    ], format=fmt)  # type: ignore[arg-type]
     return path
 
 
-def child(path: str) -> None:
-    """Run in a fresh process: time the stages of fit and report the peak RSS."""
-    from dsreplay.fitting import fit
-
-    fit(path, sets={"adaptation": {"epsilon": 0.1}})  # warm the numba caches
+def run_fit(log: Path, out: Path, extra: list[str] | None = None) -> dict[str, Any]:
+    """``dsreplay fit`` in a subprocess: wall, peak RSS [MB], timing_s, output sizes [MB]."""
+    cmd = [sys.executable, "-m", "cli.main", "fit", str(log), "--out", str(out), "-q",
+           *SETS, *(extra or [])]
     t0 = time.perf_counter()
-    fr = fit(path, sets={"adaptation": {"epsilon": 0.1}})
-    total = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"total": total, "timings": fr.timings, "peak_mb": peak,
-                      "segments": len(fr.analysis.segments), "samples": fr.streams.n}))
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _pid, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err[-600:]}")
+    res = json.loads((out / "results.json").read_text())
+    sizes = {p.name: p.stat().st_size / 1e6 for p in out.iterdir() if p.is_file()}
+    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime,
+            "peak_mb": usage.ru_maxrss / 1024, "timing": res["timing_s"],
+            "segments": len(res["segments"]), "sizes_mb": sizes}
 
 
-def baseline(path: Path) -> dict[str, float]:
-    """The hand-written pipeline on slices, extrapolated to the hour."""
+def baseline(path: Path, fmt: str) -> dict[str, float]:
+    """The hand-written pipeline on slices of the hour, extrapolated to it."""
+    from bench_replay import hour_log
     from filterpy.common import Q_discrete_white_noise
     from filterpy.kalman import KalmanFilter, rts_smoother
     from rosbags.highlevel import AnyReader
@@ -92,39 +118,66 @@ def baseline(path: Path) -> dict[str, float]:
     filt = (time.perf_counter() - t0) * 1_800_000 * 3 / m
     s = hour_log(seconds=120.0)
     t0 = time.perf_counter()
-    r = replay(make_task("polishing"), s, Hyperparameters(), engine="reference")
+    r = replay(make_task("polishing"), s, Hyperparameters(epsilon=0.1), engine="reference")
     rep = (time.perf_counter() - t0) * 72_000 / r.t.size
     return {"read": read, "filter": filt, "replay": rep, "total": read + filt + rep}
 
 
+def _ok(flag: bool) -> str:
+    return "OK" if flag else "MISSED"
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--format", action="append", choices=FORMATS)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/dsreplay-bench"))
-    ap.add_argument("--child")
+    ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    if args.child:
-        child(args.child)
-        return
+    formats = args.format or list(FORMATS)
     args.cache.mkdir(parents=True, exist_ok=True)
-    path = ensure_log(args.cache)
-    out = subprocess.run([sys.executable, __file__, "--child", str(path)], check=True,
-                         capture_output=True, text=True)
-    res = json.loads(out.stdout.strip().splitlines()[-1])
-    tm = res["timings"]
-    job = tm["read"] + tm["velocity"] + tm["replay"]
-    base = baseline(path)
-    print(f"log: {path.name}, {res['samples']:,} pose samples (+ as many wrench), "
-          f"{res['segments']} interaction segments")
-    print(f"dsreplay fit: read {tm['read']:.2f} s, velocity {tm['velocity']:.2f} s, replay "
-          f"{tm['replay']:.2f} s -> the same job in {job:.2f} s (target <= 5 s: "
-          f"{'OK' if job <= 5 else 'MISSED'}; aim 2 s); with the analysis "
-          f"({tm['analysis']:.2f} s) {res['total']:.2f} s")
-    print(f"peak memory: {res['peak_mb']:.0f} MB (target < 2048 MB: "
-          f"{'OK' if res['peak_mb'] < 2048 else 'MISSED'})")
-    print(f"hand-written pipeline (extrapolated): read {base['read']:.0f} s, filterpy "
-          f"{base['filter']:.0f} s, numpy law {base['replay']:.0f} s = {base['total']:.0f} s "
-          f"(stated baseline ~150 s) -> speed-up {base['total'] / job:.0f}x "
-          f"({150 / job:.0f}x against the stated 150 s)")
+    load0 = os.getloadavg()[0]
+    report: dict[str, Any] = {"cpus": os.cpu_count(), "load_start": load0}
+    with tempfile.TemporaryDirectory(prefix="bench_fit_") as tmp:
+        small = run_fit(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "warm")  # numba cache
+        small = run_fit(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "small")
+        tm = small["timing"]
+        print(f"1-minute sample (datasets/polishing.mcap): {small['wall']:.2f} s wall, "
+              f"{small['cpu']:.2f} s CPU "
+              f"(target <= 1.5 s: {_ok(small['wall'] <= 1.5)}), start-up "
+              f"{tm.get('startup', float('nan')):.2f} s, stages "
+              + ", ".join(f"{k} {tm[k]:.2f}" for k in ("read", "velocity", "replay",
+                                                       "analysis", "outputs") if k in tm))
+        report["sample"] = small
+        for fmt in formats:
+            path = ensure_log(args.cache, fmt)
+            r = run_fit(path, Path(tmp) / fmt)
+            base = None if args.no_baseline else baseline(path, fmt)
+            r["baseline"] = base
+            report[fmt] = r
+            tm = r["timing"]
+            rec = r["sizes_mb"].get("recording.rrd", float("nan"))
+            print(f"{fmt:>12}: dsreplay fit {r['wall']:.2f} s wall, {r['cpu']:.2f} s CPU "
+                  f"(target <= {TARGET_S[fmt]:.0f} s: {_ok(r['wall'] <= TARGET_S[fmt])}), peak "
+                  f"{r['peak_mb']:.0f} MB (< 1536: {_ok(r['peak_mb'] < 1536)}), "
+                  f"{r['segments']} segments")
+            print("              " + ", ".join(
+                f"{k} {tm[k]:.2f}" for k in ("startup", "read", "velocity", "replay",
+                                             "analysis", "outputs", "total") if k in tm)
+                  + f"; recording {rec:.0f} MB (<= 100: {_ok(rec <= 100)}), streams.parquet "
+                  f"{r['sizes_mb'].get('streams.parquet', 0):.0f} MB")
+            if base is not None:
+                ratio = base["total"] / r["wall"]  # the baseline's own timing is wall
+                print(f"              hand-written pipeline (same run, extrapolated): read "
+                      f"{base['read']:.0f} s + filterpy {base['filter']:.0f} s + numpy law "
+                      f"{base['replay']:.0f} s = {base['total']:.0f} s -> {ratio:.0f}x "
+                      f"(target >= 50x: {_ok(ratio >= 50)})")
+            sys.stdout.flush()
+    report["load_end"] = os.getloadavg()[0]
+    print(f"(load average {load0:.1f} at the start, {report['load_end']:.1f} at the end, on "
+          f"{report['cpus']} CPUs; the targets are for a quiet machine)")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import errno
 import functools
 import json
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -16,6 +17,7 @@ from dsreplay.errors import DsreplayError
 from dsreplay.outputs.atomic import OutputFolder
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,  # plain help: rich costs 0.2 s of every --help
                   help="Replay and analyse physical-interaction adaptation of parameterized "
                        "dynamical systems on recorded logs.")
 
@@ -230,15 +232,28 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         no_report: Annotated[bool, typer.Option("--no-report", help="Skip the rerun "
                                                 "recording and the HTML report.")] = False,
         plugin: PluginOpt = None,
+        executor: ExecutorOpt = "local", scheduler: SchedulerOpt = None,
+        workers: FleetWorkersOpt = 2,
         demonstration: Annotated[bool, typer.Option("--demonstration", help="Demonstrations "
                                  "(nothing adapted online): no force gate, alpha = 1, "
                                  "Theta* per demonstration and jointly over all LOGS.")]
         = False,
         ) -> None:
     """Replay the adaptation law over LOG: Theta(t), segments, Theta*, convergence, PE."""
-    from dsreplay.fitting import fit as run_fit
-    from dsreplay.outputs.results import write_results
+    from dsreplay.outputs.results import finish_results, process_age, write_results
 
+    startup = process_age()  # H7: timing_s
+    from dsreplay.fitting import fit as run_fit
+    from dsreplay.fitting.fleet import is_fleet
+
+    if not demonstration and is_fleet(logs):  # H7: several logs, a folder or a glob
+        _plugins(plugin)
+        flags = _flags(pose_field, twist_field, wrench_field, pose_frame, base_frame,
+                       child_frame)
+        _fit_fleet(logs, out, _layers(config), task,
+                   _sets(set_, pose_topic, twist_topic, wrench_topic, flags), quiet,
+                   no_report, executor, scheduler, workers)
+        return
     for one in logs:
         if not one.exists():
             _fail(f"{one}: no such file or folder")
@@ -260,9 +275,11 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         fr = run_fit(log, config_layers=_layers(config), task=task,
                      sets=_sets(set_, pose_topic, twist_topic, wrench_topic, flags),
                      command=["dsreplay", *sys.argv[1:]], progress=progress)
-    write_results(fr, dest.stage)
+    t_out = time.perf_counter()
+    write_results(fr, dest.stage, json_file=False)
     if not no_report:
         _write_views(fr, dest.stage, progress)
+    finish_results(fr, dest.stage, t_out, startup)  # results.json last, with timing_s
     dest.commit()
     if not quiet and fr.results.get("mode") == "demonstration":
         from dsreplay.fitting.demonstration import summary_lines
@@ -270,6 +287,43 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         typer.echo("\n".join([*summary_lines(fr.results), f"results in {out_dir}/"]))
     elif not quiet:
         print_summary(fr.results, out_dir)
+
+
+ExecutorOpt = Annotated[str, typer.Option("--executor", help="Several logs: local | dask.")]
+SchedulerOpt = Annotated[str | None, typer.Option("--scheduler", help="Dask scheduler address "
+                                                  "(with --executor dask).")]
+FleetWorkersOpt = Annotated[int, typer.Option("--workers", help="Several logs: local worker "
+                                              "processes.")]
+
+
+def _fit_fleet(logs: list[Path], out: Path | None, layers: list[dict[str, Any]],
+               task: str | None, sets: dict[str, Any], quiet: bool, no_report: bool,
+               executor: str, scheduler: str | None, workers: int) -> None:
+    """A fleet: one result folder per log in OUT, the dataset table and compare.html."""
+    from dsreplay.fitting.fleet import FleetOptions, expand_logs, run_fleet
+    from dsreplay.outputs.results import fleet_job
+    from dsreplay.outputs.sweep import write_fleet_outputs
+
+    if executor not in ("local", "dask"):
+        _fail(f"--executor must be local or dask, got {executor!r}")
+    if executor == "dask" and not scheduler:
+        _fail("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    paths = expand_logs(logs)
+    root = out or Path("reports") / "fleet"
+    opts = FleetOptions(tuple(layers), task, sets, not no_report,
+                        ("dsreplay", *sys.argv[1:]))
+    res = run_fleet(paths, root, fleet_job, opts, executor=executor, scheduler=scheduler,
+                    workers=workers, progress=Progress(quiet))
+    written = write_fleet_outputs(res.summaries, root)
+    for s in res.failed:
+        typer.echo(f"dsreplay: {s['log']}: failed: {s['error']}", err=True)
+    if not quiet:
+        n_ok = len(res.summaries) - len(res.failed)
+        typer.echo(f"{n_ok} of {len(res.summaries)} logs fitted; dataset table "
+                   f"{written['parquet']}" + (f", comparison {written['html']}"
+                                              if "html" in written else ""))
+    if res.failed:
+        raise typer.Exit(code=1)
 
 
 def _write_views(fr: Any, out_dir: Path, progress: Progress) -> None:

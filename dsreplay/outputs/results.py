@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
-from dsreplay.fitting.pipeline import FitResult
 from dsreplay.outputs.atomic import write_atomic, write_text_atomic
+
+if TYPE_CHECKING:  # pandas and the pipeline are imported where used (start-up time)
+    import pandas as pd
+
+    from dsreplay.fitting.pipeline import FitResult
 
 #: Keys that change from run to run with the same input (left out of comparisons).
 TIMING_KEYS = ("timing_s",)
@@ -32,11 +37,42 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def float32_precise(v: np.ndarray) -> bool:
+    """True if float32 loses nothing a reader could see in ``v``: exact, or its rounding error
+    at most 1 % of the sample-to-sample noise (the median absolute second difference)."""
+    f32 = v.astype(np.float32).astype(np.float64)
+    fin = np.isfinite(v)
+    if not np.array_equal(np.isfinite(f32), fin):
+        return False  # overflow to inf
+    err = np.abs(f32[fin] - v[fin])
+    if err.size == 0 or not bool(err.any()):
+        return True
+    d2 = np.abs(np.diff(v[fin], 2))
+    noise = float(np.median(d2)) if d2.size else 0.0
+    return noise > 0.0 and float(err.max()) <= 0.01 * noise
+
+
+def write_parquet(frame: pd.DataFrame, path: str | Path) -> None:
+    """A table as compressed Parquet (zstd); float64 columns that are float32-precise are
+    stored as float32 (:func:`float32_precise`)."""
+    import pandas as pd
+
+    cols = {}
+    for name in frame.columns:
+        col = frame[name]
+        if col.dtype == np.float64 and float32_precise(col.to_numpy()):
+            col = pd.Series(col.to_numpy().astype(np.float32), name=name)
+        cols[name] = col
+    pd.DataFrame(cols).to_parquet(path, index=False, compression="zstd")
+
+
 def results_json(results: dict[str, Any]) -> str:
     return json.dumps(_clean(results), indent=2, sort_keys=False, allow_nan=False) + "\n"
 
 
 def streams_frame(fr: FitResult) -> pd.DataFrame:
+    import pandas as pd
+
     s = fr.streams
     cols: dict[str, Any] = {"t": s.t - s.t[0]}
     for j, a in enumerate("xyz"):
@@ -56,6 +92,8 @@ def streams_frame(fr: FitResult) -> pd.DataFrame:
 
 
 def theta_frame(fr: FitResult) -> pd.DataFrame:
+    import pandas as pd
+
     r = fr.replay
     cols: dict[str, Any] = {"t": r.t}
     u = r.parameters.normalize(r.theta)
@@ -71,18 +109,49 @@ def theta_frame(fr: FitResult) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
-def write_results(fr: FitResult, out_dir: str | Path) -> dict[str, Path]:
-    """results.json, streams.parquet and theta.parquet in ``out_dir``."""
+def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
+                  ) -> dict[str, Path]:
+    """results.json, streams.parquet and theta.parquet in ``out_dir``.
+
+    ``json_file=False`` leaves results.json to :func:`finish_results` (written last, with
+    the time the outputs took)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         "streams": write_atomic(out / "streams.parquet",
-                                lambda p: streams_frame(fr).to_parquet(p, index=False)),
+                                lambda p: write_parquet(streams_frame(fr), p)),
         "theta": write_atomic(out / "theta.parquet",
-                              lambda p: theta_frame(fr).to_parquet(p, index=False)),
+                              lambda p: write_parquet(theta_frame(fr), p)),
     }
-    paths["results"] = write_text_atomic(out / "results.json", results_json(fr.results))
+    if json_file:
+        paths["results"] = write_text_atomic(out / "results.json", results_json(fr.results))
     return paths
+
+
+def process_age() -> float | None:
+    """Seconds since this process started (Linux ``/proc``; ``None`` elsewhere)."""
+    try:
+        stat = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return max(0.0, uptime - int(stat[19]) / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def finish_results(fr: FitResult, out_dir: str | Path, outputs_start: float,
+                   startup: float | None = None) -> Path:
+    """``timing_s`` completed (``outputs`` since ``outputs_start``, a ``time.perf_counter``
+    value; ``startup``, the process's age when the command began; ``total``, its age now),
+    then results.json written."""
+    tm = fr.results.setdefault("timing_s", {})
+    tm["outputs"] = time.perf_counter() - outputs_start
+    if startup is not None:
+        tm["startup"] = startup
+    age = process_age()
+    stages = sum(float(tm.get(k, 0.0)) for k in ("read", "velocity", "replay", "analysis",
+                                                  "outputs"))
+    tm["total"] = age if age is not None and age >= stages else stages
+    return write_text_atomic(Path(out_dir) / "results.json", results_json(fr.results))
 
 
 def load_results(path: str | Path) -> dict[str, Any]:
@@ -90,3 +159,48 @@ def load_results(path: str | Path) -> dict[str, Any]:
     if p.is_dir():
         p = p / "results.json"
     return json.loads(p.read_text(encoding="utf-8"))  # type: ignore[no-any-return]
+
+
+def write_views(fr: FitResult, out_dir: str | Path) -> None:
+    """recording.rrd and report.html of a fit (each skipped if its library is missing)."""
+    args = (fr.task, fr.streams, fr.replay, fr.analysis, fr.results)
+    try:
+        from dsreplay.outputs.rerun_rec import write_recording
+    except ImportError:
+        pass
+    else:
+        write_recording(*args, Path(out_dir) / "recording.rrd")
+    try:
+        from dsreplay.outputs.html_report import write_html_report
+    except ImportError:
+        pass
+    else:
+        write_html_report(*args, Path(out_dir) / "report.html")
+
+
+def fleet_job(log: str, out_dir: str, options: Any) -> dict[str, Any]:
+    """One log of a fleet (:mod:`dsreplay.fitting.fleet`): fit it and write its result folder.
+    Never raises: a failure comes back as ``status = "failed"`` with the error's one line."""
+    from dsreplay.errors import DsreplayError
+    from dsreplay.fitting.pipeline import fit
+
+    t0 = time.perf_counter()
+    try:
+        fr = fit(log, config_layers=list(options.config_layers), task=options.task,
+                 sets=dict(options.sets), command=[*options.command, log])
+        t_out = time.perf_counter()
+        write_results(fr, out_dir, json_file=False)
+        if options.report:
+            write_views(fr, out_dir)
+        finish_results(fr, out_dir, t_out)
+        fr.results["timing_s"]["total"] = time.perf_counter() - t0
+        res = json.loads(results_json({k: fr.results[k] for k in (
+            "input", "task", "param_names", "segments", "theta_final", "timing_s",
+            "warnings") if k in fr.results}))
+        return {"log": log, "out": out_dir, "status": "ok", "error": "", "results": res}
+    except DsreplayError as err:
+        msg = str(err)
+    except Exception as err:  # one bad log must not stop the fleet
+        msg = f"{type(err).__name__}: {str(err)[:300]}"
+    return {"log": log, "out": out_dir, "status": "failed", "error": msg, "results": None,
+            "runtime_s": time.perf_counter() - t0}

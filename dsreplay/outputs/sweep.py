@@ -419,3 +419,28 @@ def write_sweep_outputs(df: pd.DataFrame, out_dir: str | Path,
         "csv": write_atomic(out / "sweep.csv", lambda p: flat.to_csv(p, index=False)),
         "html": write_text_atomic(out / "compare.html", sweep_report_html(df, axes)),
     }
+
+
+def write_fleet_outputs(summaries: Sequence[Mapping[str, Any]], out_dir: str | Path
+                        ) -> dict[str, Path]:
+    """The dataset table of a fleet (:func:`dsreplay.fitting.fleet.dataset_rows`: one row per
+    segment) as ``dataset.parquet`` and ``dataset.csv``, and ``compare.html`` comparing the
+    logs that were fitted, in ``out_dir`` (atomically)."""
+    from dsreplay.fitting.fleet import dataset_rows
+    from dsreplay.outputs.atomic import write_atomic
+    from dsreplay.outputs.compare_report import write_comparison_report
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = pd.DataFrame(dataset_rows([dict(s) for s in summaries]))
+    paths = {
+        "parquet": write_atomic(out / "dataset.parquet",
+                                lambda p: table.to_parquet(p, index=False)),
+        "csv": write_atomic(out / "dataset.csv", lambda p: table.to_csv(p, index=False)),
+    }
+    ok = [s for s in summaries if s.get("status") == "ok" and s.get("results")]
+    if ok:
+        paths["html"] = write_comparison_report(
+            [s["results"] for s in ok], out / "compare.html",
+            labels=[Path(str(s.get("out"))).name for s in ok])
+    return paths

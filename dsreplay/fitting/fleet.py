@@ -1,0 +1,253 @@
+"""A fleet of logs: ``dsreplay fit LOG [LOG ...]`` (or a folder, or a quoted glob).
+
+Every log is a full :func:`~dsreplay.fitting.pipeline.fit` with its own result folder,
+run locally in worker processes or on a Dask cluster (``executor="dask"`` and a scheduler
+address, as ``dsreplay sweep`` does). The job run per log (fit + write its folder) is passed
+in as ``job``, a picklable top-level function of a later layer
+(:func:`dsreplay.outputs.results.fleet_job`). A log that fails is reported with its error
+and does not stop the others. :func:`dataset_rows` turns the summaries into the dataset
+table: one row per segment (a failed log, or one without segments, gets one row).
+"""
+
+from __future__ import annotations
+
+import glob
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dsreplay.errors import ConfigError
+
+LOG_SUFFIXES = (".mcap", ".bag", ".db3", ".csv", ".parquet")
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """What every log of the fleet is fitted with (the ``fit`` command's options)."""
+
+    config_layers: tuple[Mapping[str, Any], ...] = ()
+    task: str | None = None
+    sets: Mapping[str, Any] = field(default_factory=dict)
+    report: bool = True
+    command: tuple[str, ...] = ()
+
+
+def _is_bag_folder(p: Path) -> bool:
+    return p.is_dir() and (p / "metadata.yaml").exists()
+
+
+def _logs_in(folder: Path) -> list[Path]:
+    """Log files and ROS 2 bag folders under ``folder`` (not the files inside a bag)."""
+    out: list[Path] = []
+    for p in sorted(folder.iterdir()):
+        if p.name.startswith("."):
+            continue
+        if _is_bag_folder(p):
+            out.append(p)
+        elif p.is_dir():
+            out.extend(_logs_in(p))
+        elif p.suffix.lower() in LOG_SUFFIXES:
+            out.append(p)
+    return out
+
+
+def expand_logs(items: Iterable[str | Path]) -> list[Path]:
+    """The logs named by ``items``: files and bag folders as given, a folder's logs, a
+    glob's matches (``*``, ``?``, ``[``), in order, each once. A name that matches nothing
+    is kept (its fit fails and is reported in the table)."""
+    out: list[Path] = []
+    for item in items:
+        text = str(item)
+        p = Path(text)
+        if any(c in text for c in "*?[") and not p.exists():
+            found = [Path(m) for m in sorted(glob.glob(text, recursive=True))]
+            if not found:
+                raise ConfigError("LOG", f"{text!r} matches no file")
+            for m in found:
+                out.extend(_logs_in(m) if m.is_dir() and not _is_bag_folder(m) else [m])
+        elif p.is_dir() and not _is_bag_folder(p):
+            inside = _logs_in(p)
+            if not inside:
+                raise ConfigError("LOG", f"{p} holds no logs ({', '.join(LOG_SUFFIXES)} "
+                                  "files or ROS 2 bag folders)")
+            out.extend(inside)
+        else:
+            out.append(p)
+    seen: set[Path] = set()
+    unique = []
+    for p in out:
+        key = p.resolve() if p.exists() else p
+        if key not in seen:
+            seen.add(key)
+            unique.append(p)
+    return unique
+
+
+def is_fleet(items: Sequence[str | Path]) -> bool:
+    """Several logs, a folder that is not a bag, or a glob."""
+    if len(items) > 1:
+        return True
+    p = Path(str(items[0])) if items else None
+    return p is not None and ((p.is_dir() and not _is_bag_folder(p))
+                              or (any(c in str(p) for c in "*?[") and not p.exists()))
+
+
+def folder_names(paths: Sequence[Path]) -> list[str]:
+    """One result folder name per log: its name without the suffix, made unique with the
+    parent folders' names where two logs share a name."""
+    def stem(p: Path) -> str:
+        name = p.name
+        for suffix in LOG_SUFFIXES:
+            if name.lower().endswith(suffix):
+                name = name[: -len(suffix)]
+        return name or "log"
+
+    names = [stem(p) for p in paths]
+    depth = 0
+    while len(set(names)) < len(names) and depth < 8:
+        depth += 1
+        counts = {n: names.count(n) for n in names}
+        names = [("_".join([*p.parts[-1 - depth:-1], stem(p)]) if counts[n] > 1 else n)
+                 for p, n in zip(paths, names, strict=True)]
+    if len(set(names)) < len(names):
+        names = [f"{i:03d}_{n}" for i, n in enumerate(names)]
+    return names
+
+
+@dataclass
+class FleetResult:
+    """Per log, in input order: the job's summary (``status`` "ok" or "failed")."""
+
+    summaries: list[dict[str, Any]]
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [s for s in self.summaries if s.get("status") != "ok"]
+
+
+Job = Callable[[str, str, FleetOptions], dict[str, Any]]
+
+
+def run_fleet(paths: Sequence[Path], out_root: str | Path, job: Job,
+              options: FleetOptions | None = None, *, executor: str = "local",
+              scheduler: Any = None, workers: int = 2,
+              progress: Progress | None = None) -> FleetResult:
+    """Run ``job(log, out_dir, options)`` for every log, ``out_dir`` = ``out_root/<name>``.
+
+    ``executor``: ``"local"`` (``workers`` processes; ``workers <= 1``: in this process) or
+    ``"dask"`` (a ``dask.distributed`` cluster at ``scheduler``, an address or a Client;
+    the workers must see the logs and ``out_root`` at the same paths, e.g. a shared disk).
+    """
+    opts = options or FleetOptions()
+    root = Path(out_root)
+    names = folder_names(list(paths))
+    todo = [(str(p), str(root / n)) for p, n in zip(paths, names, strict=True)]
+    results: list[dict[str, Any] | None] = [None] * len(todo)
+    done = 0
+
+    def collect(i: int, summary: dict[str, Any]) -> None:
+        nonlocal done
+        results[i] = summary
+        done += 1
+        if progress:
+            progress(f"{done}/{len(todo)} logs", done / max(1, len(todo)))
+
+    if executor == "dask":
+        if scheduler is None:
+            raise ConfigError("--scheduler", "--executor dask needs a scheduler address")
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
+
+        client = scheduler if isinstance(scheduler, Client) else Client(scheduler)  # type: ignore[no-untyped-call]
+        try:
+            futures = [client.submit(job, log, out, opts, key=f"dsreplay-fit-{i}-{out}",
+                                     pure=False) for i, (log, out) in enumerate(todo)]
+            index = {f.key: i for i, f in enumerate(futures)}
+            for fut in dask_completed(futures):  # type: ignore[no-untyped-call]
+                i = index[fut.key]
+                try:
+                    collect(i, fut.result())
+                except Exception as err:  # a worker died: the log is reported, not fatal
+                    collect(i, _failure(todo[i], err))
+        finally:
+            if not isinstance(scheduler, Client):
+                client.close()  # type: ignore[no-untyped-call]
+    elif executor == "local":
+        if workers <= 1 or len(todo) == 1:
+            for i, (log, out) in enumerate(todo):
+                collect(i, job(log, out, opts))
+        else:
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=_mp_context()) as pool:
+                futs = {pool.submit(job, log, out, opts): i for i, (log, out) in
+                        enumerate(todo)}
+                for fut in as_completed(futs):
+                    i = futs[fut]
+                    try:
+                        collect(i, fut.result())
+                    except Exception as err:  # the worker process died (memory, signal)
+                        collect(i, _failure(todo[i], err))
+    else:
+        raise ConfigError("--executor", f"must be local or dask, got {executor!r}")
+    return FleetResult([r if r is not None else _failure(t, RuntimeError("not run"))
+                        for r, t in zip(results, todo, strict=True)])
+
+
+def _mp_context() -> Any:
+    """``fork`` when this process runs one thread and the platform has it, else ``spawn``."""
+    import multiprocessing
+    import threading
+
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
+
+
+def _failure(item: tuple[str, str], err: BaseException) -> dict[str, Any]:
+    return {"log": item[0], "out": item[1], "status": "failed",
+            "error": f"{type(err).__name__}: {str(err)[:300]}", "results": None}
+
+
+def dataset_rows(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The dataset table: one row per segment of every log (log, t_start, t_end, Theta_end,
+    Theta*, its 95 % half-widths, convergence, PE); failed logs and logs without segments
+    get one row with ``segment`` = -1 and the error."""
+    rows: list[dict[str, Any]] = []
+    for s in summaries:
+        base = {"log": s.get("log"), "out": s.get("out"), "status": s.get("status"),
+                "error": s.get("error", "")}
+        res = s.get("results") or {}
+        segs = res.get("segments") or []
+        if s.get("status") != "ok" or not segs:
+            rows.append({**base, "segment": -1, "format": (res.get("input") or {}).get(
+                "format"), "task": (res.get("task") or {}).get("kind")})
+            continue
+        names = list(res.get("param_names") or [])
+        for k, seg in enumerate(segs):
+            pe = seg.get("pe") or {}
+            row: dict[str, Any] = {
+                **base, "segment": k, "format": (res.get("input") or {}).get("format"),
+                "task": (res.get("task") or {}).get("kind"),
+                "t_start": seg.get("t_start"), "t_end": seg.get("t_end"),
+                "adapted": ",".join(seg.get("adapted") or []),
+                "converged": seg.get("converged"),
+                "convergence_time": seg.get("convergence_time"),
+                "pe_satisfied": pe.get("satisfied"), "pe_rank": pe.get("rank"),
+                "pe_min_eigenvalue": pe.get("min_eigenvalue"),
+            }
+            end = seg.get("theta_end") or []
+            star = seg.get("theta_star") or []
+            ci = seg.get("theta_star_ci") or []
+            for j, n in enumerate(names):
+                row[f"theta_end.{n}"] = end[j] if j < len(end) else None
+                row[f"theta_star.{n}"] = star[j] if j < len(star) else None
+                row[f"theta_star_ci.{n}"] = ci[j] if j < len(ci) else None
+            rows.append(row)
+    return rows
+
+
+__all__ = ["FleetOptions", "FleetResult", "dataset_rows", "expand_logs", "folder_names",
+           "is_fleet", "run_fleet"]
