@@ -82,7 +82,8 @@ def default_human(task: Task, params: Parameters, duration: float) -> HumanConfi
 
     Polishing: guidance toward :data:`POLISHING_STAR` over 5-45 s (of the default 60 s;
     shorter runs scale it down). Pick-and-place: the human corrects the pick target from 1 s
-    while the robot reaches for it, then the place target (each engagement waits for its DS).
+    while the robot reaches for it, then the place target (each engagement waits for a turn of
+    its DS that leaves time to hold the robot in it, :func:`~dsreplay.sim.truth.can_engage`).
     """
     if task.kind == "pickplace":
         star = params.init.copy()
