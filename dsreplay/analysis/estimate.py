@@ -418,6 +418,31 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
                      - xddk @ np.tensordot(z[nz + 2 + m:], aniso, axes=1))
             return np.asarray(r.ravel(), dtype=np.float64)
 
+        nk = xk.shape[0]
+        eye = np.eye(m)
+        lin: FloatArray | None = None
+        if fit_lag:  # the columns of the terms linear in z (constant)
+            lin = np.concatenate(
+                [-xddk[:, :, None], -vk[:, :, None], np.broadcast_to(eye, (nk, m, m)),
+                 -np.einsum("td,kde->tek", xddk, aniso)], axis=2).reshape(nk * m, -1)
+
+        def jac(z: FloatArray) -> FloatArray:
+            """Forward differences for Theta* (one DS call each), exact for the rest."""
+            a = z[nc] if fit_alpha else alpha_value
+            th = theta_of(z)
+            f_star = task.velocity_modes(xk, th, mk)
+            out = np.empty((nk * m, z.size))
+            for j in range(nc):
+                dz = 1.5e-8 * max(1.0, abs(float(z[j])))
+                th2 = th.copy()
+                th2[cols[j]] += dz * span[cols[j]]
+                out[:, j] = (a * (task.velocity_modes(xk, th2, mk) - f_star)).ravel() / dz
+            if fit_alpha:
+                out[:, nc] = (f_star - frk).ravel()
+            if lin is not None:
+                out[:, nz:] = lin
+            return out
+
         z0 = (theta_guess[cols] - offset) / span[cols]
         lo = (params.lower[cols] - offset) / span[cols]
         hi = (params.upper[cols] - offset) / span[cols]
@@ -434,7 +459,8 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
             k = min(start.size, nc + int(fit_alpha))
             z0[:k] = start[:k]
         z0 = np.clip(z0, lo, hi)
-        res = least_squares(resid, z0, bounds=(lo, hi), method="trf", x_scale="jac")
+        res = least_squares(resid, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                            tr_solver="lsmr")
         cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
         return _Fit(np.asarray(res.x, dtype=np.float64), np.asarray(res.fun, dtype=np.float64),
                     np.asarray(res.jac, dtype=np.float64), bool(res.success), str(res.message),
