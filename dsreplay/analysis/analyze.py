@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from dsreplay.adaptation.replay import ReplayResult
 from dsreplay.analysis.convergence import Convergence, judge_convergence
@@ -167,7 +168,13 @@ def nearest_ellipse(est: BatchEstimate, theta: FloatArray, params: Parameters
 
     (a, b, phi) and (b, a, phi + pi/2) give the same field, as do phi and phi + pi; the
     convergence verdict compares Theta(t) with the equivalent Theta* it can reach."""
-    ts, ci = est.theta_star, est.theta_star_ci
+    ts, ci = ellipse_form(est.theta_star, est.theta_star_ci, theta, params, est.fitted)
+    return replace(est, theta_star=ts, theta_star_ci=ci)
+
+
+def ellipse_form(ts: FloatArray, ci: FloatArray, theta: FloatArray, params: Parameters,
+                 fitted: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
+    """:func:`nearest_ellipse` on arrays: Theta* and its half-widths, swapped alike."""
     best, best_d = (ts, ci), np.inf
     for swap in (False, True):
         for k in (-2, -1, 0, 1, 2):
@@ -177,10 +184,21 @@ def nearest_ellipse(est: BatchEstimate, theta: FloatArray, params: Parameters
             c[4] = ts[4] + (np.pi / 2 if swap else 0.0) + k * np.pi
             if np.any(c < params.lower - 1e-9) or np.any(c > params.upper + 1e-9):
                 continue
-            d = float(np.linalg.norm(((c - theta) / params.span)[est.fitted]))
+            d = float(np.linalg.norm(((c - theta) / params.span)[fitted]))
             if d < best_d:
                 best, best_d = (c, w), d
-    return replace(est, theta_star=best[0], theta_star_ci=best[1])
+    return best
+
+
+def _reference(seg: Segment, references: Sequence[tuple[float, float, ArrayLike]],
+               p: int) -> FloatArray | None:
+    """The reference Theta* whose interval overlaps ``seg`` the most (None: none does)."""
+    best, best_overlap = None, 0.0
+    for t0, t1, th in references:
+        overlap = min(seg.t_end, t1) - max(seg.t_start, t0)
+        if overlap > best_overlap:
+            best, best_overlap = np.asarray(th, dtype=np.float64).reshape(p), overlap
+    return best
 
 
 def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float,
@@ -204,10 +222,14 @@ def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float,
 
 def analyze(task: Task, streams: Streams, result: ReplayResult,
             config: AnalysisConfig | None = None, *,
-            segments: list[Segment] | None = None) -> Analysis:
+            segments: list[Segment] | None = None,
+            references: Sequence[tuple[float, float, ArrayLike]] | None = None) -> Analysis:
     """Segments, convergence, batch Theta* and PE for a replay over ``streams``.
 
     ``segments`` (seconds from the first sample), if given, replace the force-gate segments.
+    ``references``: (t_start, t_end, Theta*) to judge convergence against where there is no
+    batch estimate (``analysis.estimate = false``, e.g. a sweep with a known truth); the one
+    overlapping a segment most is used, with the tolerance ``settle_tolerance``.
     """
     cfg = config or AnalysisConfig()
     hyper = result.hyper
@@ -284,6 +306,18 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
             u_ci = est.theta_star_ci[ccols] / span
             if np.isfinite(est.rms_residual):
                 noise = 0.5 * task.dim * est.rms_residual**2  # J at Theta = Theta*
+        elif references is not None and ccols.size:
+            ref = _reference(seg, references, params.p)
+            if ref is not None:
+                if task.settings.get("ds") == "polishing":
+                    ref = ellipse_form(ref, np.zeros(params.p), theta_end, params,
+                                       params.adapt)[0]
+                th_s = ref[ccols]
+                u_star = (th_s - params.lower[ccols]) / span if scaled else th_s
+                u_ci = np.zeros(ccols.size)
+                missing = ""
+            else:
+                missing = "no reference Theta* overlaps the segment"
         conv = judge_convergence(
             tu, u, result.cost[sel_u], seg_names, span, u_star=u_star, u_ci=u_ci,
             at_bound=[n in at_bound for n in seg_names], G=Gavg, unexcited=unexc,
