@@ -589,7 +589,9 @@ def _segment_tables(task: Task, analysis: Analysis, results: dict[str, Any]) -> 
             fnum(pe.get("delta")), fnum(pe.get("condition")), ulab,
             (f"{fnum(min(rates))} - {fnum(max(rates))}" if rates else "-"),
             fnum(pe.get("observed_rate")),
-            f'<span class="{"ok" if conv else "bad"}">{"yes" if conv else "no"}</span>'
+            f'<span class="{"ok" if conv else "bad"}">'
+            + ("yes" if conv else esc((s.get("convergence") or {}).get("status") or "no"))
+            + "</span>"
             + (f" ({fnum(s.get('convergence_time'), '.2f')} s)" if conv else
                f" <span class='help'>{esc((s.get('convergence') or {}).get('reason', ''))}"
                "</span>"),
