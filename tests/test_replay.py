@@ -125,6 +125,11 @@ def test_pickplace_recovers_targets_and_only_active_ds_adapts(
     place_active = r.mode == 2
     assert np.all(d[pick_active][:, 6:9] == 0) and np.all(d[place_active][:, 0:3] == 0)
     assert np.abs(d[pick_active][:, 0:3]).sum() > 0 and np.abs(d[place_active][:, 6:9]).sum() > 0
+    # the kinematic human blends the velocity on every axis: each target expressed in full
+    truth = pickplace_log.truth["segments"]
+    assert [ts["expressed"] for ts in truth] == [["pick.x", "pick.y", "pick.z"],
+                                                 ["place.x", "place.y", "place.z"]]
+    assert set(truth[0]["gate_time"]) == {"pick"} and set(truth[1]["gate_time"]) == {"place"}
     an = analyze(task, pickplace_log.streams, r)
     assert [s.adapted for s in an.segments] == [["pick.x", "pick.y", "pick.z"],
                                                ["place.x", "place.y", "place.z"]]

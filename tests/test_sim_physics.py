@@ -215,6 +215,17 @@ def test_adaptation_off_keeps_theta(push_run: SimResult) -> None:
     assert push_run.truth["adapt"] is False
 
 
+def test_polishing_truth_expresses_every_parameter(adapt_run: SimResult) -> None:
+    """A guiding polishing human expresses all five parameters, for as long as the log shows
+    the gate on while they held the tool."""
+    ts = adapt_run.truth["segments"][0]
+    assert ts["expressed"] == list(adapt_run.task.param_names)
+    on = (adapt_run.envelope > 0) & (np.linalg.norm(adapt_run.wrench_base[:, :3], axis=1) > 10)
+    assert ts["gate_time"]["polishing"] == pytest.approx(
+        np.count_nonzero(on) / adapt_run.config.log_rate, abs=0.02)
+    assert ts["gate_time"]["polishing"] > 14.0
+
+
 def test_pickplace_switches_and_adapts_the_pick_target() -> None:
     r = simulate(SimConfig(task="pickplace", duration=16.0, seed=7))
     names = r.task.param_names
