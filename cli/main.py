@@ -219,8 +219,8 @@ def default_out(log: Path) -> Path:
 @app.command()
 @friendly
 def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag folder, MCAP, "
-                                                  "CSV or Parquet file (several with "
-                                                  "--demonstration).")],
+                                                  "CSV or Parquet file; several: a fleet, "
+                                                  "or with --demonstration one joint fit.")],
         config: ConfigOpt = None, task: TaskOpt = None,
         out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder "
                                                  "(default reports/<log name>/).")] = None,

@@ -22,6 +22,7 @@ import scipy.io
 
 from dsreplay.errors import ConfigError
 from dsreplay.fitting import fit
+from dsreplay.fitting.demonstration import fit_demonstrations
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "datasets" / "lasa" / "make_lasa_logs.py"
@@ -155,12 +156,15 @@ def test_a_log_with_forces_adapts_nothing(tmp_path: Path) -> None:
     assert len(fr.results["segments"]) == 1  # one contiguous recording, no force gate
 
 
-def test_several_logs_need_demonstration_mode_and_mode_is_checked(tmp_path: Path) -> None:
+def test_joint_fit_needs_demonstration_mode_and_mode_is_checked(tmp_path: Path) -> None:
     _demo_table(tmp_path / "a.csv", gaps=False)
     _demo_table(tmp_path / "b.csv", gaps=False)
-    r = dsreplay("fit", str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "--task",
-                 "attractor", "--out", str(tmp_path / "o"), "--no-report")
-    assert r.returncode == 2 and "--demonstration" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    with pytest.raises(ConfigError, match=r"--demonstration"):
+        fit_demonstrations([tmp_path / "a.csv", tmp_path / "b.csv"], task="attractor",
+                           demonstration=False)
     with pytest.raises(ConfigError, match=r"task\.mode"):
         fit(tmp_path / "a.csv", task="attractor", sets={"task": {"mode": "offline"}})
+    r = dsreplay("fit", str(tmp_path / "a.csv"), "--task", "attractor", "--set",
+                 "task.mode=offline", "--out", str(tmp_path / "o"), "--no-report")
+    assert r.returncode == 2 and "task.mode" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr

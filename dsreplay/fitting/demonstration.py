@@ -154,6 +154,19 @@ def concatenate(parts: Sequence[Streams], spacing: float) -> tuple[Streams, list
     return streams, offsets
 
 
+def _slice(s: Streams, sel: NDArray[np.bool_]) -> Streams:
+    """The samples ``sel`` of ``s`` as streams of their own (clock from their first)."""
+    t = s.t[sel]
+    n = s.n
+    return Streams(
+        t=t - t[0], position=s.position[sel], wrench=s.wrench[sel],
+        velocity=None if s.velocity is None else s.velocity[sel], axes=s.axes,
+        t0=s.t0 + float(t[0]),
+        orientation=None if s.orientation is None else s.orientation[sel],
+        extras={k: np.asarray(v)[sel] for k, v in s.extras.items() if np.shape(v)[:1] == (n,)},
+        info=dict(s.info))
+
+
 def _demo_config(cfg: FitConfig) -> FitConfig:
     """alpha = 1 and a robot that keeps Theta_0 (nothing adapted online)."""
     analysis = dataclasses.replace(cfg.analysis, alpha=1.0, robot_theta="fixed")
@@ -194,30 +207,30 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
                               extras={})
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    parts, infos = [], []
+    gap = cfg.analysis.merge_gap
+    parts, owners, infos = [], [], []
     for i, path in enumerate(files):
         if progress:
             progress(f"reading {path.name}", 0.3 * i / len(files))
         streams_i, info_i = load_demonstration(path, stream_cfg)
-        parts.append(fill_velocity(streams_i, cfg.velocity))
         infos.append(info_i)
+        rel = streams_i.t - streams_i.t[0]
+        found = split_demonstrations(rel, gap, cfg.analysis.min_duration)
+        if not found:
+            raise DataError(f"{path}: no demonstration of at least 10 samples and "
+                            f"{cfg.analysis.min_duration} s (analysis.min_duration)")
+        for seg in found:  # the velocity of each demonstration on its own
+            parts.append(fill_velocity(_slice(streams_i, seg.contains(rel)), cfg.velocity))
+            owners.append((i, seg))
     timings["read"] = time.perf_counter() - t0
-    gap = cfg.analysis.merge_gap
     streams, offsets = concatenate(parts, max(LOG_SPACING, 2.0 * gap))
     filtered = streams.extras.get("velocity_filtered")
     if filtered is not None and streams.info.get("velocity_estimation", {}).get(
             "source") == "measured":
         streams = dataclasses.replace(streams, velocity=np.asarray(filtered, dtype=np.float64))
     the_task: Task = cfg.build_task(tuple(streams.axes))
-    segments, owners = [], []
-    for i, (part, off) in enumerate(zip(parts, offsets, strict=True)):
-        found = split_demonstrations(part.t - part.t[0], gap, cfg.analysis.min_duration)
-        if not found:
-            raise DataError(f"{paths[i]}: no demonstration of at least 10 samples and "
-                            f"{cfg.analysis.min_duration} s (analysis.min_duration)")
-        for seg in found:
-            segments.append(Segment(seg.t_start + off, seg.t_end + off))
-            owners.append((i, seg))
+    segments = [Segment(off, off + float(p.t[-1] - p.t[0]))
+                for p, off in zip(parts, offsets, strict=True)]
     if progress:
         progress("replay", 0.4)
     t0 = time.perf_counter()
@@ -246,13 +259,10 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
     names = list(the_task.param_names)
     demos = []
     for k, (i, seg) in enumerate(owners):
-        part = parts[i]
-        rel = part.t - part.t[0]
-        inside = (rel >= seg.t_start) & (rel <= seg.t_end)
+        part = parts[k]
         demo = {"index": k, "log": str(paths[i]), "t_start": seg.t_start,
-                "t_end": seg.t_end, "samples": int(inside.sum()),
-                "start_point": part.x[inside][0].tolist(),
-                "end_point": part.x[inside][-1].tolist()}
+                "t_end": seg.t_end, "samples": part.n,
+                "start_point": part.x[0].tolist(), "end_point": part.x[-1].tolist()}
         results["segments"][k]["demonstration"] = demo
         demos.append({**demo, "theta_star": results["segments"][k]["theta_star"],
                       "theta_star_ci": results["segments"][k]["theta_star_ci"]})
