@@ -62,9 +62,10 @@ def test_polishing_recording_entities_and_rows(polishing_fit: FitResult, tmp_pat
     assert [p.name for p in tmp_path.iterdir()] == ["recording.rrd"]  # no temp file left
     rows, batches = _read(path)
     n, U = fr.streams.n, fr.replay.t.size
+    k = 10  # 500 Hz: per-sample series as a 20 ms min/max envelope, two rows per bucket
     for ent in ("signals/position", "signals/velocity/x", "signals/velocity/y",
                 "signals/force"):
-        assert rows["/" + ent] == n, ent
+        assert rows["/" + ent] == 2 * (n // k) + n % k, ent
     for ent in ("adaptation/gate", "adaptation/error", "adaptation/cost",
                 "adaptation/theta_normalized", "pe/eigenvalues", "pe/rank",
                 *(f"adaptation/theta/{p}" for p in fr.task.param_names)):
@@ -90,11 +91,25 @@ def test_recorded_values_match(polishing_fit: FitResult, tmp_path: Path) -> None
     t_ns = np.concatenate([b.column("time").cast("int64").to_numpy() for b in temporal])
     vals = [v for b in temporal for v in b.column("Scalars:scalars").to_pylist()]
     ts = fr.streams.t - fr.streams.t[0]
-    assert np.allclose(t_ns * 1e-9, ts, atol=1e-9)
     arr = np.array(vals)
-    assert arr.shape == (fr.streams.n, 3)  # real, desired, raw
-    assert np.allclose(arr[:, 0], fr.streams.xdot[:, 0])
-    assert np.allclose(arr[:, 1], desired_velocity(fr.task, fr.streams, fr.replay)[:, 0])
+    n, k = fr.streams.n, 10
+    nb = n // k
+    assert arr.shape == (2 * nb + n % k, 3)  # real, desired, raw
+    # the envelope: per 10-sample bucket its first and last time, its min and max in order
+    tb = ts[: nb * k].reshape(nb, k)
+    assert np.allclose(t_ns[: 2 * nb:2] * 1e-9, tb[:, 0], atol=1e-9)
+    assert np.allclose(t_ns[1: 2 * nb:2] * 1e-9, tb[:, -1], atol=1e-9)
+    assert np.allclose(t_ns[2 * nb:] * 1e-9, ts[nb * k:], atol=1e-9)
+    for j, ref in enumerate((fr.streams.xdot[:, 0],
+                             desired_velocity(fr.task, fr.streams, fr.replay)[:, 0])):
+        b = ref[: nb * k].reshape(nb, k)
+        pair = arr[: 2 * nb, j].reshape(nb, 2)
+        np.testing.assert_array_equal(pair.min(axis=1), b.min(axis=1))
+        np.testing.assert_array_equal(pair.max(axis=1), b.max(axis=1))
+        min_first = b.argmin(axis=1) <= b.argmax(axis=1)
+        np.testing.assert_array_equal(pair[:, 0] == b.min(axis=1), min_first | (
+            b.min(axis=1) == b.max(axis=1)))
+        np.testing.assert_array_equal(arr[2 * nb:, j], ref[nb * k:])
     # the field at the segment's end is f(grid; Theta_end), scaled
     field = [b for b in batches["/plane/ds/field"] if "time" in b.schema.names]
     vec = np.array(field[0].column("Arrows2D:vectors").to_pylist()[-1])
@@ -114,7 +129,8 @@ def test_pickplace_recording_has_targets_and_3d(pickplace_fit: FitResult,
     for ent in ("plane/ds/field", "plane/ds/targets", "space/ds/field", "space/ds/targets",
                 "plane/ds/star_targets", "plane/ds/truth_targets"):
         assert rows["/" + ent] == snaps, ent
-    assert rows["/signals/velocity/z"] == fr.streams.n
+    n = fr.streams.n
+    assert rows["/signals/velocity/z"] == 2 * (n // 10) + n % 10  # the 500 Hz envelope
     assert rows["/space/robot"] == rows["/plane/robot"]
     targets = [b for b in batches["/space/ds/targets"] if "time" in b.schema.names]
     last = np.array(targets[0].column("Points3D:positions").to_pylist()[-1])

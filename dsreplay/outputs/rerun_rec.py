@@ -1,7 +1,11 @@
 """The rerun recording of one fit (``DIR/recording.rrd``): open it with ``rerun DIR/recording.rrd``.
 
 Everything sits on one duration timeline, ``time``: seconds from the log's first sample.
-Time series go through ``send_columns`` (one chunk per entity), at full rate:
+Time series go through ``send_columns`` (from columns, in one pass). The per-update series
+are at full rate; the per-sample ones (``signals/...``) too up to 100 Hz, and above as a
+min/max envelope (:func:`envelope`: per 20 ms, two rows holding each scalar's extremes in
+their order), which keeps every peak a plot shows at 1/5 of the size at 500 Hz; the log-rate
+samples themselves are in ``streams.parquet``.
 
 ==================================  ==========  =============================================
 entity                              rate        scalars per row
@@ -72,10 +76,46 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 
 
-def _send(rec: Any, entity: str, t: FloatArray, values: FloatArray) -> None:
-    """Scalars (N,) or (N, k) on the duration timeline, in chunks of :data:`CHUNK_ROWS`."""
+#: Bucket of the per-sample envelope [s]; series at most 2 / ENVELOPE_S Hz stay as they are.
+ENVELOPE_S = 0.02
+
+
+def envelope(t: FloatArray, values: FloatArray, k: int) -> tuple[FloatArray, FloatArray]:
+    """Min/max envelope of ``values`` (N, c) over buckets of ``k`` samples: per bucket two
+    rows, at its first and last sample time, holding per column the bucket's extreme that
+    comes first and the one that comes last (so every min and max survives, in order). The
+    last, partial bucket is kept as it is."""
+    v = np.asarray(values, dtype=np.float64)
+    v2 = v.reshape(v.shape[0], -1)
+    n, c = v2.shape
+    nb = n // k if k >= 3 else 0
+    if nb == 0:
+        return t, v
+    body = v2[: nb * k].reshape(nb, k, c)
+    i_min = np.argmin(np.where(np.isnan(body), np.inf, body), axis=1)
+    i_max = np.argmax(np.where(np.isnan(body), -np.inf, body), axis=1)
+    lo = np.take_along_axis(body, i_min[:, None, :], 1)[:, 0]
+    hi = np.take_along_axis(body, i_max[:, None, :], 1)[:, 0]
+    first = np.where(i_min <= i_max, lo, hi)
+    second = np.where(i_min <= i_max, hi, lo)
+    out = np.empty((2 * nb, c))
+    out[0::2], out[1::2] = first, second
+    tb = t[: nb * k].reshape(nb, k)
+    tt = np.empty(2 * nb)
+    tt[0::2], tt[1::2] = tb[:, 0], tb[:, -1]
+    tt = np.concatenate([tt, t[nb * k:]])
+    out = np.concatenate([out, v2[nb * k:]])
+    return tt, (out if v.ndim == 2 else out[:, 0])
+
+
+def _send(rec: Any, entity: str, t: FloatArray, values: FloatArray, *,
+          bucket: int = 0) -> None:
+    """Scalars (N,) or (N, k) on the duration timeline, in chunks of :data:`CHUNK_ROWS`;
+    ``bucket`` >= 3: as their :func:`envelope` over that many samples."""
     import rerun as rr
 
+    if bucket >= 3:
+        t, values = envelope(np.asarray(t, dtype=np.float64), values, bucket)
     v = np.ascontiguousarray(values, dtype=np.float64)
     n = int(t.shape[0])
     for a in range(0, n, CHUNK_ROWS):
@@ -259,7 +299,9 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                                            media_type=rr.MediaType.MARKDOWN), static=True)
         # ---- per-sample time series
         _series_style(rec, "signals/position", [f"x_r.{a}" for a in axes])
-        _send(rec, "signals/position", ts, x)
+        dt = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
+        k = round(ENVELOPE_S / dt) if dt > 0 else 0
+        _send(rec, "signals/position", ts, x, bucket=k)
         for j, a in enumerate(axes):
             cols = [v[:, j], xd[:, j]]
             names = [f"real xdot_r.{a}", f"desired xdot_d.{a}"]
@@ -274,13 +316,13 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                 colors.append(COLORS["logged"])
             ent = f"signals/velocity/{a}"
             _series_style(rec, ent, names, colors)
-            _send(rec, ent, ts, np.stack(cols, axis=1))
+            _send(rec, ent, ts, np.stack(cols, axis=1), bucket=k)
         f = np.empty((streams.n, 4))
         f[:, 1:] = np.nan_to_num(streams.wrench[:, :3])
         f[:, 0] = np.sqrt(np.einsum("ij,ij->i", f[:, 1:], f[:, 1:]))
         _series_style(rec, "signals/force", ["|F_ext|", "F_x", "F_y", "F_z"],
                       [COLORS["force"], PALETTE[0], PALETTE[2], PALETTE[4]])
-        _send(rec, "signals/force", ts, f)
+        _send(rec, "signals/force", ts, f, bucket=k)
         # ---- per-update series
         if tu.size:
             _series_style(rec, "adaptation/gate", ["gate (adapting)"], [COLORS["gate"]])
