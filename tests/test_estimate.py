@@ -1,0 +1,186 @@
+"""The batch estimate of Theta* (Eq. 8): HAC intervals, the lag model, model choice, coverage.
+
+Truths come from generators that share no code with the estimator: a linear model with AR(1)
+noise (its estimator's spread measured by Monte Carlo), tests/truthgen.py (its own DS, Eq. 8
+human, law and first-order lag) and dsreplay's kinematic simulator (exact Eq. 8).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import truthgen
+from dsreplay.analysis.estimate import (
+    BatchEstimate,
+    estimate_theta_star,
+    ljung_box,
+    sandwich_cov,
+)
+from dsreplay.ds.registry import make_task
+from dsreplay.errors import ConfigError
+
+TASK = make_task("polishing", {}, ("x", "y"))
+INTENT = {"cx": -0.46, "cy": 0.04, "a": 0.14, "b": 0.07, "phi": 0.4}
+
+
+def ar1(rng: np.random.Generator, n: int, rho: float, sigma: float = 1.0) -> np.ndarray:
+    e = rng.normal(0.0, sigma, n + 200)
+    u = np.empty_like(e)
+    u[0] = e[0] / math.sqrt(1 - rho**2)
+    for i in range(1, u.size):
+        u[i] = rho * u[i - 1] + e[i]
+    return u[200:]
+
+
+def test_hac_matches_the_true_spread_on_ar1_noise() -> None:
+    """y = b0 + b1 z + u with AR(1) u and z: the HAC standard error is the Monte Carlo spread
+    of the least-squares estimate; the i.i.d. one is several times too small."""
+    rng = np.random.default_rng(0)
+    n, rho, reps = 1000, 0.9, 150
+    est, se_hac, se_iid, hit = [], [], [], 0
+    z = ar1(rng, n, 0.7)
+    X = np.column_stack((np.ones(n), z))
+    for _ in range(reps):
+        y = 1.0 + 0.5 * z + ar1(rng, n, rho)
+        beta, *_ = np.linalg.lstsq(X, y, rcond=None)
+        resid = X @ beta - y
+        cov, cov_iid, _ = sandwich_cov(X, resid, 1, "hac")
+        est.append(beta)
+        se_hac.append(np.sqrt(np.diag(cov)))
+        se_iid.append(np.sqrt(np.diag(cov_iid)))
+        hit += int(abs(beta[0] - 1.0) <= 1.96 * se_hac[-1][0])
+    sd = np.std(est, axis=0)
+    # the analytic variance of the mean of an AR(1) series, for the intercept's scale
+    k = np.arange(1, n)
+    gamma0 = 1.0 / (1 - rho**2)
+    var_mean = gamma0 / n * (1 + 2 * np.sum((1 - k / n) * rho**k))
+    assert 0.6 < sd[0] ** 2 / var_mean < 1.6  # the generator is what we think it is
+    ratio = np.median(se_hac, axis=0) / sd
+    assert np.all((ratio > 0.75) & (ratio < 1.3)), ratio
+    # i.i.d.: too small by sqrt((1 + rho rho_z) / (1 - rho rho_z)) = 2.1 for the slope
+    assert np.all(np.median(se_iid, axis=0) / sd < [0.3, 0.6])
+    assert hit / reps > 0.85
+
+
+def test_hac_equals_iid_on_white_noise() -> None:
+    rng = np.random.default_rng(1)
+    n = 4000
+    X = np.column_stack((np.ones(n), rng.normal(size=n)))
+    resid = rng.normal(size=n)
+    cov, cov_iid, _ = sandwich_cov(X, resid, 1, "hac")
+    assert np.allclose(np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov_iid)), rtol=0.15)
+
+
+def test_ljung_box_sees_correlation() -> None:
+    rng = np.random.default_rng(2)
+    _, p_white = ljung_box(rng.normal(size=(2000, 2)), 20)
+    _, p_ar = ljung_box(np.column_stack((ar1(rng, 2000, 0.5), ar1(rng, 2000, 0.5))), 20)
+    assert p_white > 0.01 and p_ar < 1e-6
+
+
+def _case(lag_tau: float, seed: int, alpha: float = 0.6) -> truthgen.Case:
+    return truthgen.polishing_case(intent=INTENT, duration=30.0, rate=200.0,
+                                   interactions=[(1.0, 29.0)], epsilon=1.5, window=5.0,
+                                   samples=10, dt=0.05, alpha=alpha, noise_std=0.003,
+                                   lag_tau=lag_tau, seed=seed)
+
+
+def _estimate(case: truthgen.Case, **kw: object) -> BatchEstimate:
+    s = (case.t >= 1.0) & (case.t <= 29.0)
+    return estimate_theta_star(TASK, TASK.parameters, case.x[s], case.xdot[s], case.theta[s],
+                               np.zeros(int(s.sum()), dtype=np.int64), case.theta[s][-1],
+                               t=case.t[s], **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_model_choice_eq8_on_an_exact_log(seed: int) -> None:
+    est = _estimate(_case(0.0, seed))
+    assert est.model == "eq8" and est.tau == 0.0
+    assert abs(est.alpha - 0.6) < 0.01
+    assert np.all(np.abs(est.theta_star - _case(0.0, seed).intent) <= est.theta_star_ci)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_lag_model_recovers_tau_and_alpha(seed: int) -> None:
+    """truthgen's lag v += (target - v) step / tau is a first-order lag of time constant
+    -step / log(1 - step / tau) (27.4 ms for 30 ms at 200 Hz)."""
+    case = _case(0.03, seed)
+    est = _estimate(case)
+    tau_true = -0.005 / math.log(1 - 0.005 / 0.03)
+    assert est.model == "eq8-lag"
+    assert abs(est.alpha - 0.6) < 0.01
+    assert 0.6 * tau_true < est.tau < 1.3 * tau_true
+    assert est.tau - est.tau_ci > 0  # the interval excludes 0
+    # the centre is covered and the semi-axes are within their (wider) intervals
+    err = np.abs(est.theta_star - case.intent)
+    assert np.all(err[:4] <= est.theta_star_ci[:4])
+    # Eq. 8 forced on the lagged log: the semi-axes are biased by millimetres
+    eq8 = _estimate(case, model="eq8")
+    assert np.max(np.abs(eq8.theta_star[2:4] - case.intent[2:4])) > 1e-3
+    assert eq8.diagnostics is not None and est.diagnostics is not None
+
+
+def test_as_dict_reports_the_model_and_is_json() -> None:
+    est = _estimate(_case(0.03, 1))
+    d = est.as_dict()
+    for key in ("model", "tau", "tau_ci", "ci_method", "residuals", "alpha", "rms_residual",
+                "friction", "drift", "lag_wald", "hausman", "theta_star_ci_iid"):
+        assert key in d
+    assert d["model"] == "eq8-lag" and d["ci_method"] == "hac"
+    assert set(d["residuals"]) >= {"lag1_autocorrelation", "ljung_box_p", "effective_samples",
+                                   "acceleration_correlation", "bandwidth"}
+    json.dumps(d, allow_nan=False)
+    iid = _estimate(_case(0.0, 0), ci_method="iid", model="eq8")
+    assert iid.ci_method == "iid"
+    assert np.allclose(iid.theta_star_ci, iid.theta_star_ci_iid, rtol=1e-2)
+
+
+def test_bad_choices_raise_config_errors() -> None:
+    case = _case(0.0, 0)
+    with pytest.raises(ConfigError, match="analysis.model"):
+        _estimate(case, model="eq9")
+    with pytest.raises(ConfigError, match="analysis.ci_method"):
+        _estimate(case, ci_method="bootstrap")
+
+
+def _canonical(th: np.ndarray, ci: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    th, ci = th.copy(), ci.copy()
+    if th[3] > th[2]:
+        th[[2, 3]], ci[[2, 3]] = th[[3, 2]], ci[[3, 2]]
+        th[4] += np.pi / 2
+    return th, ci
+
+
+def test_coverage_smoke_kinematic_and_truthgen() -> None:
+    """A few seeds of the kinematic engine (exact Eq. 8) and truthgen (with a lag): the 95 %
+    intervals cover most (case, parameter) pairs, canonical ellipses compared."""
+    from dsreplay.sim.kinematic import KinematicConfig, interactions, simulate_kinematic
+
+    hits = []
+    rng = np.random.default_rng(5)
+    for seed in range(3):
+        a = rng.uniform(0.09, 0.14)
+        star = np.array([-0.5 + rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), a,
+                         rng.uniform(0.05, a - 0.015), rng.uniform(-1.0, 1.0)])
+        log = simulate_kinematic(TASK, KinematicConfig(
+            duration=16.0, rate=250.0, seed=seed,
+            interactions=interactions([(1.0, 15.0)], tuple(star))))
+        st = log.streams
+        s = (st.t >= 1.3) & (st.t <= 14.7)
+        est = estimate_theta_star(TASK, TASK.parameters, st.x[s], st.xdot[s],
+                                  log.theta_online[s], log.mode_online[s],
+                                  log.theta_online[s][-1], t=st.t[s])
+        th, ci = _canonical(est.theta_star, est.theta_star_ci)
+        tr, _ = _canonical(star, np.zeros(5))
+        d = th - tr
+        d[4] = (d[4] + np.pi / 2) % np.pi - np.pi / 2
+        hits.extend(np.abs(d) <= ci)
+    for seed in (3, 4):
+        case = _case(0.03 if seed % 2 else 0.0, seed)
+        est = _estimate(case)
+        hits.extend(np.abs(est.theta_star - case.intent) <= est.theta_star_ci)
+    assert np.mean(hits) >= 0.8, np.mean(hits)
