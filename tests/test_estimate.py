@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 import pytest
-
 import truthgen
+
 from dsreplay.analysis.estimate import (
     BatchEstimate,
     estimate_theta_star,
@@ -141,9 +141,9 @@ def test_as_dict_reports_the_model_and_is_json() -> None:
 
 def test_bad_choices_raise_config_errors() -> None:
     case = _case(0.0, 0)
-    with pytest.raises(ConfigError, match="analysis.model"):
+    with pytest.raises(ConfigError, match=r"analysis\.model"):
         _estimate(case, model="eq9")
-    with pytest.raises(ConfigError, match="analysis.ci_method"):
+    with pytest.raises(ConfigError, match=r"analysis\.ci_method"):
         _estimate(case, ci_method="bootstrap")
 
 
