@@ -201,6 +201,20 @@ def _reference(seg: Segment, references: Sequence[tuple[float, float, ArrayLike]
     return best
 
 
+def _noise_floor(task: Task, streams: Streams, sel: NDArray[np.bool_],
+                 modes: NDArray[np.int64], theta_star: FloatArray) -> float | None:
+    """J's noise floor: 1/2 mean ||f(x; Theta*) - xdot||^2 over the segment's last fifth
+    (the per-sample cost the law would have there with Theta = Theta*)."""
+    idx = np.flatnonzero(sel)
+    if idx.size < 5:
+        return None
+    idx = idx[-max(5, idx.size // 5):]
+    th = np.broadcast_to(theta_star, (idx.size, theta_star.size))
+    e = task.velocity_modes(streams.x[idx], th, modes[idx]) - streams.xdot[idx]
+    v = float(0.5 * np.nanmean(np.sum(e * e, axis=1)))
+    return v if np.isfinite(v) else None
+
+
 def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float,
               theta_end: FloatArray) -> list[str]:
     """Fitted parameters whose estimate lies on a bound: within ``frac`` of the range (or
@@ -299,25 +313,27 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
         for d in pe_avg.unexcited:
             unexc += np.array([d["direction"][n] ** 2 for n in seg_names])
         u_star = u_ci = None
-        noise = None
+        star_full: FloatArray | None = None
         if est is not None and est.success:
+            star_full = est.theta_star
             th_s = est.theta_star[ccols]
             u_star = (th_s - params.lower[ccols]) / span if scaled else th_s
             u_ci = est.theta_star_ci[ccols] / span
-            if np.isfinite(est.rms_residual):
-                noise = 0.5 * task.dim * est.rms_residual**2  # J at Theta = Theta*
         elif references is not None and ccols.size:
             ref = _reference(seg, references, params.p)
             if ref is not None:
                 if task.settings.get("ds") == "polishing":
                     ref = ellipse_form(ref, np.zeros(params.p), theta_end, params,
                                        params.adapt)[0]
+                star_full = ref
                 th_s = ref[ccols]
                 u_star = (th_s - params.lower[ccols]) / span if scaled else th_s
                 u_ci = np.zeros(ccols.size)
                 missing = ""
             else:
                 missing = "no reference Theta* overlaps the segment"
+        noise = (_noise_floor(task, streams, sel_s, modes_s, star_full)
+                 if star_full is not None else None)
         conv = judge_convergence(
             tu, u, result.cost[sel_u], seg_names, span, u_star=u_star, u_ci=u_ci,
             at_bound=[n in at_bound for n in seg_names], G=Gavg, unexcited=unexc,
