@@ -12,7 +12,8 @@ Per adapted parameter, in the law's normalised coordinates u (distance d(t) = |u
 - ``not identified``: Theta*'s interval spans more than a quarter of the range (not judged).
 
 The segment is ``converged`` when every judged parameter is and J has fallen to its noise
-floor (Eq. 8's residual plus the cost the tolerance band allows); otherwise it takes the worst
+floor (1/2 ||f(x; Theta*) - xdot||^2 at the segment's end, plus the cost the tolerance
+band allows); otherwise it takes the worst
 parameter status (diverging > stalled > converging). ``not adapted``: nothing adapted in the
 segment; ``unknown``: no Theta* estimate to judge against.
 """
