@@ -163,7 +163,7 @@ def argv(command: str) -> list[str]:
 
 def _id(item: tuple[Block, str]) -> str:
     b, c = item
-    return f"line{b.line}:{' '.join(c.split()[:3])}"
+    return f"line{b.line}:{' '.join(shlex.split(c, comments=True)[:3])}"
 
 
 @pytest.mark.parametrize("item", [pytest.param(x, marks=pytest.mark.slow)

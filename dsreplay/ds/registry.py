@@ -147,9 +147,12 @@ def make_task(kind: str, constants: Mapping[str, Any] | None = None,
     An unknown ``kind`` is looked up in the ``dsreplay.tasks`` entry points first.
     """
     if kind not in _REGISTRY and not _load_entry_point(kind):
+        installed = sorted(set(entry_point_tasks()) - set(_REGISTRY))
         raise ConfigError("task.kind", f"unknown task {kind!r}; registered: "
-                          f"{', '.join(available_tasks())}; a DS of your own: --plugin "
-                          f"FILE.py or MODULE (or a {ENTRY_POINT_GROUP} entry point)")
+                          f"{', '.join(available_tasks())}"
+                          + (f"; installed: {', '.join(installed)}" if installed else "")
+                          + f"; a DS of your own: --plugin FILE.py or MODULE (or a "
+                          f"{ENTRY_POINT_GROUP} entry point)")
     factory = _REGISTRY[kind]
     return factory(dict(constants or {}), None if axes is None else tuple(axes))
 
