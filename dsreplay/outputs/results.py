@@ -53,17 +53,25 @@ def float32_precise(v: np.ndarray) -> bool:
 
 
 def write_parquet(frame: pd.DataFrame, path: str | Path) -> None:
-    """A table as compressed Parquet (zstd); float64 columns that are float32-precise are
-    stored as float32 (:func:`float32_precise`)."""
-    import pandas as pd
+    """A table as compressed Parquet: zstd, floats byte-stream-split (no dictionary, which
+    noisy floats defeat at a high cost), other columns dictionary-encoded; float64 columns
+    that are float32-precise are stored as float32 (:func:`float32_precise`)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
 
-    cols = {}
+    arrays = []
+    floats: list[str] = []
     for name in frame.columns:
-        col = frame[name]
-        if col.dtype == np.float64 and float32_precise(col.to_numpy()):
-            col = pd.Series(col.to_numpy().astype(np.float32), name=name)
-        cols[name] = col
-    pd.DataFrame(cols).to_parquet(path, index=False, compression="zstd")
+        v = frame[name].to_numpy()
+        if v.dtype == np.float64 and float32_precise(v):
+            v = v.astype(np.float32)
+        if v.dtype.kind == "f":
+            floats.append(str(name))
+        arrays.append(pa.array(v))
+    table = pa.table(arrays, names=[str(c) for c in frame.columns])
+    pq.write_table(table, str(path), compression="zstd",
+                   use_dictionary=[str(c) for c in frame.columns if str(c) not in floats],
+                   column_encoding=dict.fromkeys(floats, "BYTE_STREAM_SPLIT"))
 
 
 def results_json(results: dict[str, Any]) -> str:
