@@ -95,6 +95,12 @@ def test_plugin_file_fits_a_user_ds_to_its_own_data(tmp_path: Path) -> None:
     assert np.allclose(res["joint"]["theta_star"], want, atol=2e-3)
     for seg in res["segments"]:
         assert np.allclose(seg["theta_star"], want, atol=5e-3)
+    # re-rendering the report needs the plugin again, and all the demonstrations' logs
+    r = dsreplay("report", "out", "--plugin", "spiral.py", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "out" / "report.html").stat().st_size > 0
+    r = dsreplay("report", "out", "-q", cwd=tmp_path)
+    one_line_error(r, "unknown task 'spiral'", "--plugin")
 
 
 def test_plugin_module_by_name_and_entry_point(tmp_path: Path) -> None:
