@@ -197,7 +197,8 @@ def _flags(pose_field: str | None, twist_field: str | None, wrench_field: str | 
 TaskOpt = Annotated[str | None, typer.Option("--task", help="A built-in or registered task "
                                              "with its defaults (polishing, pickplace).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")]
-PluginOpt = Annotated[list[str] | None, typer.Option("--plugin", help="Import a module or a "
+PluginOpt = Annotated[list[str] | None, typer.Option("--plugin", metavar="MODULE|FILE.py",
+                      help="Import a module or a "
                       ".py file that registers your own DS (register_ds) before the task is "
                       "built (repeatable).")]
 
