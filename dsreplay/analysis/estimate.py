@@ -64,6 +64,8 @@ CIMethod = Literal["hac", "iid"]
 TAU_MAX = 0.5
 #: Largest sliding-friction velocity |c| the lag model may take [m/s].
 FRICTION_MAX = 0.05
+#: Below this smoothed speed the tool counts as still (no sliding friction) [m/s].
+MOVING_SPEED = 0.01
 #: Largest constant velocity drift |b| per axis the lag model may take [m/s].
 DRIFT_MAX = 0.05
 #: Spectral radius cap of the VAR(1) prewhitening filter (Andrews-Monahan's adjustment).
@@ -274,14 +276,17 @@ def sample_period(t: FloatArray | None, x: FloatArray, xdot: FloatArray) -> floa
     return float(np.sum(dx * vm) / den) if den > 0 else 1.0
 
 
-def acceleration(xdot: FloatArray, dt: float, window: float) -> FloatArray:
-    """xddot: Savitzky-Golay derivative (quadratic, ``window`` seconds, odd, >= 5 samples)."""
+def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1) -> FloatArray:
+    """xddot (deriv=1) or the smoothed xdot (deriv=0): Savitzky-Golay, quadratic, ``window``
+    seconds (odd, >= 5 samples)."""
     n = xdot.shape[0]
     w = round(window / dt) | 1
     w = max(5, min(w, n if n % 2 else n - 1))
     if w > n or n < 5:
-        return np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64)
-    return np.asarray(savgol_filter(xdot, w, 2, deriv=1, delta=dt, axis=0), dtype=np.float64)
+        return (np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64) if deriv
+                else xdot.copy())
+    return np.asarray(savgol_filter(xdot, w, 2, deriv=deriv, delta=dt, axis=0),
+                      dtype=np.float64)
 
 
 def traceless_basis(m: int) -> FloatArray:
@@ -357,12 +362,17 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     m = x.shape[1]
     dt = sample_period(t, x, xdot)
     xddot = acceleration(xdot, dt, accel_window)
+    # the friction direction: the smoothed motion's (zero where the tool is nearly still),
+    # so that it does not follow the velocity's own noise
+    vsm = acceleration(xdot, dt, accel_window, deriv=0)
+    speed = np.linalg.norm(vsm, axis=1, keepdims=True)
+    vhat = np.where(speed > MOVING_SPEED, vsm / np.maximum(speed, 1e-12), 0.0)
     stride = -(-n // max_samples)  # every stride-th sample: at most max_samples, h apart
     h = stride * dt
     if stride > 1:
-        x, xdot, theta_robot, modes, xddot = (x[::stride], xdot[::stride],
-                                              theta_robot[::stride], modes[::stride],
-                                              xddot[::stride])
+        x, xdot, theta_robot, modes, xddot, vhat = (x[::stride], xdot[::stride],
+                                                    theta_robot[::stride], modes[::stride],
+                                                    xddot[::stride], vhat[::stride])
     cols_set: set[int] = set()
     for md in np.unique(modes):
         for i in task.modes[int(md)].index:
@@ -397,9 +407,6 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     if n_edge > 0:
         keep[:n_edge] = False
         keep[-n_edge:] = False
-    # the friction direction: the motion's (zero where the tool is nearly still)
-    speed = np.linalg.norm(xdot, axis=1, keepdims=True)
-    vhat = np.where(speed > 1e-3, xdot / np.maximum(speed, 1e-12), 0.0)
     want_alpha = alpha == "fit"
     a_val = 1.0 if want_alpha else float(alpha)
 
@@ -487,11 +494,11 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     wald = hausman = float("nan")
     if model in ("auto", "eq8-lag"):
         lag = fit_model(True, base.z)
-        ne = lag.z.size - nc - int(lag.fit_alpha)
-        wald = lag_wald(lag.z[-ne:], lag.cov[-ne:, -ne:])
+        i0 = nc + int(lag.fit_alpha)
+        idx = np.r_[i0, i0 + 1, np.arange(i0 + 2 + m, lag.z.size)]
+        wald = lag_wald(lag.z[idx], lag.cov[np.ix_(idx, idx)])
         hausman = lag_wald(lag.z[:nc] - base.z[:nc], lag.cov[:nc, :nc])
-        if (model == "eq8-lag" or wald > float(chi2.ppf(0.95, ne))
-                or hausman > float(chi2.ppf(0.95, nc))):
+        if model == "eq8-lag" or wald > float(chi2.ppf(0.95, idx.size)):
             chosen = lag
     use_lag = chosen is lag
     nz = nc + int(chosen.fit_alpha)
