@@ -230,8 +230,8 @@ class _Acc:
                               f"decoded as {self.kind}{why}")
         cols = self.columns or ()
         width = len(cols)
-        values = np.concatenate([p.values for p in self.parts], axis=0)
-        log = np.concatenate([p.log for p in self.parts])
+        values = _join([p.values for p in self.parts])
+        log = _join([p.log for p in self.parts])
         has_stamp = all(p.stamp is not None for p in self.parts)
         bounds = np.cumsum([0] + [p.log.shape[0] for p in self.parts])
         child = ([c for p in self.parts for c in (p.child or [])] if self.tf else None)
@@ -250,7 +250,7 @@ class _Acc:
                                  "time")
                 t_ns = log
             else:
-                t_ns = np.concatenate([p.stamp for p in self.parts if p.stamp is not None])
+                t_ns = _join([p.stamp for p in self.parts if p.stamp is not None])
                 stamped = keep & (t_ns != _NO_STAMP)
                 zero = stamped & (t_ns <= 0)
                 if stamped.any() and zero[stamped].all():
@@ -304,6 +304,7 @@ class _Acc:
                 f"{nonfinite} non-finite" + (f"; {'; '.join(notes)}" if notes else ""))
         frame_id = self._frame_at(int(idx[0]), bounds)
         distinct = sorted({f for p in self.parts for f in set(p.frames)})
+        self.parts = []  # the decoded pieces are joined: free them before the next topic
         if len(distinct) > 1:
             notes.append(f"samples carry several frame_ids: {distinct[:5]}")
         decoder = ("mixed" if len(self.used) > 1 else next(iter(self.used), "per-message"))
@@ -315,10 +316,10 @@ class _Acc:
             warnings=tuple(notes + damage_notes),
         )
         return Series(
-            t=t_sel.astype(np.float64) / 1e9,
+            t=np.divide(t_sel, 1e9, dtype=np.float64),
             values=np.ascontiguousarray(values if whole else values[idx]),
             columns=cols, topic=topic, msgtype=self.msgtype, frame_id=frame_id,
-            kind=self.kind, stats=stats, t_ns=t_sel.astype(np.int64),
+            kind=self.kind, stats=stats, t_ns=np.asarray(t_sel, dtype=np.int64),
             text=tuple(text[i] for i in idx) if text is not None else (),
         )
 
@@ -345,6 +346,11 @@ class _Acc:
                 f"{self.req.topic} has no transforms to child frame {want!r}; available: "
                 f"{', '.join(available[:30])} (--child-frame)")
         return np.asarray(names == w, dtype=bool)
+
+
+def _join(arrays: list[Any]) -> Any:
+    """``np.concatenate`` without the copy of a single array."""
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays, axis=0)
 
 
 class Log:
@@ -550,7 +556,10 @@ class Log:
             lost: int | None = lost_known
             if dmg.bytes_lost and not lost_known:
                 lost = None
-            out.append(acc.finish(list(dmg.notes), dmg.bytes_lost, lost))
+            try:
+                out.append(acc.finish(list(dmg.notes), dmg.bytes_lost, lost))
+            finally:
+                acc.parts = []
         return out
 
     def _read_table(self, req: ReadRequest, kind: Kind) -> Series:
