@@ -103,7 +103,6 @@ def evaluate(path: Path) -> dict[str, Any] | None:
     rep = max(segs, key=lambda s: s.segment.t_end - s.segment.t_start)
     est = rep.estimate
     assert est is not None
-    t0 = time.perf_counter()
     # the cost of one estimate, timed alone (the pipeline's analysis also runs PE etc.)
     from dsreplay.analysis.analyze import robot_theta_samples
     from dsreplay.analysis.estimate import estimate_theta_star
