@@ -2,22 +2,32 @@
 
 Human models. ``"eq8"`` is Eq. 8 as printed: xdot_r = (1 - alpha) f(x; Theta_r(t))
 + alpha f(x; Theta*) + eta, with Theta_r(t) the robot's own parameters during the segment
-(logged, or the replay's). ``"eq8-lag"`` adds the impedance controller's first-order lag: a
-human pushing with K_h (f* - xdot) against the damping D of Eq. 2 and the robot's mass M gives
-M xddot + (D + K_h) xdot = D f(x; Theta_r) + K_h f*, i.e.
+(logged, or the replay's). ``"eq8-lag"`` is the impedance-controlled robot's version: a human
+pushing with K_h (f* - xdot) against the damping D of Eq. 2, the robot's operational-space
+mass M and the tool's sliding friction gives M xddot + (D + K_h) xdot + mu N v/|v|
+= D f(x; Theta_r) + K_h f*, i.e.
 
-    xdot_r + tau xddot_r = (1 - alpha) f(x; Theta_r) + alpha f(x; Theta*) + eta,
+    xdot_r + T xddot_r + c v/|v| - b = (1 - alpha) f(x; Theta_r) + alpha f(x; Theta*) + eta,
 
-with alpha = K_h / (D + K_h) and tau = M / (D + K_h). The lag model is fitted as an equation
-error: xddot_r is the Savitzky-Golay derivative of the segment's velocity (a symmetric filter
-over ``accel_window`` seconds, so it adds no lag of its own). Theta* (the adapted parameters of
-the modes active in the segment), alpha and tau are found by bounded nonlinear least squares
-(scipy, trust-region reflective) on at most ``max_samples`` evenly spaced samples.
+with alpha = K_h / (D + K_h), T = tau I + (a symmetric traceless anisotropy: M is not
+isotropic) = M / (D + K_h), c = mu N / (D + K_h) [m/s] and b a constant drift [m/s] (a press
+or a posture torque leaking into the plane). It is fitted as an equation error: xddot_r and
+the friction direction v/|v| come from Savitzky-Golay filters of the velocity over
+``accel_window`` seconds (symmetric: no lag of their own; wide: the acceleration is the
+motion's, not the response to the human's force noise, which the residual also contains and
+which would bias tau towards 0). Theta* (the adapted parameters of the modes active in the
+segment), alpha and the lag terms are found by bounded nonlinear least squares (scipy,
+trust-region reflective with LSMR steps; exact Jacobian columns for the linear terms) on every
+k-th sample, at most ``max_samples``. The first and last ``edge`` seconds (the human's onset and
+release, where the blend is ramping and which look like a lag) are left out, and so are
+samples whose Eq. 8 residual is an outlier (``outlier_sigma`` robust standard deviations).
 
-Model choice (``model="auto"``): the lag model is used when its tau's 95 % interval excludes 0
-(a Wald test with the HAC standard error below); otherwise Eq. 8. On an exact Eq. 8 log tau
-sits on its bound 0 and Eq. 8 is kept; on an impedance-controlled robot tau is the robot's
-mass over D + K_h, tens of milliseconds, and resolved many times over.
+Model choice (``model="auto"``): the lag model is used when its lag and friction terms
+(tau, the anisotropy, c) are jointly significant: a Wald test with the HAC covariance below
+against the chi^2 95 % quantile; otherwise Eq. 8. The Hausman-type statistic
+(Theta*_lag - Theta*_eq8)^T V_lag^-1 (...) is reported beside it (``hausman``): large when
+Eq. 8's Theta* is biased by the lag. The drift is not part of the test (on an attractor it is
+indistinguishable from a shift of the target).
 
 Intervals (``ci_method="hac"``). The residuals are serially correlated (velocities smoothed at
 hundreds of Hz, a human whose force noise has a correlation time; taking every k-th sample does
@@ -25,18 +35,19 @@ not make them independent), so the covariance is the sandwich A^-1 Omega A^-1 wi
 and Omega the long-run covariance of the per-sample scores s_t = J_t^T r_t. Omega is the
 Newey-West (Bartlett kernel) estimate after VAR(1) prewhitening of the scores (Andrews and
 Monahan 1992, Econometrica 60:953), with the bandwidth of Andrews' (1991, Econometrica 59:817)
-AR(1) plug-in rule, 1.1447 (a(1) n)^(1/3), on the whitened scores. A HAC sandwich was chosen over a
-moving-block bootstrap because it costs one Jacobian instead of hundreds of refits, and
-prewhitening was chosen because the scores are nearly unit-root at these sampling rates,
-where the plain Bartlett kernel is known to under-cover. ``ci_method="iid"`` gives the
-classical s^2 (J^T J)^-1 for comparison. Where alpha is not identifiable (its interval spans
-more than ``alpha_max_ci``) it is fixed at ``alpha_fallback`` (1: the human's motion fully
-expresses the intent) and the fit repeated.
+AR(1) plug-in rule, 1.1447 (a(1) n)^(1/3), on the whitened scores. A HAC sandwich was chosen
+over a moving-block bootstrap because it costs one Jacobian instead of hundreds of refits, and
+prewhitening because the scores are nearly unit-root at these sampling rates, where the plain
+Bartlett kernel is known to under-cover. Half-widths use Student's t with n_eff - 1 degrees of
+freedom, n_eff = n var_iid / var_hac per parameter (with a handful of effective samples the
+variance estimate is itself uncertain). ``ci_method="iid"`` gives the classical
+s^2 (J^T J)^-1 for comparison (``theta_star_ci_iid`` always holds it). Where alpha is not
+identifiable (its interval spans more than ``alpha_max_ci``) it is fixed at ``alpha_fallback``
+(1: the human's motion fully expresses the intent) and the fit repeated.
 
 Residual diagnostics report the structure the intervals had to absorb: the lag-1
-autocorrelation, the Ljung-Box Q statistic and its p-value, the effective sample size (n times
-the ratio of the i.i.d. to the HAC variance) and the correlation of the Eq. 8 residual with the
-acceleration (a lag the model misses shows up there).
+autocorrelation, the Ljung-Box Q statistic and its p-value, the effective sample size and the
+correlation of the Eq. 8 residual with the acceleration (a lag the model misses shows there).
 """
 
 from __future__ import annotations
