@@ -14,7 +14,7 @@ configuration key to change:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -163,13 +163,17 @@ def hyper_vs_embedded(hyper: Hyperparameters, embedded: Mapping[str, Any] | None
 
 def diagnose(task: Task, streams: Streams, analysis: Analysis, hyper: Hyperparameters, *,
              embedded: Mapping[str, Any] | None = None, bias_key: str | None = None,
-             segments_given: bool = False) -> list[str]:
-    """All diagnostics, in order: segments, workspace, fit, bias, hyper-parameters."""
+             segments_given: bool = False, existing: Sequence[str] = ()) -> list[str]:
+    """All diagnostics, in order: segments, workspace, fit, bias, hyper-parameters.
+
+    ``existing``: warnings already given (the load's); the bias check is skipped when one of
+    them already names ``streams.wrench_bias``."""
     out: list[str] = []
     if not analysis.segments and not segments_given:
         out += no_segment(streams.t, streams.force_norm, hyper.force_threshold)
     out += workspace(task, streams.x)
     out += poor_fit(analysis, streams)
-    out += wrench_bias(analysis, streams, hyper.force_threshold, bias_key)
+    if not any("wrench_bias" in w for w in existing):
+        out += wrench_bias(analysis, streams, hyper.force_threshold, bias_key)
     out += hyper_vs_embedded(hyper, embedded)
     return out

@@ -211,8 +211,9 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
     results = build_results(config, task, streams, result, analysis, load_info or {}, truth,
                             command)
     results["timing_s"] = timings
-    results["warnings"] = [*streams.info.get("warnings", []), *diagnose(
-        task, streams, analysis, config.hyper, embedded=embedded,
+    loaded = list(streams.info.get("warnings", []))
+    results["warnings"] = [*loaded, *diagnose(
+        task, streams, analysis, config.hyper, embedded=embedded, existing=loaded,
         bias_key="streams.wrench_bias" if hasattr(config.streams, "wrench_bias") else None)]
     if progress:
         progress("done", 1.0)
