@@ -10,7 +10,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHES = ["bench_replay.py", "bench_velocity.py", "bench_read.py", "bench_fit.py",
-           "bench_simulate.py", "bench_outputs.py", "bench_coverage.py"]
+           "bench_simulate.py", "bench_outputs.py", "bench_coverage.py",
+           "bench_fleet.py"]
 
 
 def main() -> int:

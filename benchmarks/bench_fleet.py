@@ -1,0 +1,109 @@
+"""A fleet of 50 small logs (``dsreplay fit DIR``): in one process, in a local process pool,
+and on a Dask ``LocalCluster`` (the path a real cluster takes: ``--executor dask
+--scheduler ADDR``).
+
+The logs are 30 s kinematic polishing sessions at 500 Hz (one push each, intents drawn per
+log), written once to ``--cache``/fleet50 (MCAP, ROS 1 and ROS 2 sqlite3 in turn). Each run
+writes 50 result folders (results.json + Parquet; ``--report`` adds the recordings and HTML)
+and the dataset table; the figures are wall seconds, logs per second, and the speed-up of the
+pool and the cluster over one process (2 workers; the ideal on 2 free cores is 2x).
+
+    .venv/bin/python benchmarks/bench_fleet.py [--logs 50] [--workers 2] [--report]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+FORMATS = ("mcap", "ros1", "ros2-sqlite3")
+
+
+def ensure_logs(folder: Path, n: int) -> list[Path]:
+    from dsreplay.adaptation import Hyperparameters
+    from dsreplay.ds import make_task
+    from dsreplay.sim.kinematic import KinematicConfig, interactions, simulate_kinematic
+    from dsreplay.sim.logfile import write_streams_log
+
+    folder.mkdir(parents=True, exist_ok=True)
+    task = make_task("polishing")
+    hyper = Hyperparameters(epsilon=1.0)
+    rng = np.random.default_rng(7)
+    out = []
+    for i in range(n):
+        fmt = FORMATS[i % len(FORMATS)]
+        name = {"mcap": f"log{i:03d}.mcap", "ros1": f"log{i:03d}.bag"}.get(fmt, f"log{i:03d}")
+        path = folder / name
+        star = (-0.45 + rng.uniform(-0.05, 0.05), 0.08 + rng.uniform(-0.03, 0.03),
+                0.10 + rng.uniform(-0.02, 0.02), 0.14 + rng.uniform(-0.02, 0.02), 0.5)
+        if not path.exists():
+            cfg = KinematicConfig(duration=30.0, hyper=hyper, seed=i,
+                                  interactions=interactions([(3.0, 27.0)], star))
+            log = simulate_kinematic(task, cfg)
+            write_streams_log(path, task, hyper, log.streams, log.truth,
+                              format=fmt)  # type: ignore[arg-type]
+        out.append(path)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--logs", type=int, default=50)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--report", action="store_true", help="also recordings and HTML reports")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/dsreplay-bench"))
+    args = ap.parse_args()
+    from dask.distributed import LocalCluster
+
+    from dsreplay.fitting.fleet import FleetOptions, run_fleet
+    from dsreplay.outputs.results import fleet_job
+    from dsreplay.outputs.sweep import write_fleet_outputs
+
+    t0 = time.perf_counter()
+    logs = ensure_logs(args.cache / f"fleet{args.logs}", args.logs)
+    print(f"{len(logs)} logs of 30 s at 500 Hz ({', '.join(FORMATS)}) ready in "
+          f"{time.perf_counter() - t0:.1f} s")
+    opts = FleetOptions(report=args.report)
+    load0 = os.getloadavg()[0]
+    times: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="bench_fleet_") as tmp:
+        for name, kw in (("one process", {"workers": 1}),
+                         (f"local pool ({args.workers})", {"workers": args.workers}),
+                         (f"Dask LocalCluster ({args.workers} workers)", {"dask": True})):
+            out = Path(tmp) / name.split()[0]
+            t0 = time.perf_counter()
+            if kw.get("dask"):
+                with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+                    t_up = time.perf_counter() - t0
+                    res = run_fleet(logs, out, fleet_job, opts, executor="dask",
+                                    scheduler=cluster.scheduler_address)
+            else:
+                t_up = 0.0
+                res = run_fleet(logs, out, fleet_job, opts, workers=int(kw["workers"]))
+            write_fleet_outputs(res.summaries, out)
+            wall = time.perf_counter() - t0
+            times[name] = wall
+            bad = len(res.failed)
+            rows = sum(len((s.get("results") or {}).get("segments") or []) for s in
+                       res.summaries)
+            print(f"{name:>34}: {wall:6.1f} s ({len(logs) / wall:.2f} logs/s"
+                  + (f", cluster start {t_up:.1f} s" if t_up else "")
+                  + f"), {rows} segment rows, {bad} failed"
+                  + (f" | speed-up {times['one process'] / wall:.2f}x over one process"
+                     if name != "one process" else ""))
+    print(f"(load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
+          f"{os.cpu_count()} CPUs)")
+
+
+if __name__ == "__main__":
+    main()
