@@ -1,9 +1,10 @@
 """Compiled replay of the built-in tasks (numba): the same law as :mod:`law`, fused.
 
 The reference path (:func:`dsreplay.adaptation.law.law_step`, vectorised numpy per update) is
-kept as the model; tests check that both agree to 1e-10. Kinds: 0 = polishing ellipse
-(constants omega, convergence_rate, radius, velocity_limit), 1 = linear attractor
-(constants kp, velocity_limit).
+kept as the model; tests check that both agree to 1e-10. The DS formulas themselves are
+:mod:`dsreplay.ds._kernels`' (one definition, compiled here); kinds (``Task.kernel``):
+POLISHING (constants omega, convergence_rate, radius, velocity_limit), ATTRACTOR (constants
+kp, velocity_limit).
 """
 
 from __future__ import annotations
@@ -14,11 +15,17 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-POLISHING = 0
-ATTRACTOR = 1
+from dsreplay.ds._kernels import (
+    ATTRACTOR,
+    FASTMATH,
+    POLISHING,
+    attractor,
+    eq3,
+    speed_scale,
+    switches,
+)
 
-#: LLVM fast-math flags without nnan/ninf, so NaN and inf still behave as in numpy.
-FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+__all__ = ["ATTRACTOR", "POLISHING", "kernel_constants", "replay_kernel", "windows_kernel"]
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", inline="always")
@@ -35,48 +42,26 @@ def _prep(kind: int, th: Any, pre: Any) -> None:
 def _eval_set(kind: int, c: Any, XT: Any, u: int, th: Any, pre: Any, F: Any, j: int) -> None:
     """F[:, j, k] = f(x_k; th) for the K window points XT[u, :, k] (one parameter set).
 
-    Eq. 3 (polishing) or -kp (x - xbar) (attractor), norm-clipped; the loop over k has no
-    branches so that it vectorises.
+    Eq. 3 (polishing) or -kp (x - xbar) (attractor), norm-clipped (``dsreplay.ds._kernels``);
+    the loop over k has no branches so that it vectorises.
     """
     m = XT.shape[1]
     K = XT.shape[2]
     if kind == POLISHING:
-        co = pre[0]
-        si = pre[1]
-        ia = pre[2]
-        ib = pre[3]
-        a = th[2]
-        b = th[3]
-        cx = th[0]
-        cy = th[1]
-        om = c[0]
-        rate = c[1]
-        r0 = c[2]
-        lim = c[3]
         for k in range(K):
-            dx = XT[u, 0, k] - cx
-            dy = XT[u, 1, k] - cy
-            z1 = (co * dx + si * dy) * ia
-            z2 = (co * dy - si * dx) * ib
-            r = max(math.sqrt(z1 * z1 + z2 * z2), 1e-12)
-            kk = -rate * (1.0 - r0 / r)
-            v1 = a * (kk * z1 - om * z2)
-            v2 = b * (kk * z2 + om * z1)
-            o0 = co * v1 - si * v2
-            o1 = si * v1 + co * v2
-            sc = min(1.0, lim / math.sqrt(o0 * o0 + o1 * o1 + 1e-300))
+            o0, o1 = eq3(XT[u, 0, k] - th[0], XT[u, 1, k] - th[1], pre[0], pre[1], pre[2],
+                         pre[3], th[2], th[3], c[0], c[1], c[2])
+            sc = speed_scale(o0 * o0 + o1 * o1, c[3])
             F[0, j, k] = o0 * sc
             F[1, j, k] = o1 * sc
     else:
-        kp = c[0]
-        lim = c[1]
         for k in range(K):
-            s2 = 1e-300
+            s2 = 0.0
             for i in range(m):
-                v = -kp * (XT[u, i, k] - th[i])
+                v = attractor(XT[u, i, k], th[i], c[0])
                 F[i, j, k] = v
                 s2 += v * v
-            sc = min(1.0, lim / math.sqrt(s2))
+            sc = speed_scale(s2, c[1])
             for i in range(m):
                 F[i, j, k] *= sc
 
@@ -205,13 +190,8 @@ def replay_kernel(kind: int, consts: Any, Xw: Any, Vw: Any, gate: Any, fnow: Any
             for i in range(m):
                 dd = Xw[u, 0, i] - theta[idx[i]]
                 d2 += dd * dd
-            if math.sqrt(d2) < switch_radius and fnow[u] < force_threshold:
+            if switches(math.sqrt(d2), fnow[u], switch_radius, force_threshold):
                 step = (step + 1) % ncycle
-
-
-def kind_of(settings: dict[str, Any]) -> int | None:
-    """The kernel kind of a built-in task, or None (use the reference path)."""
-    return {"polishing": POLISHING, "attractor": ATTRACTOR}.get(str(settings.get("ds")))
 
 
 def kernel_constants(kind: int, constants: dict[str, float]) -> np.ndarray[Any, Any]:

@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from dsreplay.adaptation._fast import kernel_constants, kind_of, replay_kernel, windows_kernel
+from dsreplay.adaptation._fast import kernel_constants, replay_kernel, windows_kernel
 from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.adaptation.law import coordinate_scale, law_step, sample_offsets
 from dsreplay.ds.base import Task
@@ -177,7 +177,7 @@ def replay(task: Task, streams: Streams, hyper: Hyperparameters,
     if w.x.shape[1] != hyper.samples:
         raise ConfigError("adaptation.samples", "windows were made for other samples")
     scale = coordinate_scale(params, hyper)
-    kind = kind_of(task.settings)
+    kind = task.kernel
     if engine == "fast" and kind is None:
         raise ConfigError("engine", f"no compiled kernel for task {task.kind!r}")
     use_fast = kind is not None and engine != "reference"

@@ -17,6 +17,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dsreplay.ds import _kernels
 from dsreplay.ds.params import Parameters
 from dsreplay.errors import ConfigError
 
@@ -32,10 +33,7 @@ def limit_norm(v: Array, limit: float) -> Array:
     """
     if not np.isfinite(limit):
         return v
-    norm = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
-    big = np.real(norm) > limit
-    safe = np.where(big, norm, 1.0)
-    return np.where(big, v * (limit / safe), v)
+    return np.asarray(v * _kernels.speed_scale(np.sum(v * v, axis=-1, keepdims=True), limit))
 
 
 class DynamicalSystem(ABC):
@@ -65,6 +63,11 @@ class DynamicalSystem(ABC):
     def constants(self) -> dict[str, float]:
         """The DS's fixed constants, for reports."""
         return {}
+
+    def compiled_kernel(self) -> int | None:
+        """The kind of :mod:`dsreplay.ds._kernels` that computes exactly this DS, or None
+        (a DS of your own, or a subclass of a built-in: the vectorised path)."""
+        return None
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,18 @@ class Task:
     def mode_names(self) -> tuple[str, ...]:
         return tuple(m.name for m in self.modes)
 
+    @property
+    def ds_kinds(self) -> tuple[str, ...]:
+        """The kind (``DynamicalSystem.name``) of each mode's DS: what the task is made of."""
+        return tuple(m.ds.name for m in self.modes)
+
+    @property
+    def kernel(self) -> int | None:
+        """The compiled kernel all modes share (``dsreplay.ds._kernels.POLISHING`` or
+        ``ATTRACTOR``), or None: the law then runs on the vectorised reference path."""
+        kinds = {m.ds.compiled_kernel() for m in self.modes}
+        return kinds.pop() if len(kinds) == 1 else None
+
     def default_parameters(self) -> Parameters:
         return self.parameters
 
@@ -164,7 +179,7 @@ class Task:
         mode = self.modes[self.cycle[step]]
         target = np.asarray(theta)[list(mode.index)]
         dist = float(np.linalg.norm(np.asarray(x) - target))
-        if dist < self.switch_radius and force_norm < force_threshold:
+        if _kernels.switches(dist, force_norm, self.switch_radius, force_threshold):
             return (step + 1) % len(self.cycle)
         return step
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+from dsreplay.ds import _kernels
 from dsreplay.ds.base import Array, DynamicalSystem, limit_norm
 
 
@@ -32,7 +33,10 @@ class AttractorDS(DynamicalSystem):
 
     def __call__(self, x: Array, theta: Array) -> Array:
         """xdot_d = -K_p (x - xbar) with the velocity limit."""
-        return limit_norm(-self.kp * (x - theta), self.velocity_limit)
+        return limit_norm(_kernels.attractor(x, theta, self.kp), self.velocity_limit)
+
+    def compiled_kernel(self) -> int | None:
+        return _kernels.ATTRACTOR if type(self) is AttractorDS else None
 
     def constants(self) -> dict[str, float]:
         return {"kp": self.kp, "velocity_limit": self.velocity_limit}

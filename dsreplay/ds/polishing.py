@@ -14,19 +14,8 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dsreplay.ds.base import Array, DynamicalSystem, limit_norm
-
-
-def base_limit_cycle(z1: Array, z2: Array, omega: float, rate: float,
-                     radius: float) -> tuple[Array, Array]:
-    """fhat(z): r' = -rate (r - r0), angle' = omega, in Cartesian form.
-
-    z' = -rate (1 - r0 / r) z + omega [-z2, z1]. Complex-safe; r is floored at 1e-12.
-    """
-    r = np.sqrt(z1 * z1 + z2 * z2)
-    r = np.where(np.real(r) < 1e-12, 1e-12, r)
-    k = -rate * (1.0 - radius / r)
-    return k * z1 - omega * z2, k * z2 + omega * z1
+from dsreplay.ds import _kernels
+from dsreplay.ds.base import Array, DynamicalSystem
 
 
 @dataclass(frozen=True)
@@ -50,15 +39,12 @@ class PolishingDS(DynamicalSystem):
     def __call__(self, x: Array, theta: Array) -> Array:
         """Eq. 3: f(x; Theta) = R(phi) diag(a, b) fhat(diag(1/a, 1/b) R(phi)^T (x - c))."""
         cx, cy, a, b, phi = (theta[..., i] for i in range(5))
-        dx = x[..., 0] - cx
-        dy = x[..., 1] - cy
-        c, s = np.cos(phi), np.sin(phi)
-        z1 = (c * dx + s * dy) / a
-        z2 = (c * dy - s * dx) / b
-        w1, w2 = base_limit_cycle(z1, z2, self.omega, self.convergence_rate, self.radius)
-        v1, v2 = a * w1, b * w2
-        v = np.stack((c * v1 - s * v2, s * v1 + c * v2), axis=-1)
-        return limit_norm(v, self.velocity_limit)
+        v0, v1 = _kernels.polishing(x[..., 0], x[..., 1], cx, cy, a, b, phi, self.omega,
+                                    self.convergence_rate, self.radius, self.velocity_limit)
+        return np.stack((v0, v1), axis=-1)
+
+    def compiled_kernel(self) -> int | None:
+        return _kernels.POLISHING if type(self) is PolishingDS else None
 
     def canonical(self, theta: ArrayLike) -> NDArray[np.float64]:
         """Canonical (a >= b, phi in (-pi/2, pi/2]); f is unchanged by the map.

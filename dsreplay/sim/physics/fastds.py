@@ -2,20 +2,20 @@
 
 ``task.velocity`` is vectorised numpy: ideal for the law's (K, 2q+1, m) evaluations, but about
 80 us for a single point, which is most of a control tick. For the built-in systems (Eq. 3 on
-the polar limit cycle; the linear attractor) :func:`point_velocity` returns an equivalent
-plain-float function. It is checked against ``task.velocity`` on random points when built and
-abandoned (falling back to ``task.velocity``) on any mismatch, so a changed DS cannot
-silently diverge from the library's.
+the polar limit cycle; the linear attractor) :func:`point_velocity` returns a plain-float
+function made of the same formulas (:mod:`dsreplay.ds._kernels`, compiled). It is checked
+against ``task.velocity`` on random points when built and abandoned (falling back to
+``task.velocity``) on any mismatch, so a changed DS cannot silently diverge from the library's.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from dsreplay.ds import _kernels
 from dsreplay.ds.base import Task
 from dsreplay.ds.pickplace import AttractorDS
 from dsreplay.ds.polishing import PolishingDS
@@ -25,24 +25,12 @@ PointField = Callable[[FloatArray, FloatArray, int], FloatArray]
 
 
 def _polishing(ds: PolishingDS) -> Callable[[FloatArray, FloatArray], FloatArray]:
-    omega, rate, r0, vmax = ds.omega, ds.convergence_rate, ds.radius, ds.velocity_limit
+    consts = (ds.omega, ds.convergence_rate, ds.radius, ds.velocity_limit)
 
     def f(x: FloatArray, th: FloatArray) -> FloatArray:
-        cx, cy, a, b, phi = float(th[0]), float(th[1]), float(th[2]), float(th[3]), float(th[4])
-        dx, dy = float(x[0]) - cx, float(x[1]) - cy
-        c, s = math.cos(phi), math.sin(phi)
-        z1 = (c * dx + s * dy) / a
-        z2 = (c * dy - s * dx) / b
-        r = math.hypot(z1, z2)
-        r = max(r, 1e-12)
-        k = -rate * (1.0 - r0 / r)
-        w1, w2 = k * z1 - omega * z2, k * z2 + omega * z1
-        v1, v2 = a * w1, b * w2
-        out = np.array([c * v1 - s * v2, s * v1 + c * v2])
-        n = math.hypot(out[0], out[1])
-        if n > vmax:
-            out *= vmax / n
-        return out
+        return np.array(_kernels.polishing_jit(float(x[0]), float(x[1]), float(th[0]),
+                                               float(th[1]), float(th[2]), float(th[3]),
+                                               float(th[4]), *consts))
 
     return f
 
@@ -51,11 +39,8 @@ def _attractor(ds: AttractorDS) -> Callable[[FloatArray, FloatArray], FloatArray
     kp, vmax = ds.kp, ds.velocity_limit
 
     def f(x: FloatArray, th: FloatArray) -> FloatArray:
-        out = -kp * (np.asarray(x, dtype=np.float64) - th)
-        n = math.sqrt(float(out @ out))
-        if n > vmax:
-            out *= vmax / n
-        return np.asarray(out, dtype=np.float64)
+        out = _kernels.attractor(np.asarray(x, dtype=np.float64), th, kp)
+        return np.asarray(out * _kernels.speed_scale(float(out @ out), vmax), dtype=np.float64)
 
     return f
 
@@ -68,9 +53,10 @@ def point_velocity(task: Task, rng: np.random.Generator | None = None) -> PointF
 
     fast: list[Callable[[FloatArray, FloatArray], FloatArray]] = []
     for m in task.modes:
-        if type(m.ds) is PolishingDS:
+        kernel = m.ds.compiled_kernel()
+        if kernel == _kernels.POLISHING and isinstance(m.ds, PolishingDS):
             fast.append(_polishing(m.ds))
-        elif type(m.ds) is AttractorDS:
+        elif kernel == _kernels.ATTRACTOR and isinstance(m.ds, AttractorDS):
             fast.append(_attractor(m.ds))
         else:
             return library

@@ -1,0 +1,96 @@
+"""One DS definition: dsreplay/ds/_kernels.py's formulas in their numpy, compiled and task forms."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import truthgen
+
+from dsreplay.ds import _kernels, make_task
+from dsreplay.ds.base import Mode, Task
+from dsreplay.ds.polishing import PolishingDS
+
+ROOT = Path(__file__).resolve().parents[1] / "dsreplay"
+
+
+def _points(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    g = np.random.default_rng(seed)
+    theta = g.uniform(truthgen.LOWER, truthgen.UPPER, (n, 5))
+    x = theta[:, :2] + g.normal(0.0, 0.15, (n, 2))
+    return x, theta
+
+
+def test_polishing_kernel_equals_an_independent_eq3() -> None:
+    """The library's Eq. 3 against tests/truthgen.py's own, written apart from dsreplay."""
+    x, theta = _points(500)
+    task = make_task("polishing")
+    np.testing.assert_allclose(task.velocity(x, theta), truthgen.field_polishing(x, theta),
+                               rtol=1e-12, atol=1e-15)
+
+
+def test_compiled_and_numpy_forms_agree() -> None:
+    x, theta = _points(300, seed=1)
+    c = (truthgen.OMEGA, truthgen.RATE, truthgen.RADIUS, truthgen.VLIM)
+    vec = np.stack(_kernels.polishing(x[:, 0], x[:, 1], *theta.T, *c), axis=-1)
+    one = np.array([_kernels.polishing_jit(*xi, *th, *c) for xi, th in zip(x, theta, strict=True)])
+    np.testing.assert_allclose(one, vec, rtol=1e-12, atol=1e-15)
+
+
+def test_complex_step_through_the_kernel() -> None:
+    """The numpy form stays complex-safe: a complex step gives the central difference."""
+    ds = PolishingDS()
+    x = np.array([-0.43, 0.05])
+    th = np.array([-0.5, 0.0, 0.1, 0.13, 0.4])
+    for j in range(5):
+        e = np.zeros(5)
+        e[j] = 1.0
+        cs = np.imag(ds(x.astype(complex), th + 1e-30j * e)) / 1e-30
+        fd = (ds(x, th + 1e-6 * e) - ds(x, th - 1e-6 * e)) / 2e-6
+        np.testing.assert_allclose(cs, fd, rtol=1e-5, atol=1e-8)
+
+
+def test_speed_scale_clips_to_the_limit() -> None:
+    v = np.array([[3.0, 4.0], [0.03, 0.04], [0.0, 0.0]])
+    out = v * _kernels.speed_scale(np.sum(v * v, axis=-1, keepdims=True), 0.2)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=-1), [0.2, 0.05, 0.0])
+    assert _kernels.speed_scale(25.0, np.inf) == 1.0
+
+
+def test_one_way_to_ask_a_task_its_ds_kinds() -> None:
+    pol, pp, att = make_task("polishing"), make_task("pickplace"), make_task("attractor")
+    assert pol.ds_kinds == ("polishing",)
+    assert pp.ds_kinds == ("attractor",) * 3
+    assert (pol.kernel, pp.kernel, att.kernel) == (_kernels.POLISHING, _kernels.ATTRACTOR,
+                                                    _kernels.ATTRACTOR)
+
+    @dataclass(frozen=True)
+    class Faster(PolishingDS):  # a subclass may change the field: no compiled kernel
+        def __call__(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
+            return 2 * super().__call__(x, theta)
+
+    sub = Task("faster", (Mode("faster", Faster(), tuple(range(5))),), (0,), pol.parameters)
+    assert sub.kernel is None and sub.ds_kinds == ("polishing",)
+
+
+def test_switching_rule() -> None:
+    assert _kernels.switches(0.01, 1.0, 0.05, 10.0)
+    assert not _kernels.switches(0.01, 12.0, 0.05, 10.0)  # pushed: stay
+    assert not _kernels.switches(0.06, 1.0, 0.05, 10.0)  # not there yet
+    task = make_task("pickplace")
+    theta = task.parameters.init
+    pick = theta[list(task.modes[0].index)]
+    assert task.next_step(0, pick + 0.01, theta, 1.0, 10.0) == 1
+    assert task.next_step(0, pick + 0.01, theta, 11.0, 10.0) == 0
+
+
+def test_each_formula_is_written_once() -> None:
+    """The limit cycle's radial term and the attractor's law appear in _kernels.py only."""
+    needles = ("(1.0 - radius / r)", "(1.0 - r0 / r)", "-kp * (x")
+    for path in ROOT.rglob("*.py"):
+        if path.name == "_kernels.py":
+            continue
+        text = path.read_text()
+        for n in needles:
+            assert n not in text, f"{n!r} written again in {path}"
