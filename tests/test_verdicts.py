@@ -8,6 +8,7 @@ against the generator's Theta(t) and intent, never against dsreplay's own number
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -113,6 +114,8 @@ def test_still_human_hold(tmp_path: Path) -> None:
     assert pe["satisfied"] is False and pe["rank"] <= 2
     assert pe["worst_window"][0] >= 8.0 and pe["window"] == pytest.approx(1.0)
     assert seg["converged"] is False
+    # a human holding still is no Eq. 8 human: the fit says so, naming its residual figure
+    assert any("segments[0].estimate.rms_residual" in w for w in res["warnings"])
 
 
 def test_under_the_gate_explains_itself(tmp_path: Path) -> None:
@@ -147,3 +150,12 @@ def test_workspace_outside_the_bounds(tmp_path: Path) -> None:
     sets = {"task": {"params": {"cx": {"init": -0.25, "min": -0.3, "max": -0.1}}}}
     _, res = _case(tmp_path, "workspace", sets=sets, duration=6.0, interactions=[(1.0, 5.0)])
     assert any("outside task.params.cx = [-0.3, -0.1]" in w for w in res["warnings"])
+
+
+def test_wrench_bias_is_named(tmp_path: Path) -> None:
+    case = polishing_case(intent=INTENT, theta0=THETA0, duration=8.0,
+                          interactions=[(2.0, 5.0)], epsilon=8.0, window=1.0, samples=5,
+                          dt=0.05)
+    biased = replace(case, force=case.force + np.array([3.0, -2.0, -4.0]))
+    res = fit(write_case(biased, tmp_path / "bias.mcap")).results
+    assert any("streams.wrench_bias" in w for w in res["warnings"])
