@@ -80,6 +80,13 @@ def attractor(x: Any, xbar: Any, kp: float) -> Any:
 
 
 @_jitable
+def attractor_point(x: Any, xbar: Any, kp: float, limit: float) -> Any:
+    """One point's attractor velocity, norm-clipped: x, xbar (m,) arrays."""
+    v = attractor(x, xbar, kp)
+    return v * speed_scale(np.sum(v * v), limit)
+
+
+@_jitable
 def switches(dist: float, force_norm: float, switch_radius: float,
              force_threshold: float) -> bool:
     """The paper's post-condition for moving to the next DS (Sec. II-B-2): the attractor is
@@ -90,3 +97,4 @@ def switches(dist: float, force_norm: float, switch_radius: float,
 #: One point at a time from Python (the simulator's control tick): no fast-math, so that it
 #: equals the numpy path to rounding.
 polishing_jit = njit(cache=True, error_model="numpy")(polishing)
+attractor_point_jit = njit(cache=True, error_model="numpy")(attractor_point)

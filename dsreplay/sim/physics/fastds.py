@@ -39,8 +39,9 @@ def _attractor(ds: AttractorDS) -> Callable[[FloatArray, FloatArray], FloatArray
     kp, vmax = ds.kp, ds.velocity_limit
 
     def f(x: FloatArray, th: FloatArray) -> FloatArray:
-        out = _kernels.attractor(np.asarray(x, dtype=np.float64), th, kp)
-        return np.asarray(out * _kernels.speed_scale(float(out @ out), vmax), dtype=np.float64)
+        return np.asarray(_kernels.attractor_point_jit(np.asarray(x, dtype=np.float64),
+                                                       np.asarray(th, dtype=np.float64), kp,
+                                                       vmax))
 
     return f
 
