@@ -77,7 +77,7 @@ def _mutated(tmp: Path, fmt: str, orig: Path, data: bytes) -> Path:
 
 # DSREPLAY_FUZZ_EXAMPLES=1000 for a long run; the default keeps the test near 20 s.
 FUZZ = settings(max_examples=int(os.environ.get("DSREPLAY_FUZZ_EXAMPLES", "40")),
-                deadline=None, database=None,
+                deadline=None, database=None, derandomize=True,  # the same cases every run
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
 
