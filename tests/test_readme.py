@@ -1,7 +1,8 @@
 """The README is executable (issue 9 item 6).
 
 Every ```toml block of README.md loads through the configuration, and every line of a fenced
-code block that starts with ``dsreplay ``, ``make `` or ``python datasets/`` runs, on small
+code block that starts with ``dsreplay ``, ``make `` or ``python datasets/`` (after an
+optional ``$ `` prompt) runs, on small
 logs made here, whatever the README holds when the test runs. Names in capitals are the
 README's placeholders; :data:`SUBSTITUTIONS` says what each becomes. A ```python block whose
 first line is ``# NAME.py`` is written to NAME.py in the working folder first.
@@ -78,8 +79,8 @@ def blocks(text: str) -> list[Block]:
 def commands(block: Block) -> list[str]:
     if block.lang in ("toml", "python"):
         return []
-    return [ln.strip() for ln in block.text.splitlines()
-            if ln.strip().startswith(("dsreplay ", "make ", "python datasets/"))]
+    lines = [ln.strip().removeprefix("$ ").strip() for ln in block.text.splitlines()]
+    return [ln for ln in lines if ln.startswith(("dsreplay ", "make ", "python datasets/"))]
 
 
 ALL = blocks(README.read_text(encoding="utf-8"))
