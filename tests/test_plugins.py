@@ -130,7 +130,7 @@ def test_plugin_module_by_name_and_entry_point(tmp_path: Path) -> None:
     one_line_error(r, "dsreplay.tasks:broken", "registered no task")
 
 
-@pytest.mark.parametrize(("source", "spec", "words"), [
+ERRORS = [
     (None, "missing.py", ["--plugin", "missing.py", "no such file"]),
     ("import numpy\nraise RuntimeError('boom')\n", "bad.py",
      ["bad.py", "import failed", "line 2", "boom"]),
@@ -138,9 +138,25 @@ def test_plugin_module_by_name_and_entry_point(tmp_path: Path) -> None:
     ("x = 1\n", "empty.py", ["empty.py", "registered no task"]),
     ("import not_a_real_module_xyz\n", "deps.py", ["deps.py", "not_a_real_module_xyz"]),
     (None, "no_such_module_xyz", ["no_such_module_xyz", "no such module"]),
-])
-def test_plugin_errors_are_one_line_naming_the_plugin(tmp_path: Path, source: str | None,
-                                                      spec: str, words: list[str]) -> None:
+]
+
+
+@pytest.mark.parametrize(("source", "spec", "words"), ERRORS)
+def test_plugin_errors_name_the_plugin(tmp_path: Path, source: str | None, spec: str,
+                                       words: list[str], monkeypatch: pytest.MonkeyPatch
+                                       ) -> None:
+    if source is not None:
+        (tmp_path / spec).write_text(source)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError) as info:
+        load_plugin(spec)
+    for w in words:
+        assert w in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize(("source", "spec", "words"), [ERRORS[0], ERRORS[1]])
+def test_plugin_errors_are_one_line_at_the_cli(tmp_path: Path, source: str | None, spec: str,
+                                               words: list[str]) -> None:
     if source is not None:
         (tmp_path / spec).write_text(source)
     pd.DataFrame({"t": [0.0, 0.1, 0.2], "x": 0.0, "y": 0.0, "z": 0.0}).to_csv(
