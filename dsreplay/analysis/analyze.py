@@ -202,15 +202,19 @@ def _reference(seg: Segment, references: Sequence[tuple[float, float, ArrayLike]
 
 
 def _noise_floor(task: Task, streams: Streams, sel: NDArray[np.bool_],
-                 modes: NDArray[np.int64], theta_star: FloatArray) -> float | None:
-    """J's noise floor: 1/2 mean ||f(x; Theta*) - xdot||^2 over the segment's last fifth
-    (the per-sample cost the law would have there with Theta = Theta*)."""
+                 modes: NDArray[np.int64], theta_star: FloatArray, theta_r: FloatArray,
+                 alpha: float) -> float | None:
+    """J's noise floor: 1/2 mean ||eta||^2 over the segment's last fifth, with eta the
+    residual of Eq. 8, xdot - (1 - alpha) f(x; Theta_r) - alpha f(x; Theta*) (the per-sample
+    cost the law would have there at Theta_r = Theta*)."""
     idx = np.flatnonzero(sel)
     if idx.size < 5:
         return None
     idx = idx[-max(5, idx.size // 5):]
     th = np.broadcast_to(theta_star, (idx.size, theta_star.size))
-    e = task.velocity_modes(streams.x[idx], th, modes[idx]) - streams.xdot[idx]
+    x, md = streams.x[idx], modes[idx]
+    e = ((1.0 - alpha) * task.velocity_modes(x, theta_r[idx], md)
+         + alpha * task.velocity_modes(x, th, md) - streams.xdot[idx])
     v = float(0.5 * np.nanmean(np.sum(e * e, axis=1)))
     return v if np.isfinite(v) else None
 
@@ -218,13 +222,14 @@ def _noise_floor(task: Task, streams: Streams, sel: NDArray[np.bool_],
 def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float,
               theta_end: FloatArray) -> list[str]:
     """Fitted parameters whose estimate lies on a bound: within ``frac`` of the range (or
-    its own 95 % half-width) of it, or within 5 % of the range of a bound at which the law's
-    Theta ends clamped (the law pushes past the bound: the intent lies beyond it)."""
+    twice its 95 % half-width, up to 5 % of the range) of it, or within 5 % of the range of a
+    bound at which the law's Theta ends clamped (the law pushes past the bound: the intent
+    lies beyond it)."""
     if est is None:
         return []
     span = params.span
     ci = np.where(np.isfinite(est.theta_star_ci), est.theta_star_ci, 0.0)
-    reach = np.maximum(frac * span, 2.0 * ci)
+    reach = np.maximum(frac * span, np.minimum(2.0 * ci, 0.05 * span))
     to_lo = np.abs(est.theta_star - params.lower)
     to_hi = np.abs(params.upper - est.theta_star)
     near = (to_lo <= reach) | (to_hi <= reach)
@@ -332,7 +337,8 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
                 missing = ""
             else:
                 missing = "no reference Theta* overlaps the segment"
-        noise = (_noise_floor(task, streams, sel_s, modes_s, star_full)
+        noise = (_noise_floor(task, streams, sel_s, modes_s, star_full, theta_r,
+                              alpha if est is not None else 1.0)
                  if star_full is not None else None)
         conv = judge_convergence(
             tu, u, result.cost[sel_u], seg_names, span, u_star=u_star, u_ci=u_ci,

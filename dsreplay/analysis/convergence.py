@@ -184,6 +184,12 @@ def judge_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, names: lis
     whole_rate = (_fit_rate(ts[tail_sel], np.maximum(scaled[tail_sel], 1e-12))
                   if scaled is not None else None)
     approaching = whole_rate is not None and whole_rate > 0
+    # J at its noise floor: the floor plus the cost the tolerance band allows (Eq. 8:
+    # e = alpha S (theta - theta*) + eta), with a factor 2 of slack
+    tj = np.where(ident, tols, 0.0)
+    band = 0.5 * alpha**2 * float(tj @ np.abs(G) @ tj)
+    allowed = 2.0 * ((noise_floor or 0.0) + band)
+    at_floor = noise_floor is not None and c1 <= allowed
     for j, name in enumerate(names):
         ci = float(ci_all[j])
         tol = float(tols[j])
@@ -206,6 +212,11 @@ def judge_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, names: lis
             status, why = "not identified", (f"{name} not identified: Theta*'s interval "
                                               f"(+-{ci * span[j]:.3g}) spans over a quarter "
                                               "of its range; not judged")
+        elif unexcited[j] > 0.5 and d_end > tol and at_floor:
+            status, why = "not identified", (f"{name} not identified: its direction is not "
+                                              "excited in this segment and J is at its noise "
+                                              "floor (the motion does not depend on it); not "
+                                              "judged")
         elif i_in < t.size and T - float(ts[i_in]) >= min(hold, 0.5 * T):
             status, why = "converged", ""
             item["convergence_time"] = float(ts[i_in])
@@ -251,11 +262,6 @@ def judge_convergence(t: FloatArray, u: FloatArray, cost: FloatArray, names: lis
     statuses = {p["status"] for p in judged}
     status = next((s for s in STATUS_ORDER if s in statuses), "converged")
     reasons = [p["reason"] for p in params if p["reason"]]
-    # J at its noise floor: the floor plus the cost the tolerance band allows (Eq. 8:
-    # e = alpha S (theta - theta*) + eta), with a factor 2 of slack
-    tj = np.where(ident, tols, 0.0)
-    band = 0.5 * alpha**2 * float(tj @ np.abs(G) @ tj)
-    allowed = 2.0 * ((noise_floor or 0.0) + band)
     conv_time = None
     if status == "converged":
         if noise_floor is not None and c1 > allowed:
