@@ -141,9 +141,9 @@ def test_as_dict_reports_the_model_and_is_json() -> None:
 
 def test_bad_choices_raise_config_errors() -> None:
     case = _case(0.0, 0)
-    with pytest.raises(ConfigError, match=r"analysis\.model"):
+    with pytest.raises(ConfigError, match=r"^model"):
         _estimate(case, model="eq9")
-    with pytest.raises(ConfigError, match=r"analysis\.ci_method"):
+    with pytest.raises(ConfigError, match=r"^ci_method"):
         _estimate(case, ci_method="bootstrap")
 
 

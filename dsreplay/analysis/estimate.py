@@ -364,9 +364,9 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     ``"iid"``.
     """
     if model not in ("auto", "eq8", "eq8-lag"):
-        raise ConfigError("analysis.model", f"must be auto, eq8 or eq8-lag, got {model!r}")
+        raise ConfigError("model", f"must be auto, eq8 or eq8-lag, got {model!r}")
     if ci_method not in ("hac", "iid"):
-        raise ConfigError("analysis.ci_method", f"must be hac or iid, got {ci_method!r}")
+        raise ConfigError("ci_method", f"must be hac or iid, got {ci_method!r}")
     n = x.shape[0]
     if n < 10:
         raise DataError(f"a segment needs at least 10 samples for the batch estimate, has {n}")
