@@ -9,7 +9,8 @@ Per adapted parameter, in the law's normalised coordinates u (distance d(t) = |u
 - ``stalled``: not approaching (or needing more than ``horizon`` times the segment's length),
   with a reason: a bound, an unexcited direction, epsilon too small for the segment;
 - ``diverging``: moving away from Theta*;
-- ``not identified``: Theta*'s interval spans more than a quarter of the range (not judged).
+- ``not identified``: Theta*'s interval spans more than a quarter of the range, or the
+  parameter's direction is not excited while J is at its noise floor (not judged).
 
 The segment is ``converged`` when every judged parameter is and J has fallen to its noise
 floor (1/2 ||f(x; Theta*) - xdot||^2 at the segment's end, plus the cost the tolerance
