@@ -42,6 +42,7 @@ from dsreplay.streams.align import AlignInput, align
 from dsreplay.streams.load import StreamConfig, load_streams, peek_metadata
 from dsreplay.streams.select import AmbiguousStreamsError
 from dsreplay.streams.series import Streams
+from dsreplay.streams.validate import Limits, validate_streams
 from dsreplay.velocity.api import fill_velocity
 
 FloatArray = NDArray[np.float64]
@@ -79,7 +80,7 @@ def split_demonstrations(t: FloatArray, max_gap: float, min_duration: float = 0.
     return out
 
 
-def _pose_only(path: Path, cfg: StreamConfig, err: AmbiguousStreamsError
+def _pose_only(path: Path, cfg: StreamConfig, err: AmbiguousStreamsError, limits: Limits
                ) -> tuple[Streams, dict[str, Any]]:
     """Read a log that has a pose (and maybe a twist) but no wrench stream."""
     poses = cfg.pose or (err.candidates.get("pose") or [("", "")])[0][0]
@@ -100,6 +101,8 @@ def _pose_only(path: Path, cfg: StreamConfig, err: AmbiguousStreamsError
                                              twist=series[1] if len(series) > 1 else None,
                                              axes=tuple(cfg.axes), log_span=log.duration))
         warnings = [w for w in warnings if not w.startswith("wrench (none)")]
+        streams, checked = validate_streams(streams, limits)  # values checked on entry
+        warnings += checked
         info = {**streams.info, "format": log.format, "path": str(log.path),
                 "warnings": [*log.warnings, *warnings],
                 "streams": {"pose": {"topic": poses, "type": pose.msgtype},
@@ -112,14 +115,16 @@ def _pose_only(path: Path, cfg: StreamConfig, err: AmbiguousStreamsError
     return dataclasses.replace(streams, info=info), load_info
 
 
-def load_demonstration(path: str | Path, cfg: StreamConfig) -> tuple[Streams, dict[str, Any]]:
+def load_demonstration(path: str | Path, cfg: StreamConfig, limits: Limits | None = None
+                       ) -> tuple[Streams, dict[str, Any]]:
     """The streams of one demonstration log; a log without a wrench stream is fine."""
+    lim = limits or Limits()
     try:
-        streams, report = load_streams(path, cfg)
+        streams, report = load_streams(path, cfg, limits=lim)
     except AmbiguousStreamsError as err:
         if set(err.problems) != {"wrench"} or err.candidates.get("wrench"):
             raise
-        return _pose_only(Path(path), cfg, err)
+        return _pose_only(Path(path), cfg, err, lim)
     info = report.to_dict()
     info.pop("metadata", None)
     return streams, info
@@ -204,7 +209,10 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
                               axes=tuple(s.axes or ("x", "y")), time_source=s.time_source,
                               child_frame=s.child_frame, pose_field=s.pose_field,
                               twist_field=s.twist_field, wrench_field=s.wrench_field,
-                              extras={})
+                              extras={}, pose_frame=s.pose_frame, base_frame=s.base_frame,
+                              wrench_frame=s.wrench_frame, wrench_bias=s.wrench_bias,
+                              tool_mass=s.tool_mass, tool_com=s.tool_com,
+                              force_threshold=cfg.hyper.force_threshold)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     gap = cfg.analysis.merge_gap
@@ -212,7 +220,7 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
     for i, path in enumerate(files):
         if progress:
             progress(f"reading {path.name}", 0.3 * i / len(files))
-        streams_i, info_i = load_demonstration(path, stream_cfg)
+        streams_i, info_i = load_demonstration(path, stream_cfg, cfg.streams.limits)
         infos.append(info_i)
         rel = streams_i.t - streams_i.t[0]
         found = split_demonstrations(rel, gap, cfg.analysis.min_duration)
