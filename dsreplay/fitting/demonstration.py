@@ -88,6 +88,10 @@ def _pose_only(path: Path, cfg: StreamConfig, err: AmbiguousStreamsError, limits
     twist = cfg.twist or (twists[0] if len(twists) == 1 else None)
     if not poses:
         raise err
+    if cfg.pose_frame:
+        raise DataError(f"{path}: no wrench topic, and a pose composed from the tf tree "
+                        "(--pose-frame) is read only together with a wrench (--wrench-topic)"
+                        "; give a pose topic (--pose-topic) instead")
     with open_log(path) as log:
         reqs = [ReadRequest(poses, "pose", cfg.time_source, cfg.child_frame, cfg.pose_field)]
         if twist and cfg.use_twist:
