@@ -16,7 +16,7 @@ import typer
 from dsreplay.errors import DsreplayError
 from dsreplay.outputs.atomic import OutputFolder
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
                   rich_markup_mode=None,  # plain help: rich costs 0.2 s of every --help
                   help="Replay and analyse physical-interaction adaptation of parameterized "
                        "dynamical systems on recorded logs.")
@@ -65,18 +65,113 @@ def friendly(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-class Progress:
-    """Stage messages on stderr (quiet with --quiet)."""
+VERBOSITY = {"verbose": False}
+"""Set by -v/--verbose (any command): stage times in the progress lines, library logging."""
 
-    def __init__(self, quiet: bool) -> None:
+
+def _set_verbose(value: bool) -> bool:
+    if value:
+        import logging
+
+        VERBOSITY["verbose"] = True
+        logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                            format="dsreplay: %(name)s: %(message)s")
+    return value
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"dsreplay {version('dsreplay')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                                help="Print the version and exit.")] = False
+          ) -> None:
+    pass
+
+
+class Progress:
+    """The one progress display, on stderr: stage lines in stage order (``[ 30%] replay``;
+    the library's ``done`` waits for the CLI's own stages, see :meth:`finish`) and bars for
+    long loops (:meth:`bar`). Nothing with --quiet; elapsed times with --verbose."""
+
+    def __init__(self, quiet: bool, verbose: bool | None = None) -> None:
         self.quiet = quiet
+        self.verbose = VERBOSITY["verbose"] if verbose is None else verbose
         self.last = ""
+        self.fraction = 0.0
+        self.t0 = time.perf_counter()
+        self.finished = False
 
     def __call__(self, stage: str, fraction: float) -> None:
-        if self.quiet or stage == self.last:
+        if self.quiet or stage in (self.last, "done"):
             return
         self.last = stage
-        typer.echo(f"[{fraction * 100:3.0f}%] {stage}", err=True)
+        self.fraction = max(self.fraction, fraction)  # never backwards
+        self.line(f"[{self.fraction * 100:3.0f}%] {stage}")
+
+    def line(self, text: str) -> None:
+        if self.verbose:
+            text += f" ({time.perf_counter() - self.t0:.2f} s)"
+        typer.echo(text, err=True)
+
+    def finish(self) -> None:
+        """``[100%] done``, once, after everything the command writes."""
+        if not self.quiet and not self.finished:
+            self.finished = True
+            self.line("[100%] done")
+
+    def bar(self, label: str, total: float, unit: str) -> Bar:
+        return Bar(self, label, total, unit)
+
+
+class Bar:
+    """A progress bar: rich's (transient) when stderr is a terminal, else a plain line every
+    10 % (no ``\\r`` frames in a redirected stderr)."""
+
+    def __init__(self, owner: Progress, label: str, total: float, unit: str) -> None:
+        self.owner, self.label, self.total, self.unit = owner, label, total, unit
+        self.shown = -1
+        self.live: Any = None
+        if not owner.quiet and sys.stderr.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, TimeRemainingColumn
+            from rich.progress import Progress as RichProgress
+
+            self.live = RichProgress("{task.description}", BarColumn(),
+                                     "{task.completed:.1f}/{task.total:.1f} " + unit,
+                                     TimeRemainingColumn(), console=Console(stderr=True),
+                                     transient=True)
+            self.live.start()
+            self.task = self.live.add_task(label, total=total)
+
+    def __call__(self, fraction: float) -> None:
+        """Show ``fraction`` (0-1) of the total done."""
+        fraction = min(1.0, max(0.0, fraction))
+        if self.owner.quiet:
+            return
+        if self.live is not None:
+            self.live.update(self.task, completed=fraction * self.total, total=self.total)
+            return
+        step = int(fraction * 10 + 1e-9)
+        if step > self.shown:
+            self.shown = step
+            self.owner.line(f"[{step * 10:3d}%] {self.label}: {fraction * self.total:.1f} of "
+                            f"{self.total:g} {self.unit}")
+
+    def count(self, done: int, total: int) -> None:
+        """Show ``done`` of ``total`` items (the total may grow)."""
+        self.total = total
+        self(done / max(1, total))
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
 
 
 def _fmt_vec(names: list[str], values: list[float] | None, ci: list[Any] | None = None) -> str:
@@ -197,6 +292,8 @@ def _flags(pose_field: str | None, twist_field: str | None, wrench_field: str | 
 TaskOpt = Annotated[str | None, typer.Option("--task", help="A built-in or registered task "
                                              "with its defaults (polishing, pickplace).")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")]
+VerboseOpt = Annotated[bool, typer.Option("--verbose", "-v", callback=_set_verbose,
+                                          help="Stage times and library log messages.")]
 PluginOpt = Annotated[list[str] | None, typer.Option("--plugin", metavar="MODULE|FILE.py",
                       help="Import a module or a "
                       ".py file that registers your own DS (register_ds) before the task is "
@@ -230,6 +327,7 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         twist_field: TwistFieldOpt = None, wrench_field: WrenchFieldOpt = None,
         pose_frame: PoseFrameOpt = None, base_frame: BaseFrameOpt = None,
         child_frame: ChildFrameOpt = None, quiet: QuietOpt = False,
+        verbose: VerboseOpt = False,
         no_report: Annotated[bool, typer.Option("--no-report", help="Skip the rerun "
                                                 "recording and the HTML report.")] = False,
         plugin: PluginOpt = None,
@@ -282,6 +380,7 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         _write_views(fr, dest.stage, progress)
     finish_results(fr, dest.stage, t_out, startup)  # results.json last, with timing_s
     dest.commit()
+    progress.finish()
     if not quiet and fr.results.get("mode") == "demonstration":
         from dsreplay.fitting.demonstration import summary_lines
 
@@ -354,6 +453,9 @@ def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
             wrench_field: WrenchFieldOpt = None, pose_frame: PoseFrameOpt = None,
             base_frame: BaseFrameOpt = None, child_frame: ChildFrameOpt = None,
             as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+            quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No notes and "
+                                                "warnings.")] = False,
+            verbose: VerboseOpt = False,
             ) -> None:
     """Topics, types, counts, rates, duration, and the streams fit would use."""
     from dsreplay.streams.load import inspect_log
@@ -386,12 +488,12 @@ def inspect(log: Annotated[Path, typer.Argument(help="The log to look into.")],
             typer.echo(f"  {k:<7} <- {v.get('topic')} ({v.get('type')})")
         else:
             typer.echo(f"  {k:<7} <- {v if v is not None else '(none: estimated/absent)'}")
-    for note in info.get("notes", []):
+    for note in [] if quiet else info.get("notes", []):
         typer.echo(f"  note: {note}")
     _print_tf_and_fields(info)
     if info.get("selection_error"):
         typer.echo(f"cannot choose the streams: {info['selection_error']}")
-    for w in info.get("warnings", []):
+    for w in [] if quiet else info.get("warnings", []):
         typer.echo(f"  warning: {w}")
 
 
@@ -419,59 +521,63 @@ def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Log to write (.mcap, .bag, or a "
                                       "ROS 2 bag folder).")],
     task: Annotated[str, typer.Option("--task", help="polishing | pickplace")] = "polishing",
-    duration: Annotated[float, typer.Option("--duration", help="Logged time [s].")] = 60.0,
+    duration: Annotated[float, typer.Option("--duration", help="Logged time (s).")] = 60.0,
     robot: Annotated[str, typer.Option("--robot", help="LWR4 (KUKA LWR 4+), IIWA, Panda, "
                                        "... (physics engine).")] = "LWR4",
     intent: Annotated[str | None, typer.Option("--intent", help="The human's Theta*: "
                                                "cx=-0.45,cy=0.08,a=0.10,b=0.14,phi=0.5")] = None,
-    interactions: Annotated[str | None, typer.Option("--interactions", help="Intervals [s]: "
+    interactions: Annotated[str | None, typer.Option("--interactions", help="Intervals (s): "
                                                      "10-40,55-85")] = None,
     seed: Annotated[int, typer.Option("--seed")] = 0,
-    log_rate: Annotated[float, typer.Option("--log-rate", help="Logging rate [Hz] (divides "
+    log_rate: Annotated[float, typer.Option("--log-rate", help="Logging rate (Hz) (divides "
                                             "the 500 Hz control rate).")] = 500.0,
     no_adapt: Annotated[bool, typer.Option("--no-adapt", help="The robot keeps Theta(0).")]
     = False,
-    fmt: Annotated[str, typer.Option("--format", help="mcap | ros1 | ros2-sqlite3 | "
-                                     "ros2-mcap")] = "mcap",
+    fmt: Annotated[str | None, typer.Option("--format", help="mcap | ros1 | ros2-sqlite3 | "
+                                            "ros2-mcap (default: ros1 for --out x.bag, "
+                                            "else mcap)")] = None,
     engine: Annotated[str, typer.Option("--engine", help="physics (robosuite/MuJoCo) | "
                                         "kinematic (Eq. 8, exact, fast)")] = "physics",
-    quiet: QuietOpt = False,
+    quiet: QuietOpt = False, verbose: VerboseOpt = False,
 ) -> None:
     """Simulate an interaction log with a known truth (robosuite physics by default)."""
     from dsreplay.sim.run import run_simulation, sim_config
 
+    fmt = _log_format(out, fmt)
     if fmt not in ("mcap", "ros1", "ros2-sqlite3", "ros2-mcap"):
         _fail(f"--format must be mcap, ros1, ros2-sqlite3 or ros2-mcap, got {fmt!r}")
     if engine not in ("physics", "kinematic"):
         _fail(f"--engine must be physics or kinematic, got {engine!r}")
     cfg = sim_config(task, duration, robot, intent, interactions, seed, not no_adapt,
                      {"log_rate": log_rate})
-    bar = None if quiet else _bar(duration)
-    path = run_simulation(cfg, out, engine=engine, format=fmt,  # type: ignore[arg-type]
-                          progress=bar)
-    if bar is not None:
+    bar = Progress(quiet).bar("simulating", duration, "s")
+    try:
+        path = run_simulation(cfg, out, engine=engine, format=fmt,  # type: ignore[arg-type]
+                              progress=bar)
+    finally:
         bar.close()
     if not quiet:
         typer.echo(f"wrote {path}")
 
 
-class _Bar:
-    def __init__(self, total: float) -> None:
-        from tqdm import tqdm
-
-        self.total = total
-        self.bar = tqdm(total=round(total, 1), unit="sim s", file=sys.stderr, leave=False)
-
-    def __call__(self, fraction: float) -> None:
-        self.bar.n = round(min(1.0, fraction) * self.total, 1)
-        self.bar.refresh()
-
-    def close(self) -> None:
-        self.bar.close()
+#: What each --format writes, and the --out extension that names it.
+_EXTENSIONS = {".mcap": ("mcap", "an MCAP file"), ".bag": ("ros1", "a ROS 1 bag")}
 
 
-def _bar(total: float) -> _Bar:
-    return _Bar(total)
+def _log_format(out: Path, fmt: str | None) -> str:
+    """--format, or the one --out's extension names; an extension that contradicts it is
+    refused (``--format ros1 --out x.mcap`` would write a ROS 1 bag named .mcap)."""
+    named = _EXTENSIONS.get(out.suffix.lower())
+    if fmt is None:
+        return named[0] if named else "mcap"
+    if named and named[0] != fmt:
+        _fail(f"--out {out} names {named[1]} but --format {fmt} writes "
+              + ("a ROS 2 bag folder" if fmt.startswith("ros2") else
+                 dict(_EXTENSIONS.values()).get(fmt, fmt))
+              + f": use --format {named[0]}, or an --out without {out.suffix}"
+              + (" (a folder)" if fmt.startswith("ros2") else
+                 f" (e.g. {out.with_suffix('.bag' if fmt == 'ros1' else '.mcap')})"))
+    return fmt
 
 
 def _grid(items: list[str] | None) -> dict[str, list[Any]]:
@@ -526,7 +632,7 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
           twist_field: TwistFieldOpt = None, wrench_field: WrenchFieldOpt = None,
           pose_frame: PoseFrameOpt = None, base_frame: BaseFrameOpt = None,
           child_frame: ChildFrameOpt = None, quiet: QuietOpt = False,
-          plugin: PluginOpt = None) -> None:
+          verbose: VerboseOpt = False, plugin: PluginOpt = None) -> None:
     """Compare hyper-parameters: every configuration a full fit on streams read once."""
     from dsreplay.fitting import fit as run_fit
     from dsreplay.outputs.sweep import run_sweep, write_sweep_outputs
@@ -551,23 +657,18 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
                      pose_field, twist_field, wrench_field, pose_frame, base_frame,
                      child_frame)),
                  command=["dsreplay", *sys.argv[1:]], progress=progress)
-    from tqdm import tqdm
-
-    bar = None if quiet else tqdm(unit="run", file=sys.stderr, leave=False)
+    bar = progress.bar("sweep", 1, "runs")
 
     def tick(done: int, total: int) -> None:
-        if bar is not None:
-            bar.total = total
-            bar.n = done
-            bar.refresh()
+        bar.count(done, total)
 
     df = run_sweep(fr.task, fr.streams, fr.config.hyper, g, random, _ranges(range_) or None,
                    fr.config.analysis, executor, scheduler, workers,  # type: ignore[arg-type]
                    tick, ground_truth=fr.ground_truth)
-    if bar is not None:
-        bar.close()
+    bar.close()
     paths = write_sweep_outputs(df, dest.stage)
     dest.commit()
+    progress.finish()
     if not quiet:
         ok = int((df["status"] == "ok").sum()) if "status" in df else len(df)
         typer.echo(f"{len(df)} configurations ({ok} ok) -> {out_dir}/ "
@@ -579,7 +680,8 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
 def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of dsreplay fit.")],
            out: Annotated[Path | None, typer.Option("--out", "-o", help="Where the "
                           "comparison report goes (several folders).")] = None,
-           quiet: QuietOpt = False, plugin: PluginOpt = None) -> None:
+           quiet: QuietOpt = False, verbose: VerboseOpt = False,
+           plugin: PluginOpt = None) -> None:
     """Re-render a report from its results, or compare several results in one report."""
     from dsreplay.outputs.results import load_results
 
@@ -628,14 +730,77 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
 
 @app.command()
 @friendly
-def view(path: Annotated[Path, typer.Argument(help="A result folder or a .rrd file.")]) -> None:
-    """Open the rerun viewer on a fit's recording."""
-    import subprocess
+def view(path: Annotated[Path, typer.Argument(help="A result folder or a .rrd file.")],
+         web: Annotated[bool, typer.Option("--web", help="Serve rerun's web viewer over HTTP "
+                                           "and print its URL (no display needed).")] = False,
+         bind: Annotated[str, typer.Option("--bind", help="Address the viewer's servers "
+                                           "listen on; 0.0.0.0 to share with other "
+                                           "machines.")] = "127.0.0.1",
+         web_port: Annotated[int, typer.Option("--web-port", help="HTTP port of the web "
+                                               "viewer (0: a free one).")] = 9090,
+         grpc_port: Annotated[int, typer.Option("--grpc-port", help="Port of rerun's gRPC "
+                                                "server (0: a free one).")] = 9876,
+         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the URL "
+                                             "(--web).")] = False,
+         verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Show rerun's own "
+                                               "messages.")] = False) -> None:
+    """Open the rerun viewer on a fit's recording, or serve the web viewer (--web)."""
+    import os
 
     rrd = path / "recording.rrd" if path.is_dir() else path
     if not rrd.exists():
         _fail(f"{rrd}: no recording (run dsreplay fit without --no-report)")
-    raise typer.Exit(subprocess.call([sys.executable, "-m", "rerun", str(rrd)]))
+    if not web and sys.platform.startswith("linux") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        _fail(f"no display to open the rerun viewer on (DISPLAY and WAYLAND_DISPLAY are "
+              f"unset): dsreplay view {path} --web serves it on http://127.0.0.1:{web_port}")
+    grpc_port = _free_port(bind, grpc_port, "--grpc-port")
+    args = ["--bind", bind, "--port", str(grpc_port)]
+    if web:
+        web_port = _free_port(bind, web_port, "--web-port")
+        args = ["--serve-web", *args, "--web-viewer-port", str(web_port)]
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+        host = f"[{host}]" if ":" in host else host
+        typer.echo(f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}"
+                   "%2Fproxy")
+        if not quiet:
+            typer.echo(f"rerun's web viewer on {rrd}, listening on {bind} (Ctrl-C to stop)",
+                       err=True)
+    _exec_rerun([*args, str(rrd.resolve())], verbose)
+
+
+def _free_port(bind: str, port: int, option: str) -> int:
+    """``port`` if it can be bound on ``bind`` (0: a free one), else one line and exit 2."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in bind else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((bind, port))
+        except OSError as exc:
+            _fail(f"cannot listen on {bind} port {port} ({exc.strerror or exc}): choose "
+                  f"another with {option}" + (" or --bind" if port else " or check --bind"))
+        return int(sock.getsockname()[1])
+
+
+def _exec_rerun(args: list[str], verbose: bool) -> None:
+    """Replace this process by rerun's viewer binary (signals go straight to it); its banner
+    and log on stderr only with --verbose."""
+    import os
+    import subprocess
+
+    import rerun_cli  # type: ignore[import-untyped]
+
+    exe = Path(rerun_cli.__file__).with_name("rerun" + (".exe" if os.name == "nt" else ""))
+    cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "rerun_cli", *args]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if os.name != "posix":
+        raise typer.Exit(subprocess.call(cmd, stderr=None if verbose else subprocess.DEVNULL))
+    if not verbose:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+    os.execv(cmd[0], cmd)
 
 
 def main() -> None:
