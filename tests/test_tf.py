@@ -294,11 +294,11 @@ def test_interpolates_between_stamps_with_slerp(tf_log: tuple[Path, dict[str, An
     assert tree.root("ft_sensor") == "base_link" and tree.root("base_footprint") == "odom"
     t = truth["t_ns"]
     mid = (t[100:110] + t[101:111]) // 2
-    _t, p, r = tree.lookup("tool0", "base_link", mid)
+    _t, p, q = tree.lookup("tool0", "base_link", mid)
     # halfway between two samples: close to both neighbours' mean (smooth motion)
     ref = 0.5 * (truth["tool"][100:110, :3, 3] + truth["tool"][101:111, :3, 3])
     np.testing.assert_allclose(p, ref, atol=1e-5)
-    R = quat_to_matrix(r.as_quat())
+    R = quat_to_matrix(q)
     np.testing.assert_allclose(np.einsum("nij,nkj->nik", R, R), np.tile(np.eye(3), (10, 1, 1)),
                                atol=1e-12)
     rows = {r["frame"]: r for r in tree.describe()}
@@ -359,3 +359,42 @@ def test_fit_cli_finds_the_segments(tf_log: tuple[Path, dict[str, Any]], tmp_pat
     np.testing.assert_allclose(df[["fx", "fy", "fz"]].to_numpy(), truth["force"][off:off + n],
                                atol=0.05)
     assert res["segments"][0]["t_start"] > 1.0  # the bias no longer holds the gate open
+
+
+def test_kernels_agree_with_scipy() -> None:
+    """The compiled slerp and composition against scipy's Slerp and Rotation (reference)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from dsreplay.streams.tf import Edge, TfTree
+
+    rng = np.random.default_rng(4)
+    n = 500
+    t = np.cumsum(rng.integers(1_000_000, 9_000_000, size=n)).astype(np.int64)
+    ra, rb = Rotation.random(n, random_state=1), Rotation.random(n, random_state=2)
+    pa, pb = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    rs = Rotation.random(1, random_state=3)
+    ps = rng.normal(size=(1, 3))
+    tree = TfTree({
+        "a": Edge("base", "a", t, pa, ra, False, "/tf"),
+        "b": Edge("a", "b", t + 1_500_000, pb, rb, False, "/tf"),  # its own clock
+        "s": Edge("b", "s", t[:1], ps, rs, True, "/tf_static"),
+        "o": Edge("base", "o", t, pb, rb, False, "/tf"),
+    })
+    tq = np.sort(rng.integers(t[5], t[-5], size=300)).astype(np.int64)
+    x = tq.astype(float)
+    sa = Slerp(t.astype(float), ra)(x)
+    sb = Slerp((t + 1_500_000).astype(float), rb)(x)
+    lin_a = np.column_stack([np.interp(x, t.astype(float), pa[:, j]) for j in range(3)])
+    lin_b = np.column_stack([np.interp(x, (t + 1_500_000).astype(float), pb[:, j])
+                             for j in range(3)])
+    r_ref = sa * sb * rs
+    p_ref = lin_a + sa.apply(lin_b) + (sa * sb).apply(np.repeat(ps, len(tq), axis=0))
+    _t, p, q = tree.lookup("s", "base", tq)
+    np.testing.assert_allclose(p, p_ref, atol=1e-12)
+    assert np.abs((Rotation.from_quat(q) * r_ref.inv()).magnitude()).max() < 1e-9
+    # through a common ancestor: o <- base -> a -> b -> s
+    so = Slerp(t.astype(float), rb)(x)
+    lin_o = np.column_stack([np.interp(x, t.astype(float), pb[:, j]) for j in range(3)])
+    _t, p2, q2 = tree.lookup("s", "o", tq)
+    np.testing.assert_allclose(p2, so.inv().apply(p_ref - lin_o), atol=1e-12)
+    assert np.abs((Rotation.from_quat(q2) * (so.inv() * r_ref).inv()).magnitude()).max() < 1e-9

@@ -4,23 +4,28 @@ the pose of one frame in another composed through the tree (:meth:`TfTree.lookup
 A log's tf topics (``tf2_msgs/TFMessage`` in ROS 2, ``tf/tfMessage`` in ROS 1, several
 transforms per message) hold one edge parent -> child per child frame. Static edges (from
 ``/tf_static``, or a moving topic's edge with a single sample) hold for all time; moving edges
-are interpolated onto one clock (translation linearly, rotation by slerp with
-``scipy.spatial.transform.Slerp``) and composed with ``scipy.spatial.transform.Rotation``:
+are interpolated onto one clock (translation linearly, rotation by slerp) and composed:
 
     T_base_child = T_ancestor_base^-1 * T_ancestor_e1 * T_e1_e2 * ... * T_en_child
 
-Everything after decoding is vectorised over samples (one numpy/scipy call per edge).
+with p_ac = p_ab + R_ab p_bc and q_ac = q_ab * q_bc (Hamilton product, xyzw). The hot loops
+are small compiled kernels (numba) over samples; scipy's ``Rotation`` and ``Slerp`` are their
+reference (tests/test_tf.py checks them against it to 1e-12) -- scipy's per-call cost for a
+1 h, 500 Hz chain is several seconds per edge, the kernels' a few milliseconds
+(benchmarks/bench_tf.py).
 """
 
 from __future__ import annotations
 
+from array import array
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from dsreplay.errors import DataError
 from dsreplay.readers import POSE_COLUMNS, ReadStats, Series
@@ -47,7 +52,9 @@ class Edge:
     Attributes:
         parent, child: frame names (without a leading ``/``).
         t_ns: (n,) int64 stamps, strictly increasing.
-        translation: (n, 3) [m]; rotation: (n,) scipy ``Rotation`` (parent <- child).
+        translation: (n, 3) [m].
+        rotation: (n, 4) xyzw quaternions or a scipy ``Rotation`` (parent <- child); kept
+            as normalised quaternions in :attr:`quat`.
         static: held for all time (``/tf_static``).
         topic: where it came from.
     """
@@ -56,9 +63,21 @@ class Edge:
     child: str
     t_ns: IntArray
     translation: FloatArray
-    rotation: Rotation
+    rotation: Any
     static: bool
     topic: str
+    quat: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        q = (self.rotation.as_quat() if isinstance(self.rotation, Rotation)
+             else np.asarray(self.rotation, dtype=np.float64))
+        q = np.ascontiguousarray(q.reshape(-1, 4))
+        nn = np.einsum("ij,ij->i", q, q)
+        if q.shape[0] and float(np.abs(nn - 1.0).max()) > 1e-12:
+            q = q / np.sqrt(nn)[:, None]
+        self.quat = q
+        self.translation = np.ascontiguousarray(self.translation, dtype=np.float64)
+        self.rotation = None  # the quaternions are the one copy
 
     @property
     def n(self) -> int:
@@ -76,23 +95,110 @@ class Edge:
         """Held constant: static, or a single sample."""
         return self.static or self.n == 1
 
-    def at(self, t_ns: IntArray) -> tuple[FloatArray, Rotation]:
-        """Translation (N, 3) and rotation (N) at ``t_ns``: held edges broadcast their
+    def at(self, t_ns: IntArray) -> tuple[FloatArray, FloatArray]:
+        """Translation (N, 3) and quaternion (N, 4) at ``t_ns``: held edges broadcast their
         latest value; moving ones interpolate (linear / slerp), clamped to their span."""
         m = t_ns.shape[0]
         if self.held:
-            return (np.broadcast_to(self.translation[-1], (m, 3)).copy(),
-                    Rotation.from_quat(np.broadcast_to(self.rotation[-1].as_quat(), (m, 4))))
-        idx = np.searchsorted(self.t_ns, t_ns)
-        inside = idx < self.n
-        if bool(inside.all()) and np.array_equal(self.t_ns[idx], t_ns):
-            return self.translation[idx], self.rotation[idx]  # same clock: no interpolation
-        tc = np.clip(t_ns, self.t_ns[0], self.t_ns[-1])
-        origin = int(self.t_ns[0])
-        x = (tc - origin).astype(np.float64) / 1e9
-        xp = (self.t_ns - origin).astype(np.float64) / 1e9
-        trans = np.column_stack([np.interp(x, xp, self.translation[:, j]) for j in range(3)])
-        return trans, Slerp(xp, self.rotation)(x)
+            return (np.broadcast_to(self.translation[-1], (m, 3)),
+                    np.broadcast_to(self.quat[-1], (m, 4)))
+        if m and t_ns[0] >= self.t_ns[0]:  # t_ns a run of this edge's own stamps: a view
+            a = int(np.searchsorted(self.t_ns, t_ns[0]))
+            if a + m <= self.n and np.array_equal(self.t_ns[a:a + m], t_ns):
+                return self.translation[a:a + m], self.quat[a:a + m]
+        order = None
+        if m > 1 and not bool((np.diff(t_ns) >= 0).all()):
+            order = np.argsort(t_ns, kind="stable")
+            t_ns = t_ns[order]
+        p = np.empty((m, 3))
+        q = np.empty((m, 4))
+        _interp(self.t_ns, self.translation, self.quat, np.ascontiguousarray(t_ns), p, q)
+        if order is not None:
+            inv = np.empty_like(order)
+            inv[order] = np.arange(m)
+            p, q = p[inv], q[inv]
+        return p, q
+
+
+@njit(cache=True, error_model="numpy")
+def _interp(te: IntArray, trans: FloatArray, quat: FloatArray, t: IntArray,
+            p: FloatArray, q: FloatArray) -> None:  # pragma: no cover - compiled
+    """At sorted times t: p = lerp, q = slerp (shortest arc) between the edge's samples
+    around each time, clamped to the edge's span (one forward walk over both clocks)."""
+    n = te.shape[0]
+    a = 0
+    for k in range(t.shape[0]):
+        tk = t[k]
+        while a < n - 2 and te[a + 1] <= tk:
+            a += 1
+        b = a + 1
+        if tk <= te[a]:
+            f = 0.0
+        elif tk >= te[b]:
+            f = 1.0
+        else:
+            f = (tk - te[a]) / (te[b] - te[a])
+        for j in range(3):
+            p[k, j] = trans[a, j] + f * (trans[b, j] - trans[a, j])
+        d = 0.0
+        for j in range(4):
+            d += quat[a, j] * quat[b, j]
+        sign = 1.0
+        if d < 0.0:
+            sign, d = -1.0, -d
+        if d > 0.9999995:
+            w0, w1 = 1.0 - f, f * sign
+        else:
+            om = np.arccos(min(d, 1.0))
+            so = np.sin(om)
+            w0, w1 = np.sin((1.0 - f) * om) / so, sign * np.sin(f * om) / so
+        nn = 0.0
+        for j in range(4):
+            q[k, j] = w0 * quat[a, j] + w1 * quat[b, j]
+            nn += q[k, j] * q[k, j]
+        nn = np.sqrt(nn)
+        for j in range(4):
+            q[k, j] /= nn
+
+
+@njit(cache=True, error_model="numpy")
+def _compose(p: FloatArray, q: FloatArray, pe: FloatArray, qe: FloatArray
+             ) -> None:  # pragma: no cover - compiled
+    """In place, per sample: p += R(q) pe (p_ac = p_ab + R_ab p_bc), q = q * qe; a single
+    row of pe/qe (a static edge) applies to every sample."""
+    one = pe.shape[0] == 1
+    for k in range(p.shape[0]):
+        e = 0 if one else k
+        x, y, z, w = q[k, 0], q[k, 1], q[k, 2], q[k, 3]
+        vx, vy, vz = pe[e, 0], pe[e, 1], pe[e, 2]
+        # v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
+        cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+        p[k, 0] += vx + 2.0 * (w * cx + y * cz - z * cy)
+        p[k, 1] += vy + 2.0 * (w * cy + z * cx - x * cz)
+        p[k, 2] += vz + 2.0 * (w * cz + x * cy - y * cx)
+        x2, y2, z2, w2 = qe[e, 0], qe[e, 1], qe[e, 2], qe[e, 3]
+        q[k, 0] = w * x2 + x * w2 + y * z2 - z * y2
+        q[k, 1] = w * y2 - x * z2 + y * w2 + z * x2
+        q[k, 2] = w * z2 + x * y2 - y * x2 + z * w2
+        q[k, 3] = w * w2 - x * x2 - y * y2 - z * z2
+
+
+@njit(cache=True, error_model="numpy")
+def _relative(pb: FloatArray, qb: FloatArray, pc: FloatArray, qc: FloatArray,
+              p: FloatArray, q: FloatArray) -> None:  # pragma: no cover - compiled
+    """T_base_child = T_common_base^-1 T_common_child: p = R_b^T (p_c - p_b), q = q_b* q_c."""
+    for k in range(p.shape[0]):
+        x, y, z, w = -qb[k, 0], -qb[k, 1], -qb[k, 2], qb[k, 3]  # conjugate
+        vx, vy, vz = pc[k, 0] - pb[k, 0], pc[k, 1] - pb[k, 1], pc[k, 2] - pb[k, 2]
+        cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+        p[k, 0] = vx + 2.0 * (w * cx + y * cz - z * cy)
+        p[k, 1] = vy + 2.0 * (w * cy + z * cx - x * cz)
+        p[k, 2] = vz + 2.0 * (w * cz + x * cy - y * cx)
+        x2, y2, z2, w2 = qc[k, 0], qc[k, 1], qc[k, 2], qc[k, 3]
+        q[k, 0] = w * x2 + x * w2 + y * z2 - z * y2
+        q[k, 1] = w * y2 - x * z2 + y * w2 + z * x2
+        q[k, 2] = w * z2 + x * y2 - y * x2 + z * w2
+        q[k, 3] = w * w2 - x * x2 - y * y2 - z * z2
 
 
 @dataclass
@@ -181,21 +287,22 @@ class TfTree:
         return t[(t >= lo) & (t <= hi)]
 
     def lookup(self, child: str, base: str, t_ns: IntArray | None = None
-               ) -> tuple[IntArray, FloatArray, Rotation]:
+               ) -> tuple[IntArray, FloatArray, FloatArray]:
         """Pose of ``child`` in ``base`` at ``t_ns`` (default :meth:`clock`): times,
-        translation (N, 3) and rotation (N) (base <- child)."""
+        translation (N, 3) and quaternion (N, 4) xyzw (base <- child)."""
         down_b, down_c = self.path(child, base)
         t = self.clock(child, base) if t_ns is None else np.asarray(t_ns, dtype=np.int64)
-        p_c, r_c = _chain(down_c, t)  # T_common_child
-        p_b, r_b = _chain(down_b, t)  # T_common_base
+        p_c, q_c = _chain(down_c, t)  # T_common_child
         if not down_b:
-            return t, p_c, r_c
-        r_bi = r_b.inv()  # T_base_common = T_common_base^-1
-        return t, r_bi.apply(p_c - p_b), r_bi * r_c
+            return t, p_c, q_c
+        p_b, q_b = _chain(down_b, t)  # T_common_base
+        p, q = np.empty_like(p_c), np.empty_like(q_c)
+        _relative(p_b, q_b, p_c, q_c, p, q)
+        return t, p, q
 
     def rotation(self, frame: str, base: str, t_ns: IntArray) -> Rotation:
         """Rotation base <- ``frame`` at ``t_ns`` (for re-expressing vectors)."""
-        return self.lookup(frame, base, t_ns)[2]
+        return Rotation.from_quat(self.lookup(frame, base, t_ns)[2])
 
     def describe(self) -> list[dict[str, Any]]:
         """One row per frame: parent, rate, static/moving, samples, topic (for inspect)."""
@@ -209,30 +316,46 @@ class TfTree:
         return rows
 
 
-def _chain(edges: list[Edge], t: IntArray) -> tuple[FloatArray, Rotation]:
+def _chain(edges: list[Edge], t: IntArray) -> tuple[FloatArray, FloatArray]:
     """Compose edges top-down: T = T_0 * T_1 * ... (identity for none)."""
     m = t.shape[0]
     p = np.zeros((m, 3))
-    r = Rotation.identity(m)
+    q = np.zeros((m, 4))
+    q[:, 3] = 1.0
     for e in edges:
-        pe, re = e.at(t)
-        p = p + r.apply(pe)  # p_{a,c} = p_{a,b} + R_{a,b} p_{b,c}
-        r = r * re           # R_{a,c} = R_{a,b} R_{b,c}
-    return p, r
+        if e.held:
+            _compose(p, q, e.translation[-1:], e.quat[-1:])
+        else:
+            pe, qe = e.at(t)
+            _compose(p, q, pe, qe)
+    return p, q
 
 
 @dataclass
 class TransformRows:
-    """Decoded transforms, one row each (before they become edges)."""
+    """Decoded transforms, one row each, before they become edges: stamps, edge codes and
+    the 7 numbers (x, y, z, qx, qy, qz, qw) in flat typed buffers (cheap to append, viewed
+    as numpy arrays without a copy)."""
 
-    t_ns: list[int] = field(default_factory=list)
-    parent: list[str] = field(default_factory=list)
-    child: list[str] = field(default_factory=list)
-    values: list[tuple[float, ...]] = field(default_factory=list)
-    static: list[bool] = field(default_factory=list)
-    topic: list[str] = field(default_factory=list)
+    t_ns: array[int] = field(default_factory=lambda: array("q"))
+    edge: array[int] = field(default_factory=lambda: array("l"))
+    values: array[float] = field(default_factory=lambda: array("d"))
+    edges: dict[tuple[str, str, bool, str], int] = field(default_factory=dict)
     messages: int = 0
     decode_errors: int = 0
+
+    def code(self, parent: str, child: str, static: bool, topic: str) -> int:
+        """The code of an edge (one per parent, child, static, topic)."""
+        key = (parent, child, static, topic)
+        c = self.edges.get(key)
+        if c is None:
+            c = self.edges[key] = len(self.edges)
+        return c
+
+    def add(self, t: int, code: int, values: tuple[float, ...]) -> None:
+        self.t_ns.append(t)
+        self.edge.append(code)
+        self.values.extend(values)
 
 
 def tf_topics(log: Log) -> list[str]:
@@ -282,12 +405,9 @@ def _decode_topic(log: Log, topic: str, rows: TransformRows, time_source: TimeSo
                 if time_source == "log" or t <= 0:
                     t = t_log
                 a, q = x.transform.translation, x.transform.rotation
-                rows.t_ns.append(t)
-                rows.parent.append(_norm(str(x.header.frame_id)))
-                rows.child.append(_norm(str(x.child_frame_id)))
-                rows.values.append((a.x, a.y, a.z, q.x, q.y, q.z, q.w))
-                rows.static.append(static)
-                rows.topic.append(name)
+                code = rows.code(_norm(str(x.header.frame_id)), _norm(str(x.child_frame_id)),
+                                 static, name)
+                rows.add(t, code, (a.x, a.y, a.z, q.x, q.y, q.z, q.w))
 
 
 def build_tree(rows: TransformRows) -> TfTree:
@@ -298,44 +418,50 @@ def build_tree(rows: TransformRows) -> TfTree:
     if rows.decode_errors:
         tree.notes.append(f"tf: {rows.decode_errors} of {rows.messages} messages could not be "
                           "decoded and were skipped")
-    t_all = np.asarray(rows.t_ns, dtype=np.int64)
-    v_all = np.asarray(rows.values, dtype=np.float64).reshape(-1, 7)
-    static_all = np.asarray(rows.static, dtype=bool)
-    child_all = np.asarray(rows.child, dtype=object)
-    parent_all = np.asarray(rows.parent, dtype=object)
-    for child in sorted(set(rows.child)):
+    t_all = np.frombuffer(rows.t_ns, dtype=np.int64)
+    code_all = np.frombuffer(rows.edge, dtype=np.dtype(f"i{rows.edge.itemsize}"))
+    v_all = np.frombuffer(rows.values, dtype=np.float64).reshape(-1, 7)
+    counts = np.bincount(code_all, minlength=len(rows.edges))
+    by_child: dict[str, list[tuple[tuple[str, str, bool, str], int]]] = {}
+    for key, c in rows.edges.items():
+        by_child.setdefault(key[1], []).append((key, c))
+    order = np.argsort(code_all, kind="stable")  # rows of each edge, in arrival order
+    starts = np.concatenate(([0], np.cumsum(counts)))
+    for child in sorted(by_child):
         if not child:
             continue
-        sel = np.flatnonzero(child_all == child)
-        parents = Counter(parent_all[sel].tolist())
-        parent = parents.most_common(1)[0][0]
-        if len(parents) > 1:
+        group = by_child[child]
+        per_parent: Counter[str] = Counter()
+        for (parent, _c, _s, _t), code in group:
+            per_parent[parent] += int(counts[code])
+        parent = per_parent.most_common(1)[0][0]
+        if len(per_parent) > 1:
             tree.notes.append(f"tf: {child!r} is published with several parents "
-                              f"({dict(parents)}); used {parent!r}")
-            sel = sel[parent_all[sel] == parent]
+                              f"({dict(per_parent)}); used {parent!r}")
         if parent == child:
             continue
-        is_static = bool(static_all[sel].any())
-        if is_static:
-            sel = sel[static_all[sel]]
+        mine = [(k, c) for k, c in group if k[0] == parent]
+        is_static = any(k[2] for k, _c in mine)
+        mine = [(k, c) for k, c in mine if k[2] == is_static]
+        sel = np.concatenate([order[starts[c]:starts[c + 1]] for _k, c in mine])
         t, v = t_all[sel], v_all[sel]
-        qn = np.linalg.norm(v[:, 3:], axis=1)
-        ok = np.isfinite(v).all(axis=1) & (qn > 1e-9)
-        t, v = t[ok], v[ok]
+        qn = np.einsum("ij,ij->i", v[:, 3:], v[:, 3:])
+        ok = np.isfinite(v.sum(axis=1)) & (qn > 1e-18)  # a NaN/inf anywhere: a NaN sum
+        if not bool(ok.all()):
+            t, v = t[ok], v[ok]
         if t.shape[0] == 0:
             tree.notes.append(f"tf: no finite transform for {parent!r} -> {child!r}")
             continue
-        order = np.argsort(t, kind="stable")
-        t, v = t[order], v[order]
-        keep = np.concatenate(([True], np.diff(t) != 0))
+        if t.shape[0] > 1 and not bool((np.diff(t) > 0).all()):
+            o = np.argsort(t, kind="stable")
+            t, v = t[o], v[o]
+            keep = np.concatenate(([True], np.diff(t) != 0))
+            t, v = t[keep], v[keep]
         if is_static:  # the latest static transform wins
             t, v = t[-1:], v[-1:]
-        else:
-            t, v = t[keep], v[keep]
-        topic = str(np.asarray(rows.topic, dtype=object)[sel[0]])
-        tree.edges[child] = Edge(parent, child, t, np.ascontiguousarray(v[:, :3]),
-                                 Rotation.from_quat(v[:, 3:]), is_static, topic)
-    # a cycle (a -> b -> a) would make ancestors() stop early; drop the later edge
+        tree.edges[child] = Edge(parent, child, np.ascontiguousarray(t), v[:, :3],
+                                 v[:, 3:], is_static, mine[0][0][3])
+    # a cycle (a -> b -> a) would make ancestors() stop early; drop the closing edge
     for child in list(tree.edges):
         up = tree.ancestors(child)
         last = tree.parent(up[-1])
@@ -349,8 +475,8 @@ def build_tree(rows: TransformRows) -> TfTree:
 def pose_series(tree: TfTree, child: str, base: str, topics: list[str], messages: int
                 ) -> Series:
     """The pose of ``child`` in ``base`` as a pose :class:`Series` (frame_id = base)."""
-    t, p, r = tree.lookup(child, base)
-    values = np.column_stack([p, r.as_quat()])
+    t, p, q = tree.lookup(child, base)
+    values = np.column_stack([p, q])
     down_b, down_c = tree.path(child, base)
     common = down_c[0].parent if down_c else _norm(child)
     names = [e.child for e in reversed(down_b)] + [common] + [e.child for e in down_c]
