@@ -11,7 +11,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 BENCHES = ["bench_replay.py", "bench_velocity.py", "bench_read.py", "bench_fit.py",
            "bench_simulate.py", "bench_outputs.py", "bench_coverage.py",
-           "bench_fleet.py"]
+           "bench_fleet.py", "bench_tf.py"]
 
 
 def main() -> int:
