@@ -21,6 +21,7 @@ entity                              rate        scalars per row
 ``adaptation/theta_normalized``     updates     Theta(t) in [0, 1] (all parameters)
 ``adaptation/mode``                 updates     index of the active DS
 ``pe/eigenvalues``                  updates     sliding-window lambda_min, lambda_max (Eq. 13)
+``pe/log10_eigenvalues``            updates     their log10 (NaN where not positive)
 ``pe/rank``                         updates     rank of the sliding Gram
 ==================================  ==========  =============================================
 
@@ -30,7 +31,10 @@ trajectory as a static line (at most 20 000 points), and at the start and at eac
 (``plane/ds/...``, logged at that time) the DS vector field (``Arrows2D`` on a grid), its limit
 cycle (polishing) or targets (pick-and-place), the batch Theta* and ground truth when known and
 the real trajectory of that interaction (Fig. 4/5 d-f). Tasks on 3 axes also get the 3-D view
-``space``. ``summary`` is a markdown digest; ``events`` marks the interactions.
+``space``. ``summary`` is a markdown digest; ``events`` marks the interactions. The gate, the
+error, the cost, the PE rank and log10 lambda each get their own panel (a 0/1 gate or a 0-5
+rank sharing an axis with other series hides them); the recording's start time is the log's
+own (``Streams.t0``), not the time of the fit.
 """
 
 from __future__ import annotations
@@ -162,16 +166,21 @@ def _blueprint(task: Task, has_pe: bool) -> Any:
 
     series = [
         rrb.TimeSeriesView(origin="signals/force", name="F_ext [N]"),
-        rrb.TimeSeriesView(origin="adaptation", contents=["adaptation/error",
-                           "adaptation/cost", "adaptation/gate"],
-                           name="tracking error e(t), J(t), gate"),
+        rrb.TimeSeriesView(origin="adaptation/gate", name="gate (1: adapting)",
+                           axis_y=rrb.ScalarAxis(range=(-0.1, 1.1), zoom_lock=True)),
+        rrb.TimeSeriesView(origin="adaptation/error", name="tracking error e(t) [m/s]"),
+        rrb.TimeSeriesView(origin="adaptation/cost", name="cost J(t) [m²/s²]"),
         rrb.TimeSeriesView(origin="signals/velocity", name="velocity: real vs desired [m/s]"),
         rrb.TimeSeriesView(origin="adaptation/theta_normalized", name="Theta (normalised)"),
     ]
-    tabs = [rrb.TimeSeriesView(origin="adaptation/theta", name="Theta (raw)"),
-            rrb.TimeSeriesView(origin="signals/position", name="position x_r [m]")]
+    tabs: list[Any] = [rrb.TimeSeriesView(origin="adaptation/theta", name="Theta (raw)"),
+                       rrb.TimeSeriesView(origin="signals/position", name="position x_r [m]")]
     if has_pe:
-        tabs.insert(0, rrb.TimeSeriesView(origin="pe", name="PE (sliding Gram)"))
+        tabs.insert(0, rrb.Vertical(
+            rrb.TimeSeriesView(origin="pe/log10_eigenvalues",
+                               name="PE: log10 lambda of the sliding Gram (Eq. 13)"),
+            rrb.TimeSeriesView(origin="pe/rank", name="PE: rank of the sliding Gram"),
+            name="PE"))
     spatial: list[Any] = [rrb.Spatial2DView(origin="plane", name="DS and trajectory "
                                             f"({task.axes[0]}, {task.axes[1]})")]
     if task.dim == 3:
@@ -295,6 +304,9 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
     rec = rr.RecordingStream("dsreplay", recording_id=rec_id)
     with atomic_path(target) as tmp:
         rec.save(tmp, default_blueprint=_blueprint(task, has_pe))
+        start = float(streams.t0) + (float(streams.t[0]) if streams.n else 0.0)
+        if np.isfinite(start) and start >= 0:  # the log's own start, not the fit's (H8)
+            rec.send_recording_start_time_nanos(round(start * 1e9))
         rec.log("summary", rr.TextDocument(_summary_markdown(task, result, analysis, results),
                                            media_type=rr.MediaType.MARKDOWN), static=True)
         # ---- per-sample time series
@@ -344,8 +356,13 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
             pe = analysis.pe_series
             tpe = np.asarray(pe["t"], dtype=np.float64)
             _series_style(rec, "pe/eigenvalues", ["lambda_min", "lambda_max"])
-            _send(rec, "pe/eigenvalues", tpe, np.column_stack([pe["min_eigenvalue"],
-                                                                pe["max_eigenvalue"]]))
+            eig = np.column_stack([pe["min_eigenvalue"], pe["max_eigenvalue"]])
+            _send(rec, "pe/eigenvalues", tpe, eig)
+            _series_style(rec, "pe/log10_eigenvalues", ["log10 lambda_min",
+                                                        "log10 lambda_max"])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                _send(rec, "pe/log10_eigenvalues", tpe,
+                      np.where(eig > 0, np.log10(np.where(eig > 0, eig, 1.0)), np.nan))
             _series_style(rec, "pe/rank", ["rank"])
             _send(rec, "pe/rank", tpe, np.asarray(pe["rank"], dtype=np.float64))
         # ---- events
