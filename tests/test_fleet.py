@@ -76,6 +76,9 @@ def test_fleet_in_process_matches_single_fits(fleet_dir: Path, tmp_path: Path) -
         assert got["theta_final"] == pytest.approx(single["theta_final"], abs=1e-12)
         assert [s["t_start"] for s in got["segments"]] == [
             s["t_start"] for s in single["segments"]]
+        tm = got["timing_s"]
+        assert {"read", "velocity", "replay", "analysis", "outputs", "total"} <= set(tm)
+        assert tm["total"] >= tm["read"] + tm["replay"] + tm["outputs"] > 0
     rows = pd.DataFrame(dataset_rows(res.summaries))
     assert set(rows["status"]) == {"ok", "failed"}
     ok = rows[rows["status"] == "ok"]
@@ -101,6 +104,15 @@ def test_fleet_cli_pool_and_dask_agree(fleet_dir: Path, tmp_path: Path) -> None:
     assert proc.returncode == 1, proc.stderr
     assert "broken.mcap: failed" in proc.stderr and "Traceback" not in proc.stderr
     pool = pd.read_parquet(tmp_path / "pool" / "dataset.parquet")
+    single = subprocess.run([sys.executable, "-m", "cli.main", "fit", str(fleet_dir / "a.mcap"),
+                             "--out", str(tmp_path / "one"), "-q"], check=True, cwd=ROOT,
+                            capture_output=True, text=True, timeout=600)
+    assert not single.stderr
+    tm = json.loads((tmp_path / "one" / "results.json").read_text())["timing_s"]
+    stages = ("read", "velocity", "replay", "analysis", "outputs")
+    assert 0 < tm["startup"] < tm["total"] and sum(tm[k] for k in stages) <= tm["total"]
+    assert {p.name for p in (tmp_path / "one").iterdir()} >= {"recording.rrd", "report.html",
+                                                              "streams.parquet"}
     assert (tmp_path / "pool" / "a" / "results.json").exists()
     assert (tmp_path / "pool" / "c" / "streams.parquet").exists()
     distributed = pytest.importorskip("dask.distributed")
