@@ -15,9 +15,7 @@ from typing import Any
 
 import pytest
 import truthgen
-
-pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+from rerun.chunk import RrdReader
 
 ROOT = Path(__file__).resolve().parent.parent
 
