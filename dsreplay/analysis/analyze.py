@@ -304,16 +304,15 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
             Gavg = np.zeros((ccols.size, ccols.size))
         alpha = est.alpha if est is not None and np.isfinite(est.alpha) else 1.0
         pe_avg = pe_report(Gavg, seg_names, delta=cfg.pe_delta, rel_tol=cfg.pe_rel_tol,
-                           epsilon=hyper.epsilon, alpha=alpha)
+                           epsilon=hyper.rate, alpha=alpha)
         # Eq. 13: the worst window [t, t + T], against the same delta as the average
         ww = (worst_window(result.t, info, ccols, seg.t_start, seg.t_end, pe_T)
               if info is not None else None)
-        pe = (pe_report(ww.gram, seg_names, delta=pe_avg.delta, epsilon=hyper.epsilon,
+        pe = (pe_report(ww.gram, seg_names, delta=pe_avg.delta, epsilon=hyper.rate,
                         alpha=alpha) if ww is not None else pe_avg)
         gate = result.gate[sel_u]
-        rate_scale = hyper.epsilon * alpha * (float(gate.mean()) if gate.size else 0.0)
-        if getattr(hyper, "step", "per-second") == "per-update":
-            rate_scale /= hyper.dt
+        # Eq. 12: epsilon per second (hyper.rate) times alpha, while the gate is on
+        rate_scale = hyper.rate * alpha * (float(gate.mean()) if gate.size else 0.0)
         unexc = np.zeros(ccols.size)
         for d in pe_avg.unexcited:
             unexc += np.array([d["direction"][n] ** 2 for n in seg_names])
