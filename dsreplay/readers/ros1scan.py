@@ -21,6 +21,7 @@ from __future__ import annotations
 import bz2
 import contextlib
 import mmap
+import os
 import struct
 from collections.abc import Collection, Generator, Iterator
 from dataclasses import dataclass
@@ -400,7 +401,10 @@ class Ros1IndexSource:
             self.channels.append(ch)
 
     def _decompress(self, c: _Chunk) -> np.ndarray:
-        raw = self._mm[c.data_start : c.data_start + c.data_len]
+        # pread, not the mmap: mapped pages would stay in this process's RSS until closed
+        raw = os.pread(self._fh.fileno(), c.data_len, c.data_start)
+        if len(raw) != c.data_len:
+            raise IndexUnusableError(f"the chunk at byte {c.pos} is cut")
         if c.compression == b"none":
             return np.frombuffer(raw, dtype=np.uint8)
         if c.compression == b"bz2":
