@@ -554,6 +554,7 @@ def simulate(
     try:
         path = run_simulation(cfg, out, engine=engine, format=fmt,  # type: ignore[arg-type]
                               progress=bar)
+        bar(1.0)  # written
     finally:
         bar.close()
     if not quiet:
