@@ -29,7 +29,7 @@ from dsreplay.streams.select import (
     select,
 )
 from dsreplay.streams.series import Streams
-from dsreplay.streams.tf import TfTree, pose_series, read_tf, tf_topics
+from dsreplay.streams.tf import TfTree, chain_names, pose_series, read_tf, tf_topics
 from dsreplay.streams.validate import Limits, validate_streams
 from dsreplay.streams.wrench import prepare_wrench
 
@@ -143,6 +143,8 @@ def _tree_and_pose(log: Log, sel: Selection, config: StreamConfig,
                          f"{config.pose_frame.strip('/')!r}'s tf tree")
         by_name["pose"] = pose_series(tree, config.pose_frame, base, topics,
                                       sel.pose.count)
+        notes.append(f"pose: {config.pose_frame.strip('/')!r} in {base!r} composed from tf: "
+                     + " -> ".join(chain_names(tree, config.pose_frame, base)))
     return tree, base, notes
 
 

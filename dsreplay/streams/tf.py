@@ -472,24 +472,25 @@ def build_tree(rows: TransformRows) -> TfTree:
     return tree
 
 
+def chain_names(tree: TfTree, child: str, base: str) -> list[str]:
+    """The frames from ``base`` to ``child`` through their common ancestor."""
+    down_b, down_c = tree.path(child, base)
+    common = (down_c[0].parent if down_c else down_b[0].parent if down_b else _norm(child))
+    return [*(e.child for e in reversed(down_b)), common, *(e.child for e in down_c)]
+
+
 def pose_series(tree: TfTree, child: str, base: str, topics: list[str], messages: int
                 ) -> Series:
-    """The pose of ``child`` in ``base`` as a pose :class:`Series` (frame_id = base)."""
+    """The pose of ``child`` in ``base`` as a pose :class:`Series` (frame_id = base); the
+    tree's notes (conflicts, damage) become the series' warnings."""
     t, p, q = tree.lookup(child, base)
     values = np.column_stack([p, q])
-    down_b, down_c = tree.path(child, base)
-    common = down_c[0].parent if down_c else _norm(child)
-    names = [e.child for e in reversed(down_b)] + [common] + [e.child for e in down_c]
-    if not down_b:
-        names = [common] + [e.child for e in down_c]
-    notes = (*tree.notes, f"pose of {_norm(child)!r} in {_norm(base)!r} composed from tf: "
-             f"{' -> '.join(names)}")
     stats = ReadStats(messages=messages, samples=int(t.shape[0]), time_source="header",
-                      decoder="per-message", warnings=notes)
+                      decoder="per-message", warnings=tuple(tree.notes))
     return Series(t=t.astype(np.float64) / 1e9, values=np.ascontiguousarray(values),
                   columns=POSE_COLUMNS, topic="+".join(topics), msgtype="tf2_msgs/msg/TFMessage",
                   frame_id=_norm(base), kind="pose", stats=stats, t_ns=t)
 
 
-__all__ = ["Edge", "TfTree", "TransformRows", "build_tree", "pose_series", "read_tf",
-           "tf_topics"]
+__all__ = ["Edge", "TfTree", "TransformRows", "build_tree", "chain_names", "pose_series",
+           "read_tf", "tf_topics"]
