@@ -75,3 +75,61 @@ def test_franka_inspect_lists_fields_and_previews_a_choice() -> None:
     assert r.exit_code == 0, r.output
     assert "pose    <- /franka_state_controller/franka_states" in r.output
     assert "cannot choose" not in r.output
+
+
+NAV2 = EXTERNAL / "MichaelGrupp_evo/test/data/nav2_turtlebot.mcap"
+EVO_TF = EXTERNAL / "MichaelGrupp_evo/test/data/tf_example"
+
+
+@needs_external
+def test_nav2_tf_chain_composes_like_its_edges() -> None:
+    """A camera frame in map through 2 moving and 5 static transforms of a real robot, against
+    its edges read one by one through the readers (child_frame), interpolated with scipy's
+    Slerp and composed with 4x4 matrices here."""
+    import sys
+
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from dsreplay.readers import open_log
+    from dsreplay.streams.tf import read_tf
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "datasets" / "tf"))
+    from make_tf_log import homog, quat_to_matrix
+
+    chain = ["odom", "base_link", "shell_link", "oakd_camera_bracket", "oakd_link",
+             "oakd_rgb_camera_frame", "oakd_rgb_camera_optical_frame"]
+    with open_log(NAV2) as log:
+        tree = read_tf(log)
+        edges = {}
+        for c in chain:
+            topic = "/tf_static" if c not in ("odom", "base_link") else "/tf"
+            edges[c] = log.read(topic, "pose", child_frame=c)
+    t, p, q = tree.lookup(chain[-1], "map")
+    assert t.shape[0] > 100
+    T = np.tile(np.eye(4), (t.shape[0], 1, 1))
+    for c in chain:
+        s = edges[c]
+        if s.n == 1:
+            M = homog(quat_to_matrix(s.values[:, 3:]), s.values[:, :3])
+        else:
+            x, xp = t.astype(float), s.t_ns.astype(float)
+            pos = np.column_stack([np.interp(x, xp, s.values[:, j]) for j in range(3)])
+            rot = Slerp(xp, Rotation.from_quat(s.values[:, 3:]))(x).as_quat()
+            M = homog(quat_to_matrix(rot), pos)
+        T = T @ M
+    np.testing.assert_allclose(p, T[:, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(quat_to_matrix(q), T[:, :3, :3], atol=1e-9)
+
+
+@needs_external
+def test_tf_ros1_and_ros2_bags_compose_the_same() -> None:
+    from dsreplay.readers import open_log
+    from dsreplay.streams.tf import read_tf
+
+    out = []
+    for path in (EVO_TF.with_suffix(".bag"), EVO_TF):
+        with open_log(path) as log:
+            out.append(read_tf(log).lookup("base_link", "odom"))
+    for a, b in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert out[0][0].shape[0] == 517
