@@ -195,3 +195,24 @@ def test_kernels_agree_with_scipy() -> None:
     _t, p2, q2 = tree.lookup("s", "o", tq)
     np.testing.assert_allclose(p2, so.inv().apply(p_ref - lin_o), atol=1e-12)
     assert np.abs((Rotation.from_quat(q2) * (so.inv() * r_ref).inv()).magnitude()).max() < 1e-9
+
+
+def test_cli_errors_are_one_line(tf_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    path, _truth = tf_log
+    r = CliRunner().invoke(app, ["fit", str(path), "--pose-frame", "tool9", "--wrench-topic",
+                                 "/ft", "--no-report", "-q", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert "no frame 'tool9' (--pose-frame)" in r.output and "odom: base_footprint" in r.output
+    r = CliRunner().invoke(app, ["fit", str(path), "--pose-frame", "tool0", "--wrench-topic",
+                                 "/ft", "--set", "streams.wrench_bias=maybe", "--no-report",
+                                 "-q", "--out", str(tmp_path / "y")])
+    assert r.exit_code == 2 and "streams.wrench_bias" in r.output
+
+
+def test_inspect_previews_the_tf_pose(tf_log: tuple[Path, dict[str, Any]]) -> None:
+    path, _truth = tf_log
+    r = CliRunner().invoke(app, ["inspect", str(path), "--pose-frame", "tool0",
+                                 "--base-frame", "base_link", "--wrench-topic", "/ft"])
+    assert r.exit_code == 0, r.output
+    assert "pose    <- /tf+/tf_static" in r.output and "cannot choose" not in r.output
+    assert "tool0" in r.output and "static" in r.output
