@@ -54,7 +54,7 @@ def _messages() -> list[tuple[str, int, str]]:
 def _cli_options() -> set[str]:
     group = typer.main.get_command(app)
     names: set[str] = set()
-    for cmd in group.commands.values():  # type: ignore[attr-defined]
+    for cmd in [group, *group.commands.values()]:  # type: ignore[attr-defined]
         for p in cmd.params:
             names.update(o for o in p.opts if o.startswith("--"))
     return names
