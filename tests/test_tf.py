@@ -216,3 +216,12 @@ def test_inspect_previews_the_tf_pose(tf_log: tuple[Path, dict[str, Any]]) -> No
     assert r.exit_code == 0, r.output
     assert "pose    <- /tf+/tf_static" in r.output and "cannot choose" not in r.output
     assert "tool0" in r.output and "static" in r.output
+
+
+def test_child_frame_with_a_base_frame_composes(tf_log: tuple[Path, dict[str, Any]]) -> None:
+    path, truth = tf_log
+    cfg = StreamConfig(child_frame="tool0", base_frame="base_link", wrench="/ft")
+    assert cfg.pose_frame == "tool0" and cfg.child_frame is None
+    s, _rep = load_streams(path, cfg)
+    k = np.searchsorted(truth["t_ns"], np.round((s.t + s.t0) * 1e9).astype(np.int64))
+    np.testing.assert_allclose(s.position, truth["tool"][k, :3, 3], atol=1e-9)
