@@ -12,6 +12,8 @@ with the rerun recording (:mod:`dsreplay.outputs.rerun_rec`).
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import html
 import json
 import math
@@ -301,7 +303,10 @@ def to_json(obj: Any) -> str:
         if isinstance(o, float) and not math.isfinite(o):
             return "null"
         return json.dumps(o)
-    return enc(obj).replace("</", "<\\/")
+    # no "<", ">" or "&" at all: "</script>" and "<!--" in a string cannot end or upset the
+    # <script> element (outside strings JSON has none of them)
+    return (enc(obj).replace("<", "\\u003c").replace(">", "\\u003e")
+            .replace("&", "\\u0026"))
 
 
 def trace(name: str, t: Any, y: Any, color: str, *, width: float = 1.3, dash: str | None = None,
@@ -364,12 +369,23 @@ def page(title: str, body: str, figures: list[dict[str, Any]]) -> str:
   window.DSREPLAY_READY = true;
 })();
 """
+    plot_js = asset("plot.js")
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<meta http-equiv=\"Content-Security-Policy\" content=\"{csp(plot_js, boot)}\">"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
             f"<title>{esc(title)}</title><style>{asset('report.css')}</style></head>"
             f"<body><main>{body}</main>"
             f"<script type=\"application/json\" id=\"figdata\">{to_json(figures)}</script>"
-            f"<script>{asset('plot.js')}</script><script>{boot}</script></body></html>\n")
+            f"<script>{plot_js}</script><script>{boot}</script></body></html>\n")
+
+
+def csp(*scripts: str) -> str:
+    """The page's Content-Security-Policy: only its own scripts run (by their sha256), nothing
+    is fetched, no plugins, forms or base URL; inline styles (colour cells) are allowed."""
+    hashes = " ".join("'sha256-" + base64.b64encode(hashlib.sha256(s.encode()).digest()).decode()
+                      + "'" for s in scripts)
+    return (f"default-src 'none'; script-src {hashes}; style-src 'unsafe-inline'; "
+            "img-src data:; base-uri 'none'; form-action 'none'; object-src 'none'")
 
 
 # --------------------------------------------------------------------------------------------

@@ -12,6 +12,30 @@
   var groups = {};
   var M = { l: 70, r: 14, t: 26, b: 34 };
 
+  // Text from the data (series names, labels) only ever goes in as text nodes, never as HTML.
+  function swatch(color) {
+    var sp = document.createElement("span");
+    sp.style.color = color;
+    sp.textContent = "\u25a0";
+    return sp;
+  }
+
+  function bold(text) {
+    var b = document.createElement("b");
+    b.textContent = text;
+    return b;
+  }
+
+  function fill(node, rows) {
+    node.textContent = "";
+    rows.forEach(function (row, k) {
+      if (k) node.appendChild(document.createElement("br"));
+      row.forEach(function (part) {
+        node.appendChild(typeof part === "string" ? document.createTextNode(part) : part);
+      });
+    });
+  }
+
   function el(tag, attrs, parent) {
     var e = document.createElementNS(NS, tag);
     for (var k in attrs) if (attrs[k] !== undefined && attrs[k] !== null) e.setAttribute(k, attrs[k]);
@@ -112,7 +136,9 @@
       if (s.legend === false) return;
       var item = document.createElement("span");
       item.className = "lg-item";
-      item.innerHTML = '<i style="background:' + s.color + '"></i>';
+      var sw = document.createElement("i");
+      sw.style.background = s.color;
+      item.appendChild(sw);
       item.appendChild(document.createTextNode(s.name));
       item.title = "click to show/hide";
       item.onclick = function () { s.hidden = !s.hidden; item.style.opacity = s.hidden ? 0.35 : 1; self.render(); };
@@ -311,7 +337,7 @@
     if (this.kind === "time") {
       var t = this.ix(p[0]);
       el("line", { x1: p[0], x2: p[0], y1: 0, y2: this.ph, "class": "cross" }, g);
-      rows.push("<b>" + (this.spec.xlabel || "t") + " = " + fmt(t) + "</b>");
+      rows.push([bold((this.spec.xlabel || "t") + " = " + fmt(t))]);
       (this.spec.series || []).forEach(function (s) {
         if (s.hidden || !s.x.length || s.tooltip === false) return;
         var i = lowerBound(s.x, t);
@@ -320,7 +346,7 @@
         var y = s.y[i];
         if (y === null || !isFinite(y)) return;
         el("circle", { cx: self.sx(s.x[i]), cy: self.sy(y), r: 3, fill: s.color }, g);
-        rows.push('<span style="color:' + s.color + '">■</span> ' + s.name + ": " + fmt(y));
+        rows.push([swatch(s.color), " " + s.name + ": " + fmt(y)]);
       });
     } else {
       var best = null, bd = 144;
@@ -337,14 +363,14 @@
         if (d < bd) { bd = d; best = [q.tip || q.label || "point", q.x, q.y, q.color, null]; }
       });
       var xl = this.spec.xlabel || "x", yl = this.spec.ylabel || "y";
-      rows.push(xl + " = " + fmt(this.ix(p[0])) + ", " + yl + " = " + fmt(this.iy(p[1])));
+      rows.push([xl + " = " + fmt(this.ix(p[0])) + ", " + yl + " = " + fmt(this.iy(p[1]))]);
       if (best) {
         el("circle", { cx: this.sx(best[1]), cy: this.sy(best[2]), r: 4, fill: "none", stroke: best[3], "stroke-width": 2 }, g);
-        rows.push('<span style="color:' + best[3] + '">■</span> ' + best[0] + ": (" + fmt(best[1]) + ", " + fmt(best[2]) + ")" +
-                  (best[4] !== null ? " at t = " + fmt(best[4]) + " s" : ""));
+        rows.push([swatch(best[3]), " " + best[0] + ": (" + fmt(best[1]) + ", " + fmt(best[2]) + ")" +
+                  (best[4] !== null ? " at t = " + fmt(best[4]) + " s" : "")]);
       }
     }
-    this.tip.innerHTML = rows.join("<br>");
+    fill(this.tip, rows);
     this.tip.style.display = "block";
     var left = p[0] + M.l + 14;
     if (left > this.width - 220) left = p[0] + M.l - 230;
