@@ -341,7 +341,9 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
         from dask.distributed import Client
         from dask.distributed import as_completed as dask_completed
 
-        client = scheduler if isinstance(scheduler, Client) else Client(scheduler)  # type: ignore[no-untyped-call]
+        client = (scheduler if isinstance(scheduler, Client) else Client(scheduler)  # type: ignore[no-untyped-call]
+                  if scheduler else  # H6: a cluster dsreplay starts is local, no dashboard
+                  Client(host="127.0.0.1", dashboard_address=None))  # type: ignore[no-untyped-call]
         try:
             data = client.scatter([task, streams, base_hyper, run_cfg],  # type: ignore[no-untyped-call]
                                   broadcast=True)
