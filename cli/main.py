@@ -545,6 +545,9 @@ def simulate(
         _fail(f"--format must be mcap, ros1, ros2-sqlite3 or ros2-mcap, got {fmt!r}")
     if engine not in ("physics", "kinematic"):
         _fail(f"--engine must be physics or kinematic, got {engine!r}")
+    from dsreplay.fitting.config import check_simulation
+
+    check_simulation(duration, log_rate)  # H6: refused before work, with the figure
     cfg = sim_config(task, duration, robot, intent, interactions, seed, not no_adapt,
                      {"log_rate": log_rate})
     bar = Progress(quiet).bar("simulating", duration, "s")

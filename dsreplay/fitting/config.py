@@ -44,6 +44,9 @@ def parse_toml(path: Path) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("--config", f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("--config", f"{path} is not UTF-8 text (byte {exc.start}); save "
+                          "it as UTF-8") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -223,6 +226,40 @@ def build_task(sec: Mapping[str, Any], axes: tuple[str, ...] | None) -> Task:
     task = make_task(kind, ds, axes)
     over = _param_overrides(task, sec)
     return task.with_parameters(task.parameters.updated(over)) if over else task
+
+
+BUDGET_EVALUATIONS = 2e9
+"""Most window samples (updates x K) one replay may evaluate."""
+BUDGET_BYTES = 2 << 30
+"""Most memory one replay's per-update arrays (windows, Theta(t)) may take [bytes]."""
+BUDGET_SIM_SAMPLES = 2e7
+"""Most samples ``dsreplay simulate`` may log (11 h at 500 Hz)."""
+
+
+def check_budget(hyper: Any, duration: float, n_params: int, n_axes: int) -> None:
+    """Refuse, before any work, a replay whose size the settings make impossible: the number
+    of updates (duration / dt) times K, and the memory of its windows and Theta(t)."""
+    updates = duration / hyper.dt + 1
+    evals = updates * hyper.samples
+    nbytes = updates * (2 * hyper.samples * n_axes + n_params + 6) * 8
+    if evals > BUDGET_EVALUATIONS or nbytes > BUDGET_BYTES:
+        raise ConfigError(
+            "adaptation.dt" if hyper.samples <= 100 else "adaptation.samples",
+            f"{updates:.3g} updates (a {duration:.1f} s log at dt = {hyper.dt:g} s) x K = "
+            f"{hyper.samples} samples = {evals:.3g} window samples and {nbytes / 2**30:.1f} GiB; "
+            f"the limit is {BUDGET_EVALUATIONS:.0e} samples and {BUDGET_BYTES >> 30} GiB: "
+            "raise adaptation.dt or lower adaptation.samples")
+
+
+def check_simulation(duration: float, log_rate: float) -> None:
+    """Refuse a simulation that would log more than BUDGET_SIM_SAMPLES samples."""
+    if not (duration > 0 and duration < float("inf")):
+        raise ConfigError("--duration", f"must be a finite number > 0, got {duration}")
+    n = duration * log_rate
+    if n > BUDGET_SIM_SAMPLES:
+        raise ConfigError("--duration", f"{duration:g} s at {log_rate:g} Hz logs {n:.3g} "
+                          f"samples, more than the {BUDGET_SIM_SAMPLES:.0e} one log may hold; "
+                          "shorten --duration or lower --log-rate")
 
 
 def resolve(layers: Iterable[Mapping[str, Any]], task_override: str | None = None,

@@ -20,7 +20,7 @@ from dsreplay.analysis.diagnostics import diagnose
 from dsreplay.ds.base import Task
 from dsreplay.ds.polishing import ellipse_errors
 from dsreplay.errors import ConfigError
-from dsreplay.fitting.config import FitConfig, resolve
+from dsreplay.fitting.config import FitConfig, check_budget, resolve
 from dsreplay.streams.series import Streams
 from dsreplay.streams.validate import validate_streams
 from dsreplay.velocity.api import fill_velocity
@@ -143,7 +143,9 @@ def _guard_inputs(streams: Streams, config: FitConfig, load_info: dict[str, Any]
     warns: list[str] = []
     if "rejected" not in streams.info:
         streams, warns = validate_streams(streams, config.streams.limits)
-    n_modes = len(config.build_task(tuple(streams.axes)).modes)
+    task = config.build_task(tuple(streams.axes))
+    check_budget(config.hyper, streams.duration, len(task.param_names), len(streams.axes))
+    n_modes = len(task.modes)
     mode = streams.extras.get("mode")
     if mode is not None:
         m = np.asarray(mode)
