@@ -133,3 +133,28 @@ def test_tf_ros1_and_ros2_bags_compose_the_same() -> None:
     for a, b in zip(out[0], out[1], strict=True):
         np.testing.assert_array_equal(a, b)
     assert out[0][0].shape[0] == 517
+
+
+@needs_external
+@pytest.mark.parametrize("rel", ["MichaelGrupp_evo/test/data/nav2_turtlebot.mcap",
+                                 "MichaelGrupp_evo/test/data/tf_example.bag",
+                                 "MichaelGrupp_evo/test/data/tf_example",
+                                 "cruise-automation_rosbag.js/fixtures/example-lz4.bag"])
+def test_bulk_tf_decoding_equals_the_reference(rel: str, monkeypatch: pytest.MonkeyPatch
+                                               ) -> None:
+    from dsreplay.readers import open_log
+    from dsreplay.streams import tf
+
+    trees = []
+    for bulk in (True, False):
+        monkeypatch.setattr(tf, "BULK", bulk)
+        with open_log(EXTERNAL / rel) as log:
+            trees.append(tf.read_tf(log))
+    a, b = trees
+    assert sorted(a.edges) == sorted(b.edges) and a.edges
+    for k, e in a.edges.items():
+        f = b.edges[k]
+        assert (e.parent, e.static) == (f.parent, f.static)
+        np.testing.assert_array_equal(e.t_ns, f.t_ns)
+        np.testing.assert_array_equal(e.translation, f.translation)
+        np.testing.assert_array_equal(e.quat, f.quat)

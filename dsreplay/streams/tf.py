@@ -37,6 +37,9 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+BULK = True
+"""Decode TFMessages sharing a layout with numpy (``False``: per message, the reference)."""
+
 STATIC_TOPICS = ("tf_static",)
 """Topic names (without the leading ``/``) whose transforms hold for all time."""
 
@@ -388,7 +391,11 @@ def _decode_topic(log: Log, topic: str, rows: TransformRows, time_source: TimeSo
     static = name.strip("/").rsplit("/", 1)[-1] in STATIC_TOPICS
     for key, piece in source.pieces(sorted(chans)):
         decode, _backend = log._cache.get(chans[key])
-        for i in range(piece.n):
+        todo = np.arange(piece.n)
+        if BULK and chans[key].encoding in ("cdr", "ros1"):
+            todo = _bulk_tf(piece, chans[key].encoding == "cdr", rows, static, name,
+                            time_source)
+        for i in todo.tolist():
             rows.messages += 1
             try:
                 msg = decode(piece.payload(i))
@@ -408,6 +415,91 @@ def _decode_topic(log: Log, topic: str, rows: TransformRows, time_source: TimeSo
                 code = rows.code(_norm(str(x.header.frame_id)), _norm(str(x.child_frame_id)),
                                  static, name)
                 rows.add(t, code, (a.x, a.y, a.z, q.x, q.y, q.z, q.w))
+
+
+def _tf_layout(data: bytes, cdr: bool
+               ) -> tuple[list[tuple[str, str, int, int]], NDArray[np.bool_]] | None:
+    """Where a serialized TFMessage keeps its numbers: per transform (parent, child, stamp
+    offset, offset of the 7 float64), and a mask of the bytes that must be equal for another
+    message to share the layout (counts, string lengths, names, the encapsulation header).
+    ``None`` if it is not a little-endian TFMessage this parser knows."""
+    o = 4 if cdr else 0  # CDR: 4-byte encapsulation header, alignment from there
+    if cdr and data[:2] != b"\x00\x01":
+        return None
+    fixed = np.zeros(len(data), dtype=bool)
+    fixed[:o] = True
+
+    def align(pos: int, k: int) -> int:
+        return pos if not cdr else o + -(-(pos - o) // k) * k
+
+    def u32(pos: int) -> int:
+        if pos + 4 > len(data):
+            raise ValueError
+        return int.from_bytes(data[pos:pos + 4], "little")
+
+    try:
+        pos = o
+        count = u32(pos)
+        fixed[pos:pos + 4] = True
+        pos += 4
+        out = []
+        for _ in range(count):
+            if not cdr:  # ROS 1 header: seq (varies: not a number we keep, not fixed)
+                pos += 4
+            pos = align(pos, 4)
+            stamp = pos
+            pos += 8
+            names = []
+            for _s in range(2):
+                pos = align(pos, 4)
+                n = u32(pos)
+                fixed[pos:pos + 4 + n] = True
+                raw = data[pos + 4:pos + 4 + n]
+                names.append((raw[:-1] if cdr else raw).decode("utf-8"))
+                pos += 4 + n
+            pos = align(pos, 8)
+            out.append((_norm(names[0]), _norm(names[1]), stamp, pos))
+            pos += 56
+        if pos != len(data):
+            return None
+    except (ValueError, UnicodeDecodeError):
+        return None
+    return out, fixed
+
+
+def _bulk_tf(piece: Any, cdr: bool, rows: TransformRows, static: bool, topic: str,
+             time_source: TimeSource) -> IntArray:
+    """Decode the TFMessages of ``piece`` that share a layout (same size, same frame names:
+    one publisher's messages) with numpy; returns the indexes left for the per-message
+    decoder."""
+    sizes = np.asarray(piece.size, dtype=np.int64)
+    rest: list[IntArray] = []
+    for size in np.unique(sizes).tolist():
+        sel = np.flatnonzero(sizes == size)
+        lay = _tf_layout(piece.payload(int(sel[0])), cdr)
+        if lay is None or size == 0:
+            rest.append(sel)
+            continue
+        slots, fixed = lay
+        mat = piece.buf[np.asarray(piece.start)[sel, None] + np.arange(size)]
+        same = (mat[:, fixed] == mat[0, fixed]).all(axis=1)
+        if not bool(same.all()):
+            rest.append(sel[~same])
+            sel, mat = sel[same], mat[same]
+        t_log = np.asarray(piece.log_time, dtype=np.int64)[sel]
+        rows.messages += int(sel.shape[0])
+        for parent, child, st, vo in slots:
+            sec = mat[:, st:st + 4].copy().view("<i4" if cdr else "<u4")[:, 0]
+            nsec = mat[:, st + 4:st + 8].copy().view("<u4")[:, 0]
+            t = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
+            t = t_log if time_source == "log" else np.where(t > 0, t, t_log)
+            vals = mat[:, vo:vo + 56].copy().view("<f8")
+            code = rows.code(parent, child, static, topic)
+            rows.t_ns.frombytes(np.ascontiguousarray(t, dtype=np.int64).tobytes())
+            rows.edge.frombytes(np.full(t.shape[0], code, dtype=np.dtype(
+                f"i{rows.edge.itemsize}")).tobytes())
+            rows.values.frombytes(np.ascontiguousarray(vals, dtype=np.float64).tobytes())
+    return np.sort(np.concatenate(rest)) if rest else np.zeros(0, dtype=np.int64)
 
 
 def build_tree(rows: TransformRows) -> TfTree:
