@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -821,3 +822,36 @@ def test_external_bulk_containers_equal_rosbags(rel: str) -> None:
             open_log(path)
         return
     _containers_agree(path)
+
+
+def test_bulk_containers_with_unordered_and_repeated_times(tmp_path: Path) -> None:
+    """Messages written out of time order, some at the same time: ROS 1 falls back to rosbags
+    (whose order the bulk reader cannot reproduce from its index); sqlite3 orders in SQL.
+    Both equal the reference."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    times = [5, 3, 3, 9, 1, 7, 7, 2]
+    for ros1 in (True, False):
+        store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
+        Msg = store.types["std_msgs/msg/Float64"]
+        path = tmp_path / ("u.bag" if ros1 else "u_bag")
+        writer: Any = (Writer1(path) if ros1 else
+                       Writer2(path, version=9, storage_plugin=StoragePlugin.SQLITE3))
+        with writer:
+            conn = writer.add_connection("/v", "std_msgs/msg/Float64", typestore=store)
+            for i, t in enumerate(times):
+                msg = Msg(data=float(i))
+                raw = (store.serialize_ros1(msg, Msg.__msgtype__) if ros1 else
+                       store.serialize_cdr(msg, Msg.__msgtype__))
+                writer.write(conn, int(T0 * 1e9) + t, raw)
+        with open_log(path) as log:
+            if ros1:
+                assert type(log._source).__name__ == "Ros1Source"
+            s = log.read("/v", "array")
+        with open_log(path, container="reference") as ref:
+            r = ref.read("/v", "array")
+        _same_series(s, r)
+        assert s.values[:, 0].tolist() == [4.0, 7.0, 1.0, 0.0, 5.0, 3.0], ros1
