@@ -8,7 +8,9 @@ are interpolated onto one clock (translation linearly, rotation by slerp) and co
 
     T_base_child = T_ancestor_base^-1 * T_ancestor_e1 * T_e1_e2 * ... * T_en_child
 
-with p_ac = p_ab + R_ab p_bc and q_ac = q_ab * q_bc (Hamilton product, xyzw). The hot loops
+with p_ac = p_ab + R_ab p_bc and q_ac = q_ab * q_bc (Hamilton product, xyzw). Messages of one
+publisher share a layout (same frame names, same size) and are decoded with numpy views
+(:func:`_bulk_tf`); the others by the reader's per-message decoders. The hot loops
 are small compiled kernels (numba) over samples; scipy's ``Rotation`` and ``Slerp`` are their
 reference (tests/test_tf.py checks them against it to 1e-12) -- scipy's per-call cost for a
 1 h, 500 Hz chain is several seconds per edge, the kernels' a few milliseconds
