@@ -222,6 +222,8 @@ def print_summary(results: dict[str, Any], out_dir: Path) -> None:
         if ev:
             typer.echo(f"      vs truth: end {json.dumps(_round(ev['theta_end']))}, "
                        f"batch {json.dumps(_round(ev['theta_star']))}")
+    for n in results.get("input", {}).get("notes", []):  # streams: tf, wrench bias/frame
+        typer.echo(f"note: {n}")
     for w in results.get("warnings", []):
         typer.echo(f"warning: {w}")
     typer.echo(f"results in {out_dir}/")
