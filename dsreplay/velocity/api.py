@@ -137,10 +137,14 @@ def _run(t: FloatArray, z: FloatArray, *, sampling: Sampling, n: int, sigma_m: f
     else:
         sm, sw = np.full(d, sigma_m), np.full(d, sigma_w)
     smooth = config.method == "smoother"
-    runs = [run_axis(t, z[:, j], n=n, sigma_m=float(sm[j]), sigma_w=float(sw[j]),
+    runs = []
+    for j in range(d):
+        r = run_axis(t, z[:, j], n=n, sigma_m=float(sm[j]), sigma_w=float(sw[j]),
                      sampling=sampling, smooth=smooth, fast=config.fast,
                      regular_tol=config.regular_tol, derivative_offset=derivative_offset)
-            for j in range(d)]
+        if smooth and r.smoothed is not None:  # the filtered states are not used: free them
+            r = replace(r, filtered=r.smoothed)
+        runs.append(r)
     return runs, sm, sw, config.estimate_noise
 
 
