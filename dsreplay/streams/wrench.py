@@ -24,6 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
 from dsreplay.errors import ConfigError
@@ -111,12 +112,14 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArr
     spread = np.sqrt(np.nansum(np.nanvar(blocks, axis=1), axis=1))
     med = np.nanmedian(blocks, axis=1)
     calm = np.flatnonzero(spread <= np.nanmedian(spread))
-    if calm.shape[0] > 2000:  # pairwise distances below: bound the work
-        calm = calm[np.linspace(0, calm.shape[0] - 1, 2000).astype(int)]
+    if calm.shape[0] > 1500:  # pairwise distances below: bound the work (18 MB)
+        calm = calm[np.linspace(0, calm.shape[0] - 1, 1500).astype(int)]
     m = med[calm]
+    m = m[np.isfinite(m).all(axis=1)]
+    if m.shape[0] == 0:
+        return np.full(6, np.nan), 0
     radius = 0.25 * max(gate, 1e-6)
-    d = np.linalg.norm(m[:, None, :] - m[None, :, :], axis=2)
-    near = d <= radius
+    near = cdist(m, m) <= radius
     best = int(np.argmax(near.sum(axis=1)))
     b = np.mean(m[near[best]], axis=0)
     quiet = np.ones(n, dtype=bool)
