@@ -26,8 +26,6 @@ NOT_KEYS = {
 # Named in messages but not (yet) keys of the schema; each is reported to its module's owner.
 # Remove an entry once the key exists or the message changes: the test then guards it again.
 PENDING = {
-    "analysis.model",  # analysis/estimate.py: AnalysisConfig has no field `model`
-    "analysis.ci_method",  # analysis/estimate.py: nor `ci_method`
     "task.cycle",  # ds/base.py: the mode cycle of a registered Task, not a [task] key
 }
 
