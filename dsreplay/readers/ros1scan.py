@@ -287,7 +287,14 @@ def _u64(fields: dict[str, bytes], key: str) -> int | None:
 
 
 def _gather_u32(buf: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """Little-endian uint32 at byte offsets ``at`` of ``buf``."""
+    """Little-endian uint32 at byte offsets ``at`` of ``buf`` (a strided view when the
+    offsets are evenly spaced: one topic interleaved regularly with others)."""
+    n = int(at.shape[0])
+    if n > 1:
+        step = int(at[1] - at[0])
+        if step >= 4 and int(at[-1]) + 4 <= buf.shape[0] and bool((np.diff(at) == step).all()):
+            return np.ndarray(shape=(n,), dtype="<u4", buffer=buf, offset=int(at[0]),
+                              strides=(step,))
     b = buf[at[:, None] + np.arange(4)].astype(np.uint32)
     return b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16) | (b[:, 3] << 24)
 
