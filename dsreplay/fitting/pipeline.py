@@ -19,7 +19,7 @@ from dsreplay.analysis.analyze import Analysis, analyze
 from dsreplay.analysis.diagnostics import diagnose
 from dsreplay.ds.base import Task
 from dsreplay.ds.polishing import ellipse_errors
-from dsreplay.errors import ConfigError
+from dsreplay.errors import ConfigError, DataError
 from dsreplay.fitting.config import FitConfig, check_budget, resolve
 from dsreplay.streams.series import Streams
 from dsreplay.streams.validate import validate_streams
@@ -196,6 +196,9 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
             "source") == "measured":
         streams = replace(streams, velocity=np.asarray(filtered, dtype=np.float64))
     timings["velocity"] = time.perf_counter() - t0
+    if streams.velocity is None or not np.isfinite(streams.velocity).all():  # H6: guard
+        raise DataError("the velocity estimate is not finite (the filter diverged); try "
+                        "velocity.method = \"filter\" or a larger velocity.measurement_std")
     task = config.build_task(tuple(streams.axes))
     if tuple(streams.axes) != task.axes:
         raise ConfigError("streams.axes", f"the streams use {list(streams.axes)}, the task "
