@@ -12,7 +12,8 @@ in the base frame), then F_base = R_bs F_s and tau_base = R_bs tau_s (torque abo
 sensor origin, in base axes), with R_bs the rotation base <- sensor from the tf tree.
 
 ``streams.wrench_bias = "auto"`` estimates the bias from the quiet periods: among calm
-half-second blocks (low spread), the densest cluster of block medians, refined on the samples
+half-second blocks (low spread), the cluster of block medians nearest zero among those holding
+at least 5 % of them (a steady push forms a dense cluster too), refined on the samples
 whose ||F - bias|| stays below half the gate.
 """
 
@@ -54,6 +55,10 @@ class WrenchOptions:
     tool_mass: float | None = None
     tool_com: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gate: float = 10.0
+
+
+MIN_CLUSTER_FRACTION = 0.05
+"""A quiet-state cluster must hold this fraction of the calm blocks (at least 3)."""
 
 
 def check_options(frame: Any = "auto", bias: Any = "none", tool_mass: Any = None,
@@ -120,8 +125,17 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArr
         return np.full(6, np.nan), 0
     radius = 0.25 * max(gate, 1e-6)
     near = cdist(m, m) <= radius
-    best = int(np.argmax(near.sum(axis=1)))
-    b = np.mean(m[near[best]], axis=0)
+    # Of the clusters of calm blocks with enough support, the one of least force: a human
+    # who holds a steady push for most of the log forms a dense cluster too, but nobody
+    # touching the robot is the calm state nearest zero (a bias shifts every state alike).
+    support = near.sum(axis=1)
+    centres = (near.astype(np.float64) @ m) / support[:, None]
+    ok = support >= max(3, int(np.ceil(MIN_CLUSTER_FRACTION * m.shape[0])))
+    if not ok.any():
+        ok = support == support.max()
+    cand = np.flatnonzero(ok)
+    best = int(cand[np.argmin(np.linalg.norm(centres[cand], axis=1))])
+    b = centres[best]
     quiet = np.ones(n, dtype=bool)
     for _ in range(5):
         quiet = np.linalg.norm(f - b, axis=1) < 0.5 * gate
