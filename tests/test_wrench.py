@@ -61,6 +61,25 @@ def test_quiet_bias_recovers_the_bias(busy: float) -> None:
     assert nq > 0.2 * t.shape[0]
 
 
+@pytest.mark.parametrize("bias_n", [0.0, 8.0])
+def test_a_steady_push_for_most_of_the_log_is_not_a_bias(bias_n: float) -> None:
+    """A human pressing a steady 15 N for 70 % of the log makes calm blocks as dense as the
+    free periods: the quiet state is still the one of least force, so the estimate is the
+    bias (zero or not) and the free-period warning fires only for a real bias."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 60, 1 / RATE)
+    press = (t > 5) & (t < 47)
+    bias = np.array([bias_n, 0.0, -bias_n / 2, 0.0, 0.0, 0.0])
+    w = np.zeros((t.shape[0], 6))
+    w[press, 2] = -15.0
+    w += bias + rng.normal(scale=0.2, size=w.shape)
+    b, _ = quiet_bias(w, t, gate=10.0)
+    np.testing.assert_allclose(b[:3], bias[:3], atol=0.05)
+    _, _, warnings, _ = prepare_wrench(series(t, w, ""), None, None,
+                                       WrenchOptions(gate=10.0))
+    assert bool(warnings) == (bias_n > 0), warnings
+
+
 def rot_z(a: np.ndarray) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     R = np.zeros((a.shape[0], 3, 3))
