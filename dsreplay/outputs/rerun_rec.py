@@ -39,6 +39,7 @@ own (``Streams.t0``), not the time of the fit.
 
 from __future__ import annotations
 
+import errno
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -95,13 +96,17 @@ def envelope(t: FloatArray, values: FloatArray, k: int) -> tuple[FloatArray, Flo
     nb = n // k if k >= 3 else 0
     if nb == 0:
         return t, v
-    body = v2[: nb * k].reshape(nb, k, c)
-    i_min = np.argmin(np.where(np.isnan(body), np.inf, body), axis=1)
-    i_max = np.argmax(np.where(np.isnan(body), -np.inf, body), axis=1)
-    lo = np.take_along_axis(body, i_min[:, None, :], 1)[:, 0]
-    hi = np.take_along_axis(body, i_max[:, None, :], 1)[:, 0]
-    first = np.where(i_min <= i_max, lo, hi)
-    second = np.where(i_min <= i_max, hi, lo)
+    body = np.ascontiguousarray(v2[: nb * k].reshape(nb, k, c).transpose(0, 2, 1))  # (nb, c, k)
+    nan = np.isnan(body)
+    has_nan = bool(nan.any())
+    i_min = (np.where(nan, np.inf, body) if has_nan else body).argmin(axis=2)
+    i_max = (np.where(nan, -np.inf, body) if has_nan else body).argmax(axis=2)
+    del nan
+    lo = np.take_along_axis(body, i_min[..., None], 2)[..., 0]
+    hi = np.take_along_axis(body, i_max[..., None], 2)[..., 0]
+    min_first = i_min <= i_max
+    first = np.where(min_first, lo, hi)
+    second = np.where(min_first, hi, lo)
     out = np.empty((2 * nb, c))
     out[0::2], out[1::2] = first, second
     tb = t[: nb * k].reshape(nb, k)
@@ -393,6 +398,10 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                              duration=ts[robot])], columns=rr.Points3D.columns(
                              positions=x[robot]))
         _send_snapshots(rec, task, snaps, bounds)
-        rec.flush()
+        try:
+            rec.flush()
+        except RuntimeError as exc:  # rerun's file writer died (a full disk, a size limit)
+            raise OSError(errno.EIO, f"rerun's file writer stopped ({exc}): disk full or "
+                          "not writable?", str(target)) from None
         rec.disconnect()
     return target
