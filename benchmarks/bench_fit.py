@@ -11,7 +11,9 @@ Each fit is a subprocess (``python -m cli.main fit LOG --out DIR``) timed from o
 startup = imports before the command began, total). One warm-up fit on the 1-minute sample
 fills numba's cache first. The hand-written pipeline (rosbags deserialising each message,
 filterpy's per-sample Kalman filter + RTS smoother, the law stepped in numpy) is timed on
-slices of the same log in this run and extrapolated to the hour.
+slices of the same log in this run and extrapolated to the hour; the ratio compares CPU
+seconds (the child's user + system time against the baseline's), which a loaded machine
+disturbs far less than wall time; the wall times are printed too.
 
     .venv/bin/python benchmarks/bench_fit.py [--format mcap --format ros1 ...]
         [--cache /tmp/dsreplay-bench] [--no-baseline] [--json out.json]
@@ -85,7 +87,8 @@ def run_fit(log: Path, out: Path, extra: list[str] | None = None) -> dict[str, A
 
 
 def baseline(path: Path, fmt: str) -> dict[str, float]:
-    """The hand-written pipeline on slices of the hour, extrapolated to it."""
+    """The hand-written pipeline on slices of the hour, extrapolated to it (CPU seconds of
+    this process: on a shared machine more stable than wall time; it is single-threaded)."""
     from bench_replay import hour_log
     from filterpy.common import Q_discrete_white_noise
     from filterpy.kalman import KalmanFilter, rts_smoother
@@ -95,7 +98,7 @@ def baseline(path: Path, fmt: str) -> dict[str, float]:
     from dsreplay.ds import make_task
 
     n_total = 3_600_000
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     n = 0
     with AnyReader([path]) as reader:
         for conn, _, raw in reader.messages():
@@ -104,10 +107,10 @@ def baseline(path: Path, fmt: str) -> dict[str, float]:
             n += 1
             if n >= 100_000:
                 break
-    read = (time.perf_counter() - t0) * n_total / n
+    read = (time.process_time() - t0) * n_total / n
     m = 20_000
     z = np.cumsum(np.random.default_rng(0).normal(size=m)) * 1e-4
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     kf = KalmanFilter(dim_x=2, dim_z=1)
     kf.F = np.array([[1, 0.002], [0, 1]])
     kf.H = np.array([[1.0, 0]])
@@ -115,11 +118,11 @@ def baseline(path: Path, fmt: str) -> dict[str, float]:
     kf.Q = Q_discrete_white_noise(2, 0.002, 2.25)
     mu, cov, _, _ = kf.batch_filter(z)
     rts_smoother(mu, cov, [kf.F] * m, [kf.Q] * m)
-    filt = (time.perf_counter() - t0) * 1_800_000 * 3 / m
+    filt = (time.process_time() - t0) * 1_800_000 * 3 / m
     s = hour_log(seconds=120.0)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     r = replay(make_task("polishing"), s, Hyperparameters(epsilon=0.1), engine="reference")
-    rep = (time.perf_counter() - t0) * 72_000 / r.t.size
+    rep = (time.process_time() - t0) * 72_000 / r.t.size
     return {"read": read, "filter": filt, "replay": rep, "total": read + filt + rep}
 
 
@@ -167,11 +170,11 @@ def main() -> None:
                   + f"; recording {rec:.0f} MB (<= 100: {_ok(rec <= 100)}), streams.parquet "
                   f"{r['sizes_mb'].get('streams.parquet', 0):.0f} MB")
             if base is not None:
-                ratio = base["total"] / r["wall"]  # the baseline's own timing is wall
-                print(f"              hand-written pipeline (same run, extrapolated): read "
+                ratio = base["total"] / r["cpu"]
+                print(f"              hand-written pipeline (same run, extrapolated, CPU): read "
                       f"{base['read']:.0f} s + filterpy {base['filter']:.0f} s + numpy law "
-                      f"{base['replay']:.0f} s = {base['total']:.0f} s -> {ratio:.0f}x "
-                      f"(target >= 50x: {_ok(ratio >= 50)})")
+                      f"{base['replay']:.0f} s = {base['total']:.0f} s -> {ratio:.0f}x the CPU "
+                      f"time of dsreplay fit (target >= 50x: {_ok(ratio >= 50)})")
             sys.stdout.flush()
     report["load_end"] = os.getloadavg()[0]
     print(f"(load average {load0:.1f} at the start, {report['load_end']:.1f} at the end, on "
