@@ -91,7 +91,7 @@ def make_truthgen(seed: int) -> Path:
     return out
 
 
-def evaluate(path: Path) -> dict[str, Any] | None:
+def evaluate(path: Path, model: str = "auto") -> dict[str, Any] | None:
     from dsreplay.fitting.pipeline import fit
 
     fr = fit(path)
@@ -113,24 +113,29 @@ def evaluate(path: Path) -> dict[str, Any] | None:
     theta_r, _ = robot_theta_samples(st, fr.replay, "auto")
     lm = st.extras.get("mode")
     modes = (np.asarray(lm, dtype=np.int64) if lm is not None else fr.replay.mode_at(ts))
+    # with the wrench on the DS axes (the force model); analyze.py does not pass it (yet)
+    force = np.nan_to_num(st.wrench[:, st.axis_index])[sel]
     t0 = time.perf_counter()
-    estimate_theta_star(fr.task, fr.task.parameters, st.x[sel], st.xdot[sel], theta_r[sel],
-                        modes[sel], rep.theta_end)
+    wst = estimate_theta_star(fr.task, fr.task.parameters, st.x[sel], st.xdot[sel],
+                              theta_r[sel], modes[sel], rep.theta_end, t=st.t[sel],
+                              wrench=force, model=model)
     cost = time.perf_counter() - t0
-    ci = np.where(np.isfinite(est.theta_star_ci), est.theta_star_ci, 0.0)
-    return {"covered": covered(est.theta_star, ci, star), "centre_hw": float(max(ci[0], ci[1])),
-            "model": est.model, "tau": est.tau, "cost": cost,
-            "duration": rep.segment.t_end - rep.segment.t_start,
-            "err": np.abs(canonical(est.theta_star, ci)[0] - canonical(star, ci)[0])}
+    out: dict[str, Any] = {"cost": cost, "duration": rep.segment.t_end - rep.segment.t_start}
+    for key, e in (("", est), ("w_", wst)):
+        ci = np.where(np.isfinite(e.theta_star_ci), e.theta_star_ci, 0.0)
+        out |= {key + "covered": covered(e.theta_star, ci, star),
+                key + "centre_hw": float(max(ci[0], ci[1])), key + "model": e.model,
+                key + "err": np.abs(canonical(e.theta_star, ci)[0] - canonical(star, ci)[0])}
+    return out
 
 
-def summarise(engine: str, rows: list[dict[str, Any]]) -> float:
+def summarise(engine: str, rows: list[dict[str, Any]], key: str = "") -> float:
     if not rows:
         print(f"{engine:10s} no cases")
         return float("nan")
-    cov = np.array([r["covered"] for r in rows])
-    hw = float(np.median([r["centre_hw"] for r in rows]))
-    models = {m: sum(r["model"] == m for r in rows) for m in ("eq8", "eq8-lag")}
+    cov = np.array([r[key + "covered"] for r in rows])
+    hw = float(np.median([r[key + "centre_hw"] for r in rows]))
+    models = {m: sum(r[key + "model"] == m for r in rows) for m in ("eq8", "eq8-lag", "force")}
     total = float(cov.mean())
     per = " ".join(f"{n}={cov[:, i].mean():.0%}" for i, n in enumerate(NAMES))
     print(f"{engine:10s} cases={len(rows):3d} coverage={total:.1%} ({per})  "
@@ -148,6 +153,7 @@ def main() -> int:
     ap.add_argument("--kinematic", type=int, default=30)
     ap.add_argument("--truthgen", type=int, default=20)
     ap.add_argument("--physics", type=int, default=20)
+    ap.add_argument("--model", default="auto", help="the model of the with-wrench estimate")
     args = ap.parse_args()
     CACHE.mkdir(parents=True, exist_ok=True)
     makers = {"kinematic": lambda s: make_sim("kinematic", s), "truthgen": make_truthgen,
@@ -157,10 +163,13 @@ def main() -> int:
         rows = []
         t0 = time.perf_counter()
         for seed in range(count):
-            row = evaluate(makers[engine](seed))
+            row = evaluate(makers[engine](seed), args.model)
             if row is not None:
                 rows.append(row)
+        print("as the pipeline runs it (x, xdot; Eq. 8 / Eq. 8 + lag):")
         summarise(engine, rows)
+        print(f"with the wrench (estimate_theta_star(..., wrench=, model={args.model!r})):")
+        summarise(engine, rows, "w_")
         print(f"{'':10s} ({time.perf_counter() - t0:.0f} s wall)", flush=True)
     return 0
 

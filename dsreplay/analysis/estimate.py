@@ -69,7 +69,7 @@ from dsreplay.errors import ConfigError, DataError
 FloatArray = NDArray[np.float64]
 
 Z95 = 1.959963984540054
-HumanModel = Literal["eq8", "eq8-lag"]
+HumanModel = Literal["eq8", "eq8-lag", "force"]
 CIMethod = Literal["hac", "iid"]
 #: Largest tau the lag model may take [s].
 TAU_MAX = 0.5
@@ -81,6 +81,8 @@ MOVING_SPEED = 0.01
 DRIFT_MAX = 0.05
 #: Spectral radius cap of the VAR(1) prewhitening filter (Andrews-Monahan's adjustment).
 PREWHITEN_MAX = 0.97
+#: Bounds of the human's gain K_h in the force model [N s/m].
+K_H_RANGE = (1.0, 1e5)
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,11 @@ class BatchEstimate:
     ci_method: str = "hac"
     diagnostics: ResidualDiagnostics | None = None
     theta_star_ci_iid: FloatArray = field(default_factory=lambda: np.zeros(0))
+    k_h: float = float("nan")
+    k_h_ci: float = float("nan")
+    force_offset: FloatArray = field(default_factory=lambda: np.zeros(0))
+    force_rms_velocity: float = float("nan")
+    force_hausman: float = float("nan")
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -161,6 +168,10 @@ class BatchEstimate:
             "hausman": _finite(self.hausman),
             "ci_method": self.ci_method,
             "theta_star_ci_iid": [_finite(float(v)) for v in self.theta_star_ci_iid],
+            "k_h": _finite(self.k_h), "k_h_ci": _finite(self.k_h_ci),
+            "force_offset": [float(v) for v in self.force_offset],
+            "force_rms_velocity": _finite(self.force_rms_velocity),
+            "force_hausman": _finite(self.force_hausman),
         }
         out["residuals"] = self.diagnostics.as_dict() if self.diagnostics is not None else None
         return out
@@ -348,6 +359,71 @@ class _Fit:
         return np.asarray(student_t.ppf(0.975, dof) * sd, dtype=np.float64)
 
 
+@dataclass(frozen=True)
+class _ForceFit:
+    fit: _Fit
+    k_h: float
+    k_h_ci: float
+    rms_velocity: float
+
+
+def _force_fit(task: Task, x: FloatArray, vsm: FloatArray, xddot: FloatArray, vhat: FloatArray,
+               force: FloatArray, modes: NDArray[np.int64], cols: NDArray[np.int64],
+               theta_of: Any, scaling: tuple[FloatArray, ...], method: CIMethod) -> _ForceFit:
+    """The force model: F = K_h (f(x; Theta*) - xdot) + F_0 + m xddot + mu v/|v| + eta.
+
+    The human's own force (the F/T reading on the DS axes) against their intended velocity,
+    with F_0 a constant (the sensor's bias, a press leaking into the plane), m the tool's mass
+    below the sensor and mu the sliding friction of the tool [N]. Unlike Eq. 8 it does not
+    pass through the robot's dynamics, so forces on the arm that the impedance model of Eq. 2
+    does not contain (task-space Coriolis and posture terms) do not bias Theta*. xdot is the
+    smoothed velocity (raw velocity noise in a regressor would bias K_h towards 0).
+    """
+    z_kin, offset, span, lower, upper = scaling
+    nc = cols.size
+    m = x.shape[1]
+    nk = x.shape[0]
+    eye = np.eye(m)
+    const = np.concatenate([np.broadcast_to(eye, (nk, m, m)), xddot[:, :, None],
+                            vhat[:, :, None]], axis=2).reshape(nk * m, -1)
+    # K_h and the linear terms by least squares at the kinematic Theta* (the start)
+    f0 = task.velocity_modes(x, theta_of(z_kin), modes) - vsm
+    design = np.concatenate([f0.reshape(-1, 1), const], axis=1)
+    lin, *_ = np.linalg.lstsq(design, force.ravel(), rcond=None)
+    k0 = float(np.clip(lin[0], K_H_RANGE[0] * 2, K_H_RANGE[1] / 2))
+
+    def resid(z: FloatArray) -> FloatArray:
+        fs = task.velocity_modes(x, theta_of(z), modes)
+        return np.asarray((z[nc] * (fs - vsm)).ravel() + const @ z[nc + 1:] - force.ravel(),
+                          dtype=np.float64)
+
+    def jac(z: FloatArray) -> FloatArray:
+        th = theta_of(z)
+        fs = task.velocity_modes(x, th, modes)
+        out = np.empty((nk * m, z.size))
+        for j in range(nc):
+            dz = 1.5e-8 * max(1.0, abs(float(z[j])))
+            th2 = th.copy()
+            th2[cols[j]] += dz * span[j]
+            out[:, j] = (z[nc] * (task.velocity_modes(x, th2, modes) - fs)).ravel() / dz
+        out[:, nc] = (fs - vsm).ravel()
+        out[:, nc + 1:] = const
+        return out
+
+    lo = np.concatenate(((lower - offset) / span, [K_H_RANGE[0]], np.full(m + 2, -np.inf)))
+    hi = np.concatenate(((upper - offset) / span, [K_H_RANGE[1]], np.full(m + 2, np.inf)))
+    z0 = np.clip(np.concatenate((z_kin, [k0], lin[1:])), lo, hi)
+    res = least_squares(resid, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                        tr_solver="lsmr")
+    cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
+    fit = _Fit(np.asarray(res.x, dtype=np.float64), np.asarray(res.fun, dtype=np.float64),
+               np.asarray(res.jac, dtype=np.float64), bool(res.success), str(res.message),
+               cov, cov_iid, bw, False, False, float("nan"), m)
+    k_h = float(res.x[nc])
+    rms_v = float(np.sqrt(np.mean(res.fun ** 2))) / max(k_h, 1e-12)
+    return _ForceFit(fit, k_h, float(fit.half()[nc]), rms_v)
+
+
 def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
                         theta_robot: FloatArray, modes: NDArray[np.int64],
                         theta_guess: FloatArray, *, alpha: float | str = "fit",
@@ -355,16 +431,22 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
                         alpha_fallback: float = 1.0, t: FloatArray | None = None,
                         model: str = "auto", ci_method: str = "hac",
                         accel_window: float = 0.3, outlier_sigma: float = 6.0,
-                        edge: float = 1.0) -> BatchEstimate:
+                        edge: float = 1.0, wrench: FloatArray | None = None) -> BatchEstimate:
     """Fit Eq. 8 (or Eq. 8 with the impedance lag) to one segment's samples.
 
     x, xdot (N, m), theta_robot (N, p), modes (N,); t (N,) the sample times (without them the
     sampling period is inferred from x and xdot). ``model``: ``"auto"`` (the lag model when
-    tau's interval excludes 0), ``"eq8"`` or ``"eq8-lag"``; ``ci_method``: ``"hac"`` or
-    ``"iid"``.
+    tau's interval excludes 0), ``"eq8"``, ``"eq8-lag"`` or ``"force"``; ``ci_method``:
+    ``"hac"`` or ``"iid"``. ``wrench`` (N, m): the measured force on the DS axes (the F/T
+    reading in the DS frame), for the force model.
     """
-    if model not in ("auto", "eq8", "eq8-lag"):
-        raise ConfigError("model", f"must be auto, eq8 or eq8-lag, got {model!r}")
+    if model not in ("auto", "eq8", "eq8-lag", "force"):
+        raise ConfigError("model", f"must be auto, eq8, eq8-lag or force, got {model!r}")
+    if model == "force" and wrench is None:
+        raise ConfigError("model", "the force model needs the wrench (pass wrench=...)")
+    if wrench is not None and np.shape(wrench) != np.shape(x):
+        raise DataError(f"wrench must have the shape of x {np.shape(x)}, "
+                        f"has {np.shape(wrench)}")
     if ci_method not in ("hac", "iid"):
         raise ConfigError("ci_method", f"must be hac or iid, got {ci_method!r}")
     n = x.shape[0]
@@ -380,6 +462,9 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     vhat = np.where(speed > MOVING_SPEED, vsm / np.maximum(speed, 1e-12), 0.0)
     stride = -(-n // max_samples)  # every stride-th sample: at most max_samples, h apart
     h = stride * dt
+    force = None if wrench is None else np.asarray(wrench, dtype=np.float64)
+    if force is not None:
+        force, vsm = force[::stride], vsm[::stride]
     if stride > 1:
         x, xdot, theta_robot, modes, xddot, vhat = (x[::stride], xdot[::stride],
                                                     theta_robot[::stride], modes[::stride],
@@ -502,15 +587,33 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         keep[np.flatnonzero(keep)[out]] = False
         base = fit_model(False, base.z)
     chosen, lag = base, None
-    wald = hausman = float("nan")
-    if model in ("auto", "eq8-lag"):
+    wald = hausman = force_hausman = float("nan")
+    if model in ("auto", "eq8-lag", "force"):
         lag = fit_model(True, base.z)
         i0 = nc + int(lag.fit_alpha)
         idx = np.r_[i0, i0 + 1, np.arange(i0 + 2 + m, lag.z.size)]
         wald = lag_wald(lag.z[idx], lag.cov[np.ix_(idx, idx)])
         hausman = lag_wald(lag.z[:nc] - base.z[:nc], lag.cov[:nc, :nc])
-        if model == "eq8-lag" or wald > float(chi2.ppf(0.95, idx.size)):
+        if model in ("eq8-lag", "force") or wald > float(chi2.ppf(0.95, idx.size)):
             chosen = lag
+    kin = chosen
+    frc: _ForceFit | None = None
+    if force is not None and model in ("auto", "force"):
+        frc = _force_fit(task, x[keep], vsm[keep], xddot[keep], vhat[keep], force[keep],
+                         modes[keep], cols, theta_of, (kin.z[:nc], offset, span[cols],
+                                                       params.lower[cols], params.upper[cols]),
+                         method)
+        # The stated criterion: the force model replaces the kinematic one when the Wald
+        # test above found the robot's dynamics in the velocity (the lag model chosen: the
+        # velocity is a body's response to forces, and forces on the arm that Eq. 2 does
+        # not contain bias Theta* through it, while the human's force does not pass
+        # through the arm) and K_h is significantly > 0. The Hausman-type statistic of the
+        # two Theta* (V_force + V_kinematic) is reported beside it (``force_hausman``).
+        diff = frc.fit.z[:nc] - kin.z[:nc]
+        force_hausman = lag_wald(diff, frc.fit.cov[:nc, :nc] + kin.cov[:nc, :nc])
+        if model == "auto" and not (kin is lag and frc.k_h - frc.k_h_ci > 0
+                                    and frc.fit.success):
+            frc = None
     use_lag = chosen is lag
     nz = nc + int(chosen.fit_alpha)
     half = chosen.half()
@@ -537,11 +640,29 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         acceleration_correlation=_corr(base.fun, xddot[keep]), bandwidth=chosen.bandwidth)
     rms = float(np.sqrt(np.mean(chosen.fun**2)))
     msg = chosen.message
+    force_fields: dict[str, Any] = {"force_hausman": force_hausman}
+    model_name = "eq8-lag" if use_lag else "eq8"
+    if frc is not None:
+        fh = frc.fit.half()
+        theta = theta_of(frc.fit.z)
+        ci_full[cols] = fh[:nc] * span[cols]
+        ci_iid[cols] = frc.fit.half(frc.fit.cov_iid)[:nc] * span[cols]
+        model_name = "force"
+        force_fields = {"k_h": frc.k_h, "k_h_ci": frc.k_h_ci,
+                        "force_offset": frc.fit.z[nc + 1:nc + 1 + m].copy(),
+                        "force_rms_velocity": frc.rms_velocity}
+        r = frc.fit.fun.reshape(-1, m)
+        q, p_lb = ljung_box(r, lags)
+        diag = ResidualDiagnostics(
+            lag1_autocorrelation=_lag1(r), ljung_box_q=q, ljung_box_lags=lags,
+            ljung_box_p=p_lb, effective_samples=diag.effective_samples,
+            acceleration_correlation=diag.acceleration_correlation,
+            bandwidth=frc.fit.bandwidth)
     if want_alpha and not chosen.fit_alpha:
         msg += f"; alpha not identifiable, fixed at {alpha_fallback}"
     return BatchEstimate(
         theta, ci_full, fitted, a_out, a_ci, chosen.fit_alpha, rms, nn, chosen.success, msg,
-        model="eq8-lag" if use_lag else "eq8",
+        model=model_name,
         tau=float(chosen.z[nz]) if use_lag else 0.0,
         tau_ci=float(half[nz]) if use_lag else float("nan"),
         friction=float(chosen.z[nz + 1]) if use_lag else 0.0,
@@ -550,4 +671,4 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         tau_anisotropy=chosen.z[nz + 2 + m:].copy() if use_lag else np.zeros(0),
         lag_wald=wald,
         hausman=hausman,
-        ci_method=method, diagnostics=diag, theta_star_ci_iid=ci_iid)
+        ci_method=method, diagnostics=diag, theta_star_ci_iid=ci_iid, **force_fields)
