@@ -6,6 +6,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,37 +41,52 @@ def _clean(value: Any) -> Any:
 def float32_precise(v: np.ndarray) -> bool:
     """True if float32 loses nothing a reader could see in ``v``: exact, or its rounding error
     at most 1 % of the sample-to-sample noise (the median absolute second difference)."""
-    f32 = v.astype(np.float32).astype(np.float64)
-    fin = np.isfinite(v)
-    if not np.array_equal(np.isfinite(f32), fin):
-        return False  # overflow to inf
-    err = np.abs(f32[fin] - v[fin])
-    if err.size == 0 or not bool(err.any()):
-        return True
-    d2 = np.abs(np.diff(v[fin], 2))
-    noise = float(np.median(d2)) if d2.size else 0.0
-    return noise > 0.0 and float(err.max()) <= 0.01 * noise
+    return _as_float32(v) is not None
 
 
-def write_parquet(frame: pd.DataFrame, path: str | Path) -> None:
+def _as_float32(v: np.ndarray) -> np.ndarray | None:
+    """``v`` as float32 if :func:`float32_precise`, else ``None``."""
+    f32 = v.astype(np.float32)
+    back = f32.astype(np.float64)
+    if bool(np.isfinite(v).all()):
+        if not bool(np.isfinite(f32).all()):
+            return None  # overflow to inf
+        vf, err = v, np.abs(back - v)
+    else:
+        fin = np.isfinite(v)
+        if not np.array_equal(np.isfinite(f32), fin):
+            return None
+        vf, err = v[fin], np.abs(back[fin] - v[fin])
+    top = float(err.max()) if err.size else 0.0
+    if top == 0.0:
+        return f32
+    d2 = np.abs(np.diff(vf, 2))
+    step = max(1, d2.size // 200_000)  # the median of a regular subsample: same noise level
+    noise = float(np.median(d2[::step])) if d2.size else 0.0
+    return f32 if noise > 0.0 and top <= 0.01 * noise else None
+
+
+def write_parquet(frame: pd.DataFrame | Mapping[str, Any], path: str | Path) -> None:
     """A table as compressed Parquet: zstd, floats byte-stream-split (no dictionary, which
     noisy floats defeat at a high cost), other columns dictionary-encoded; float64 columns
     that are float32-precise are stored as float32 (:func:`float32_precise`)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    names = [str(c) for c in (frame.columns if hasattr(frame, "columns") else frame)]
     arrays = []
     floats: list[str] = []
-    for name in frame.columns:
-        v = frame[name].to_numpy()
-        if v.dtype == np.float64 and float32_precise(v):
-            v = v.astype(np.float32)
+    for name in names:
+        v = np.asarray(frame[name])
+        if v.dtype == np.float64:
+            f32 = _as_float32(v)
+            v = f32 if f32 is not None else v
         if v.dtype.kind == "f":
-            floats.append(str(name))
+            floats.append(name)
         arrays.append(pa.array(v))
-    table = pa.table(arrays, names=[str(c) for c in frame.columns])
+    table = pa.table(arrays, names=names)
     pq.write_table(table, str(path), compression="zstd",
-                   use_dictionary=[str(c) for c in frame.columns if str(c) not in floats],
+                   use_dictionary=[c for c in names if c not in floats],
                    column_encoding=dict.fromkeys(floats, "BYTE_STREAM_SPLIT"))
 
 
@@ -81,6 +97,11 @@ def results_json(results: dict[str, Any]) -> str:
 def streams_frame(fr: FitResult) -> pd.DataFrame:
     import pandas as pd
 
+    return pd.DataFrame(streams_columns(fr))
+
+
+def streams_columns(fr: FitResult) -> dict[str, Any]:
+    """The columns of streams.parquet."""
     s = fr.streams
     cols: dict[str, Any] = {"t": s.t - s.t[0]}
     for j, a in enumerate("xyz"):
@@ -96,12 +117,17 @@ def streams_frame(fr: FitResult) -> pd.DataFrame:
         cols[name] = s.wrench[:, j]
     cols["force_norm"] = s.force_norm
     cols["gate"] = s.force_norm > fr.replay.hyper.force_threshold
-    return pd.DataFrame(cols)
+    return cols
 
 
 def theta_frame(fr: FitResult) -> pd.DataFrame:
     import pandas as pd
 
+    return pd.DataFrame(theta_columns(fr))
+
+
+def theta_columns(fr: FitResult) -> dict[str, Any]:
+    """The columns of theta.parquet."""
     r = fr.replay
     cols: dict[str, Any] = {"t": r.t}
     u = r.parameters.normalize(r.theta)
@@ -113,8 +139,9 @@ def theta_frame(fr: FitResult) -> pd.DataFrame:
         cols[f"e_{a}"] = r.error[:, j]
     cols["cost"] = r.cost
     cols["gate"] = r.gate
-    cols["mode"] = [fr.task.modes[int(m)].name for m in r.mode]
-    return pd.DataFrame(cols)
+    names = np.array([m.name for m in fr.task.modes], dtype=object)
+    cols["mode"] = names[np.asarray(r.mode, dtype=np.int64)]
+    return cols
 
 
 def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
@@ -127,9 +154,9 @@ def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         "streams": write_atomic(out / "streams.parquet",
-                                lambda p: write_parquet(streams_frame(fr), p)),
+                                lambda p: write_parquet(streams_columns(fr), p)),
         "theta": write_atomic(out / "theta.parquet",
-                              lambda p: write_parquet(theta_frame(fr), p)),
+                              lambda p: write_parquet(theta_columns(fr), p)),
     }
     if json_file:
         paths["results"] = write_text_atomic(out / "results.json", results_json(fr.results))
