@@ -184,3 +184,77 @@ def test_coverage_smoke_kinematic_and_truthgen() -> None:
         est = _estimate(case)
         hits.extend(np.abs(est.theta_star - case.intent) <= est.theta_star_ci)
     assert np.mean(hits) >= 0.8, np.mean(hits)
+
+
+def _ellipse_field(x: np.ndarray, th: np.ndarray) -> np.ndarray:
+    """The polishing limit cycle written out here (omega 1.5, rate 2, r0 1, |v| <= 0.2)."""
+    cx, cy, a, b, phi = th
+    co, si = math.cos(phi), math.sin(phi)
+    dx, dy = x[0] - cx, x[1] - cy
+    z1, z2 = (co * dx + si * dy) / a, (-si * dx + co * dy) / b
+    r = max(math.hypot(z1, z2), 1e-12)
+    k = -2.0 * (1.0 - 1.0 / r)
+    v1, v2 = a * (k * z1 - 1.5 * z2), b * (k * z2 + 1.5 * z1)
+    v = np.array([co * v1 - si * v2, si * v1 + co * v2])
+    n = float(np.linalg.norm(v))
+    return v * min(1.0, 0.2 / n) if n > 0 else v
+
+
+def _arm_log(seed: int) -> tuple[np.ndarray, ...]:
+    """A 2-D body of mass 8 kg under Eq. 2's damping D = 150 towards the robot's DS, a human
+    pushing K_h (f* - xdot) (K_h = 400, OU force noise) measured by the F/T sensor, and a
+    force on the arm that Eq. 2 does not contain (a constant and a velocity-quadratic,
+    Coriolis-like term): the velocity carries it, the human's force does not."""
+    rng = np.random.default_rng(seed)
+    star = np.array([-0.46, 0.04, 0.12, 0.08, 0.4])
+    robot = np.array([-0.5, 0.0, 0.1, 0.1, 0.0])
+    dt, sub, n = 0.002, 4, 15000
+    x, v, noise = np.array([-0.36, 0.04]), np.zeros(2), np.zeros(2)
+    out = np.empty((n, 6))
+    for i in range(n):
+        for _ in range(sub):
+            h = dt / sub
+            noise += -noise * h / 0.15 + rng.normal(0.0, 1.0, 2) * math.sqrt(2 * h / 0.15)
+            f_h = 400.0 * (_ellipse_field(x, star) - v) + 0.3 * noise
+            f_arm = np.array([0.3, -0.2]) + 80.0 * np.array([v[0] * v[1], -v[0] ** 2])
+            acc = (-150.0 * (v - _ellipse_field(x, robot)) + f_h + f_arm) / 8.0
+            v = v + h * acc
+            x = x + h * v
+        out[i, :2], out[i, 2:4], out[i, 4:] = x, v, f_h + rng.normal(0.0, 0.3, 2)
+    t = np.arange(n) * dt
+    vel = out[:, 2:4] + rng.normal(0.0, 0.002, (n, 2))
+    return t, out[:, :2], vel, out[:, 4:], star, robot
+
+
+def test_force_model_is_free_of_forces_on_the_arm() -> None:
+    """With the wrench, the force model's intervals cover the intent where the kinematic
+    (lag) model's centre is biased by the unmodelled force on the arm; auto picks it."""
+    t, x, v, w, star, robot = _arm_log(3)
+    sel = t > 5.0
+    n = int(sel.sum())
+    args = (TASK, TASK.parameters, x[sel], v[sel], np.tile(robot, (n, 1)),
+            np.zeros(n, dtype=np.int64), robot)
+    kin = estimate_theta_star(*args, t=t[sel], model="eq8-lag")
+    err_kin = np.abs(kin.theta_star[:2] - star[:2])
+    assert np.any(err_kin > kin.theta_star_ci[:2])  # the bias the force model removes
+    est = estimate_theta_star(*args, t=t[sel], wrench=w[sel])
+    assert est.model == "force"
+    assert abs(est.k_h - 400.0) <= max(est.k_h_ci, 20.0)
+    err = np.abs(est.theta_star - star)
+    assert np.all(err <= est.theta_star_ci), (err, est.theta_star_ci)
+    assert np.all(est.theta_star_ci[:2] < 0.005)
+    d = est.as_dict()
+    assert d["model"] == "force" and d["k_h"] == pytest.approx(est.k_h)
+    json.dumps(d)
+
+
+def test_force_model_needs_a_wrench_of_the_right_shape() -> None:
+    x = np.zeros((50, 2))
+    theta = np.tile(TASK.parameters.init, (50, 1))
+    modes = np.zeros(50, dtype=np.int64)
+    with pytest.raises(ConfigError, match="wrench"):
+        estimate_theta_star(TASK, TASK.parameters, x, x, theta, modes, TASK.parameters.init,
+                            model="force")
+    with pytest.raises(Exception, match="shape"):
+        estimate_theta_star(TASK, TASK.parameters, x, x, theta, modes, TASK.parameters.init,
+                            wrench=np.zeros((50, 3)))
