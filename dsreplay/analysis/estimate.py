@@ -298,16 +298,17 @@ def sample_period(t: FloatArray | None, x: FloatArray, xdot: FloatArray) -> floa
     return float(np.sum(dx * vm) / den) if den > 0 else 1.0
 
 
-def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1) -> FloatArray:
-    """xddot (deriv=1) or the smoothed xdot (deriv=0): Savitzky-Golay, quadratic, ``window``
-    seconds (odd, >= 5 samples)."""
+def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1,
+                 order: int = 2) -> FloatArray:
+    """xddot (deriv=1) or the smoothed xdot (deriv=0): Savitzky-Golay of polynomial ``order``
+    (quadratic by default), ``window`` seconds (odd, >= 5 samples)."""
     n = xdot.shape[0]
     w = round(window / dt) | 1
-    w = max(5, min(w, n if n % 2 else n - 1))
+    w = max(order + 3, 5, min(w, n if n % 2 else n - 1))
     if w > n or n < 5:
         return (np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64) if deriv
                 else xdot.copy())
-    return np.asarray(savgol_filter(xdot, w, 2, deriv=deriv, delta=dt, axis=0),
+    return np.asarray(savgol_filter(xdot, w, order, deriv=deriv, delta=dt, axis=0),
                       dtype=np.float64)
 
 
@@ -464,7 +465,10 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     h = stride * dt
     force = None if wrench is None else np.asarray(wrench, dtype=np.float64)
     if force is not None:
-        force, vsm = force[::stride], vsm[::stride]
+        # the force model's velocity: quartic smoothing (the quadratic one shrinks the cycle's
+        # velocity by (omega w)^4 / ..., which K_h (f* - xdot) turns into a bias of a and b)
+        vsm4 = acceleration(xdot, dt, accel_window, deriv=0, order=4)
+        force, vsm = force[::stride], vsm4[::stride]
     if stride > 1:
         x, xdot, theta_robot, modes, xddot, vhat = (x[::stride], xdot[::stride],
                                                     theta_robot[::stride], modes[::stride],
