@@ -15,7 +15,8 @@ gives one row of metrics:
   of each segment (Eq. 8) fitted once with the base hyper-parameters.
 * ``fluctuation``: mean over converged segments of the RMS (over adapted parameters) of the
   standard deviation of normalised Theta after the convergence time, within the segment.
-* ``pe_margin``: min over segments of lambda_min / delta (> 1: every direction excited).
+* ``pe_margin``: min over segments of lambda_min / delta of the PE verdict (Eq. 13 over its
+  worst window; > 1: every direction excited).
 * ``pareto``: on the speed/fluctuation Pareto front (minimising both) among converged runs.
 
 A run that fails (the law diverges, an invalid configuration) is recorded with
@@ -185,8 +186,10 @@ def error_metrics(task: Task, ends: list[tuple[float, float, list[float], list[i
 
 def _run_chunk(task: Task, streams: Streams, base: Hyperparameters,
                analysis_config: AnalysisConfig,
-               items: list[tuple[int, dict[str, Any]]]) -> list[dict[str, Any]]:
-    """Run configurations that share one window set (same window, samples, dt)."""
+               items: list[tuple[int, dict[str, Any]]],
+               references: Reference | None = None) -> list[dict[str, Any]]:
+    """Run configurations that share one window set (same window, samples, dt); convergence
+    is judged against ``references`` (the runs fit no Theta* of their own)."""
     rows: list[dict[str, Any]] = []
     windows: Any = None
     for idx, cfg in items:
@@ -197,7 +200,7 @@ def _run_chunk(task: Task, streams: Streams, base: Hyperparameters,
             if windows is None:
                 windows = make_windows(streams, hyper)
             result = replay(task, streams, hyper, windows=windows)
-            an = analyze(task, streams, result, analysis_config)
+            an = analyze(task, streams, result, analysis_config, references=references)
             u = result.parameters.normalize(result.theta)
             row.update(run_metrics(task, an, result.t, u))
             row["theta_final"] = result.theta_final.tolist()
@@ -226,13 +229,14 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(task: Task, streams: Streams, base: Hyperparameters,
-                 analysis_config: AnalysisConfig) -> None:
-    _WORKER.update(task=task, streams=streams, base=base, cfg=analysis_config)
+                 analysis_config: AnalysisConfig, references: Reference | None = None) -> None:
+    _WORKER.update(task=task, streams=streams, base=base, cfg=analysis_config,
+                   ref=references)
 
 
 def _run_in_worker(items: list[tuple[int, dict[str, Any]]]) -> list[dict[str, Any]]:
     w = _WORKER
-    return _run_chunk(w["task"], w["streams"], w["base"], w["cfg"], items)
+    return _run_chunk(w["task"], w["streams"], w["base"], w["cfg"], items, w.get("ref"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -345,10 +349,11 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
                   if scheduler else  # H6: a cluster dsreplay starts is local, no dashboard
                   Client(host="127.0.0.1", dashboard_address=None))  # type: ignore[no-untyped-call]
         try:
+            reference, source = ref()  # first: the runs judge convergence against it
             data = client.scatter([task, streams, base_hyper, run_cfg],  # type: ignore[no-untyped-call]
                                   broadcast=True)
-            futures = [client.submit(_run_chunk, *data, ch, pure=False) for ch in chunks]
-            reference, source = ref()  # the batch Theta* fit runs while the cluster works
+            futures = [client.submit(_run_chunk, *data, ch, reference, pure=False)
+                       for ch in chunks]
             for fut in dask_completed(futures):  # type: ignore[no-untyped-call]
                 collect(fut.result())
         finally:
@@ -356,16 +361,17 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
                 client.close()  # type: ignore[no-untyped-call]
     elif executor == "local" and parallel and len(chunks) > 1:
         ctx = _mp_context()
+        reference, source = ref()  # first: the runs judge convergence against it
         with ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(task, streams, base_hyper, run_cfg)) as pool:
+                                 initargs=(task, streams, base_hyper, run_cfg,
+                                           reference)) as pool:
             futs = [pool.submit(_run_in_worker, ch) for ch in chunks]
-            reference, source = ref()  # overlaps with the pool's runs
             for f in as_completed(futs):
                 collect(f.result())
     elif executor == "local":
         reference, source = ref()
         for ch in chunks:
-            collect(_run_chunk(task, streams, base_hyper, run_cfg, ch))
+            collect(_run_chunk(task, streams, base_hyper, run_cfg, ch, reference))
     else:
         raise ConfigError("sweep.executor", f"must be 'local' or 'dask', got {executor!r}")
     for row in rows:
