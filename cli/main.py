@@ -348,10 +348,13 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         _plugins(plugin)
         flags = _flags(pose_field, twist_field, wrench_field, pose_frame, base_frame,
                        child_frame)
-        _fit_fleet(logs, out, _layers(config), task,
-                   _sets(set_, pose_topic, twist_topic, wrench_topic, flags), quiet,
-                   no_report, executor, scheduler, workers)
-        return
+        layers = _layers(config)
+        sets = _sets(set_, pose_topic, twist_topic, wrench_topic, flags)
+        if not any(str((lay.get("task") or {}).get("mode", "")) == "demonstration"
+                   for lay in [*layers, sets]):  # [task] mode = "demonstration": joint fit
+            _fit_fleet(logs, out, layers, task, sets, quiet, no_report, executor, scheduler,
+                       workers)
+            return
     for one in logs:
         if not one.exists():
             _fail(f"{one}: no such file or folder")
