@@ -125,6 +125,7 @@ def evaluate(path: Path, model: str = "auto") -> dict[str, Any] | None:
         ci = np.where(np.isfinite(e.theta_star_ci), e.theta_star_ci, 0.0)
         out |= {key + "covered": covered(e.theta_star, ci, star),
                 key + "centre_hw": float(max(ci[0], ci[1])), key + "model": e.model,
+                key + "hw": canonical(e.theta_star, ci)[1],
                 key + "err": np.abs(canonical(e.theta_star, ci)[0] - canonical(star, ci)[0])}
     return out
 
@@ -143,6 +144,10 @@ def summarise(engine: str, rows: list[dict[str, Any]], key: str = "") -> float:
           f"estimate {np.median([r['cost'] for r in rows]) * 1e3:.0f} ms/segment "
           f"(median segment {np.median([r['duration'] for r in rows]):.1f} s)")
     verdict = "OK" if total >= TARGET_COVERAGE and hw <= TARGET_HALF_WIDTH else "MISSED"
+    hws = np.median([r[key + "hw"] for r in rows], axis=0)
+    print(f"{'':10s} median half-widths: " + " ".join(
+        f"{n}={v * (1 if n == 'phi' else 1e3):.3g}{'' if n == 'phi' else ' mm'}"
+        for n, v in zip(NAMES, hws, strict=True)))
     print(f"{'':10s} ratio coverage/target={total / TARGET_COVERAGE:.3f}  "
           f"target half-width/median={TARGET_HALF_WIDTH / max(hw, 1e-12):.1f}  {verdict}")
     return total

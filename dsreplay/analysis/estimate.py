@@ -29,6 +29,23 @@ against the chi^2 95 % quantile; otherwise Eq. 8. The Hausman-type statistic
 Eq. 8's Theta* is biased by the lag. The drift is not part of the test (on an attractor it is
 indistinguishable from a shift of the target).
 
+The force model (``"force"``, needs ``wrench``: the F/T force on the DS axes). On a
+torque-controlled arm the velocity is the response of the arm to every force on it, and some
+of those are in neither Eq. 2 nor the lag model: the task-space Coriolis/centripetal term
+Lambda Jdot qdot that the gravity/bias compensation leaves, null-space posture leakage. Their
+constant and second-harmonic parts mimic a shift of the centre (the centre of a limit cycle is
+identified by exactly those), so on the physics engine the lag model's centre is off by
+0.5-1.5 mm, also without any noise, and the robot's own orbit under the human is offset from
+the intent by 0.3-0.8 mm alike. The human's force does not pass through the arm:
+
+    F = K_h (f(x; Theta*) - xdot) + F_0 + m xddot + mu v/|v| + eta
+
+(F_0 the sensor's bias and any press leaking into the plane, m the tool below the sensor, mu
+its sliding friction). xdot is the quartic Savitzky-Golay smoothing of the velocity (raw
+noise in a regressor biases K_h towards 0). With a wrench, ``model="auto"`` uses the force
+model when the lag test finds the robot's dynamics in the velocity (a kinematic log, whose
+velocity is Eq. 8 itself, keeps Eq. 8); ``force_hausman`` compares the two Theta*.
+
 Intervals (``ci_method="hac"``). The residuals are serially correlated (velocities smoothed at
 hundreds of Hz, a human whose force noise has a correlation time; taking every k-th sample does
 not make them independent), so the covariance is the sandwich A^-1 Omega A^-1 with A = J^T J
@@ -611,12 +628,14 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         # test above found the robot's dynamics in the velocity (the lag model chosen: the
         # velocity is a body's response to forces, and forces on the arm that Eq. 2 does
         # not contain bias Theta* through it, while the human's force does not pass
-        # through the arm) and K_h is significantly > 0. The Hausman-type statistic of the
-        # two Theta* (V_force + V_kinematic) is reported beside it (``force_hausman``).
+        # through the arm) and the force fit converged. K_h need not be significant: once
+        # Theta_r nears Theta* the guidance K_h (f* - xdot) fades, K_h and Theta* become
+        # harder to tell apart and the sandwich widens Theta*'s intervals honestly. The
+        # Hausman-type statistic of the two Theta* (V_force + V_kinematic) is reported
+        # beside it (``force_hausman``).
         diff = frc.fit.z[:nc] - kin.z[:nc]
         force_hausman = lag_wald(diff, frc.fit.cov[:nc, :nc] + kin.cov[:nc, :nc])
-        if model == "auto" and not (kin is lag and frc.k_h - frc.k_h_ci > 0
-                                    and frc.fit.success):
+        if model == "auto" and not (kin is lag and frc.fit.success):
             frc = None
     use_lag = chosen is lag
     nz = nc + int(chosen.fit_alpha)
