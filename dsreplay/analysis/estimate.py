@@ -31,12 +31,14 @@ indistinguishable from a shift of the target).
 
 The force model (``"force"``, needs ``wrench``: the F/T force on the DS axes). On a
 torque-controlled arm the velocity is the response of the arm to every force on it, and some
-of those are in neither Eq. 2 nor the lag model: the task-space Coriolis/centripetal term
-Lambda Jdot qdot that the gravity/bias compensation leaves, null-space posture leakage. Their
-constant and second-harmonic parts mimic a shift of the centre (the centre of a limit cycle is
-identified by exactly those), so on the physics engine the lag model's centre is off by
-0.5-1.5 mm, also without any noise, and the robot's own orbit under the human is offset from
-the intent by 0.3-0.8 mm alike. The human's force does not pass through the arm:
+of those are in neither Eq. 2 nor the lag model: the arm's configuration-dependent
+operational-space dynamics (on the physics engine the task-space Coriolis/centripetal force
+Lambda Jdot qdot averages 0.85 N, which is the lag model's drift, and the inertia Lambda_xx
+varies by 17 kg along one orbit). Their constant and second-harmonic parts mimic a shift of
+the centre (a limit cycle's centre is identified by exactly those), so there the lag model's
+centre is off by 0.2-1.5 mm with every noise source switched off, and the robot's own orbit
+under the human, and the online law's Theta, are offset from the intent by 0.2-0.8 mm alike.
+The human's force does not pass through the arm:
 
     F = K_h (f(x; Theta*) - xdot) + F_0 + m xddot + mu v/|v| + eta
 
