@@ -110,9 +110,13 @@ def _islands(t: FloatArray, limits: Limits) -> BoolArray:
     for a, b in itertools.pairwise(edges):
         if b - a < small:
             bad[a:b] = True
-    if bad.all():  # only small clusters: keep the largest
+    recorded = sum(float(t[b - 1] - t[a]) for a, b in itertools.pairwise(edges))
+    if bad.all() or float(d[cuts].max()) > 10.0 * max(recorded, gap):
+        # only small clusters, or a gap that dwarfs everything recorded (a zeroed or flipped
+        # stamp field moved many samples by years): keep the largest cluster alone
         sizes = np.diff(edges)
         k = int(np.argmax(sizes))
+        bad[:] = True
         bad[edges[k]:edges[k + 1]] = False
     return bad
 
@@ -155,6 +159,11 @@ def _fill_runs(a: NDArray[Any], bad: BoolArray) -> NDArray[Any]:
     first = int(np.flatnonzero(~bad)[0])
     idx[idx < 0] = first
     return np.asarray(a[idx])
+
+
+def hold_rows(a: NDArray[Any], bad: BoolArray) -> NDArray[Any]:
+    """``a`` with its ``bad`` rows holding the previous good row (the next before the first)."""
+    return _fill_runs(np.asarray(a), np.asarray(bad, dtype=bool))
 
 
 def _count(**reasons: BoolArray) -> dict[str, int]:
@@ -291,4 +300,4 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
     return out, warnings
 
 
-__all__ = ["Limits", "validate_streams"]
+__all__ = ["Limits", "hold_rows", "validate_streams"]
