@@ -22,7 +22,7 @@ from dsreplay.ds.polishing import ellipse_errors
 from dsreplay.errors import ConfigError, DataError
 from dsreplay.fitting.config import FitConfig, check_budget, resolve
 from dsreplay.streams.series import Streams
-from dsreplay.streams.validate import validate_streams
+from dsreplay.streams.validate import hold_rows, validate_streams
 from dsreplay.velocity.api import fill_velocity
 
 Progress = Callable[[str, float], None]
@@ -155,6 +155,7 @@ def _guard_inputs(streams: Streams, config: FitConfig, load_info: dict[str, Any]
                          "sample; not used (modes from the replay)")
             streams = replace(streams, extras={k: v for k, v in streams.extras.items()
                                                if k != "mode"})
+    streams = _guard_theta(streams, task, limits=config.streams.limits, warns=warns)
     if truth is not None and not _truth_ok(truth, len(config.build_task(
             tuple(streams.axes)).param_names)):
         warns.append("the log's ground truth (dsreplay.ground_truth) is malformed; ignored")
@@ -165,6 +166,33 @@ def _guard_inputs(streams: Streams, config: FitConfig, load_info: dict[str, Any]
         if load_info is not None:
             load_info["warnings"] = [*load_info.get("warnings", []), *warns]
     return streams, truth
+
+
+def _guard_theta(streams: Streams, task: Task, *, limits: Any, warns: list[str]) -> Streams:
+    """The logged Theta(t) where the task's DS is finite: rows that make f(x; Theta)
+    non-finite or absurd (a semi-axis flipped to 1e-313) are held over, or the extra is
+    dropped (Theta_r then comes from the replay)."""
+    theta = streams.extras.get("theta")
+    if theta is None or np.shape(theta) != (streams.n, task.p):
+        return streams
+    th = np.asarray(theta, dtype=np.float64)
+    bad = np.zeros(streams.n, dtype=bool)
+    with np.errstate(all="ignore"):
+        for i in range(len(task.modes)):
+            f = np.asarray(task.velocity(streams.x, th, i), dtype=np.float64)
+            bad |= ~np.isfinite(f).all(axis=1) | (np.abs(f) > 1e3).any(axis=1)
+    if not bad.any():
+        return streams
+    extras = dict(streams.extras)
+    if bad.all() or bad.sum() > limits.fill * streams.n:
+        del extras["theta"]
+        warns.append(f"the logged Theta(t) makes the task's DS non-finite at {int(bad.sum())} "
+                     f"of {streams.n} samples; not used (Theta_r from the replay)")
+    else:
+        extras["theta"] = hold_rows(th, bad)
+        warns.append(f"the logged Theta(t) makes the task's DS non-finite at {int(bad.sum())} "
+                     "samples; the previous value is held there")
+    return replace(streams, extras=extras)
 
 
 def _truth_ok(truth: Any, p: int) -> bool:
