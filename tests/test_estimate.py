@@ -7,6 +7,7 @@ human, law and first-order lag) and dsreplay's kinematic simulator (exact Eq. 8)
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 
@@ -21,7 +22,7 @@ from dsreplay.analysis.estimate import (
     sandwich_cov,
 )
 from dsreplay.ds.registry import make_task
-from dsreplay.errors import ConfigError
+from dsreplay.errors import ConfigError, DataError
 
 TASK = make_task("polishing", {}, ("x", "y"))
 INTENT = {"cx": -0.46, "cy": 0.04, "a": 0.14, "b": 0.07, "phi": 0.4}
@@ -200,6 +201,7 @@ def _ellipse_field(x: np.ndarray, th: np.ndarray) -> np.ndarray:
     return v * min(1.0, 0.2 / n) if n > 0 else v
 
 
+@functools.lru_cache(maxsize=2)
 def _arm_log(seed: int) -> tuple[np.ndarray, ...]:
     """A 2-D body of mass 8 kg under Eq. 2's damping D = 150 towards the robot's DS, a human
     pushing K_h (f* - xdot) (K_h = 400, OU force noise) measured by the F/T sensor, and a
@@ -255,6 +257,20 @@ def test_force_model_needs_a_wrench_of_the_right_shape() -> None:
     with pytest.raises(ConfigError, match="wrench"):
         estimate_theta_star(TASK, TASK.parameters, x, x, theta, modes, TASK.parameters.init,
                             model="force")
-    with pytest.raises(Exception, match="shape"):
+    with pytest.raises(DataError, match="shape"):
         estimate_theta_star(TASK, TASK.parameters, x, x, theta, modes, TASK.parameters.init,
                             wrench=np.zeros((50, 3)))
+    with pytest.raises(DataError, match="finite wrench"):
+        estimate_theta_star(TASK, TASK.parameters, x, x, theta, modes, TASK.parameters.init,
+                            wrench=np.full((50, 2), np.nan), model="force")
+
+
+def test_a_wrench_with_gaps_falls_back_to_the_kinematic_models() -> None:
+    t, x, v, w, _, robot = _arm_log(3)
+    sel = t > 20.0
+    n = int(sel.sum())
+    ww = w[sel].copy()
+    ww[5] = np.nan
+    est = estimate_theta_star(TASK, TASK.parameters, x[sel], v[sel], np.tile(robot, (n, 1)),
+                              np.zeros(n, dtype=np.int64), robot, t=t[sel], wrench=ww)
+    assert est.model in ("eq8", "eq8-lag")

@@ -467,6 +467,11 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     if wrench is not None and np.shape(wrench) != np.shape(x):
         raise DataError(f"wrench must have the shape of x {np.shape(x)}, "
                         f"has {np.shape(wrench)}")
+    if wrench is not None and not np.all(np.isfinite(wrench)):
+        if model == "force":
+            raise DataError("the force model needs a finite wrench at every sample of the "
+                            "segment (the log's wrench has gaps or is absent)")
+        wrench = None  # no force model where the log has no (complete) wrench
     if ci_method not in ("hac", "iid"):
         raise ConfigError("ci_method", f"must be hac or iid, got {ci_method!r}")
     n = x.shape[0]
