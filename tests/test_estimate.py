@@ -2,7 +2,10 @@
 
 Truths come from generators that share no code with the estimator: a linear model with AR(1)
 noise (its estimator's spread measured by Monte Carlo), tests/truthgen.py (its own DS, Eq. 8
-human, law and first-order lag) and dsreplay's kinematic simulator (exact Eq. 8).
+human, law and first-order lag), dsreplay's kinematic simulator (exact Eq. 8), a 2-D body
+written out here (its own DS, human and a force on the arm Eq. 2 lacks) and the physics engine
+(robosuite/MuJoCo; on its 25 s case the lag model's cx is 0.85 mm off against a 0.45 mm
+half-width, the force model's 0.19 mm against 0.82 mm).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -274,3 +278,29 @@ def test_a_wrench_with_gaps_falls_back_to_the_kinematic_models() -> None:
     est = estimate_theta_star(TASK, TASK.parameters, x[sel], v[sel], np.tile(robot, (n, 1)),
                               np.zeros(n, dtype=np.int64), robot, t=t[sel], wrench=ww)
     assert est.model in ("eq8", "eq8-lag")
+
+
+@functools.lru_cache(maxsize=1)
+def _physics_run() -> Any:
+    from dsreplay.sim.physics.loop import simulate
+    from dsreplay.sim.run import sim_config
+
+    text = "cx=-0.47,cy=0.05,a=0.12,b=0.08,phi=0.6"
+    return simulate(sim_config("polishing", duration=25.0, intent=text, intervals="2-24",
+                               seed=11))
+
+
+def test_force_model_covers_the_centre_on_the_physics_engine() -> None:
+    """Real robosuite/MuJoCo: an impedance-controlled LWR pushed by the simulated human. With
+    the F/T force, auto picks the force model and its intervals cover the intent."""
+    r = _physics_run()
+    star = np.asarray(r.truth["segments"][0]["theta_star"])
+    sel = (r.t > 2.5) & (r.t < 23.5)
+    est = estimate_theta_star(r.task, r.params, r.position[sel][:, :2], r.linear[sel][:, :2],
+                              r.theta[sel], r.mode[sel], r.theta[sel][-1], t=r.t[sel],
+                              wrench=r.wrench_base[sel][:, :2])
+    assert est.model == "force"
+    assert 0 < est.k_h < 1e4
+    err = np.abs(est.theta_star[:2] - star[:2])
+    assert np.all(err <= est.theta_star_ci[:2]), (err, est.theta_star_ci[:2])
+    assert np.all(est.theta_star_ci[:2] <= 0.005)
