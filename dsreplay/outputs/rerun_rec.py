@@ -39,7 +39,6 @@ own (``Streams.t0``), not the time of the fit.
 
 from __future__ import annotations
 
-import errno
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -308,7 +307,10 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
 
     rec = rr.RecordingStream("dsreplay", recording_id=rec_id)
     with atomic_path(target) as tmp:
-        rec.save(tmp, default_blueprint=_blueprint(task, has_pe))
+        # encoded in memory and written by Python (H8): a full disk is an OSError, not a
+        # dying Rust file-writer thread that logs to stderr
+        stream = rr.binary_stream(recording=rec)
+        rec.send_blueprint(_blueprint(task, has_pe), make_active=False, make_default=True)
         start = float(streams.t0) + (float(streams.t[0]) if streams.n else 0.0)
         if np.isfinite(start) and start >= 0:  # the log's own start, not the fit's (H8)
             rec.send_recording_start_time_nanos(round(start * 1e9))
@@ -398,10 +400,9 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                              duration=ts[robot])], columns=rr.Points3D.columns(
                              positions=x[robot]))
         _send_snapshots(rec, task, snaps, bounds)
-        try:
-            rec.flush()
-        except RuntimeError as exc:  # rerun's file writer died (a full disk, a size limit)
-            raise OSError(errno.EIO, f"rerun's file writer stopped ({exc}): disk full or "
-                          "not writable?", str(target)) from None
+        rec.flush()
+        data = stream.read(flush=True) or b""
         rec.disconnect()
+        with open(tmp, "wb") as fh:
+            fh.write(data)
     return target
