@@ -171,10 +171,13 @@ def main() -> None:
                   f"{r['sizes_mb'].get('streams.parquet', 0):.0f} MB")
             if base is not None:
                 ratio = base["total"] / r["cpu"]
+                job = sum(float(tm.get(k, 0.0)) for k in ("read", "velocity", "replay"))
                 print(f"              hand-written pipeline (same run, extrapolated, CPU): read "
                       f"{base['read']:.0f} s + filterpy {base['filter']:.0f} s + numpy law "
                       f"{base['replay']:.0f} s = {base['total']:.0f} s -> {ratio:.0f}x the CPU "
-                      f"time of dsreplay fit (target >= 50x: {_ok(ratio >= 50)})")
+                      f"time of dsreplay fit (target >= 50x: {_ok(ratio >= 50)}); the same "
+                      f"job (read + velocity + replay, wall) {job:.2f} s -> "
+                      f"{base['total'] / job:.0f}x")
             sys.stdout.flush()
     report["load_end"] = os.getloadavg()[0]
     print(f"(load average {load0:.1f} at the start, {report['load_end']:.1f} at the end, on "
