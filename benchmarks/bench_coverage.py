@@ -7,8 +7,11 @@ engine (robosuite/MuJoCo: an impedance-controlled LWR 4+ pushed by a simulated h
 log goes through the whole ``dsreplay fit`` pipeline; the segment's Theta* +- CI is compared
 with the truth per (case, parameter) pair, ellipses in the canonical form (a >= b, phi modulo
 pi; the raw intervals follow the swap). Prints coverage per engine, the median centre
-half-width (max of cx, cy), the model chosen, the cost of the estimate per segment and the
-ratios to the targets (coverage >= 90 %, median centre half-width <= 5 mm).
+half-width (max of cx, cy), the median half-width per parameter, the model chosen, the cost
+of the estimate per segment and the ratios to the targets (coverage >= 90 %, median centre
+half-width <= 5 mm), twice per engine: as the pipeline runs the estimate (x, xdot) and with
+the log's wrench on the DS axes (``estimate_theta_star(..., wrench=...)``, the force model;
+``--model`` sets its ``model``).
 
     .venv/bin/python benchmarks/bench_coverage.py [--kinematic N] [--truthgen N] [--physics N]
 

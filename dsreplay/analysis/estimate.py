@@ -626,7 +626,7 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
             chosen = lag
     kin = chosen
     frc: _ForceFit | None = None
-    if force is not None and model in ("auto", "force"):
+    if force is not None and (model == "force" or (model == "auto" and kin is lag)):
         frc = _force_fit(task, x[keep], vsm[keep], xddot[keep], vhat[keep], force[keep],
                          modes[keep], cols, theta_of, (kin.z[:nc], offset, span[cols],
                                                        params.lower[cols], params.upper[cols]),
@@ -642,7 +642,7 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         # beside it (``force_hausman``).
         diff = frc.fit.z[:nc] - kin.z[:nc]
         force_hausman = lag_wald(diff, frc.fit.cov[:nc, :nc] + kin.cov[:nc, :nc])
-        if model == "auto" and not (kin is lag and frc.fit.success):
+        if model == "auto" and not frc.fit.success:
             frc = None
     use_lag = chosen is lag
     nz = nc + int(chosen.fit_alpha)
