@@ -107,6 +107,13 @@ def test_model_choice_eq8_on_an_exact_log(seed: int) -> None:
     assert est.model == "eq8" and est.tau == 0.0
     assert abs(est.alpha - 0.6) < 0.01
     assert np.all(np.abs(est.theta_star - _case(0.0, seed).intent) <= est.theta_star_ci)
+    # with the wrench too: no dynamics in the velocity, so Eq. 8 stays (the force model is
+    # for arms whose velocity is a response to forces)
+    case = _case(0.0, seed)
+    s = (case.t >= 1.0) & (case.t <= 29.0)
+    with_w = _estimate(case, wrench=case.force[s][:, :2])
+    assert with_w.model == "eq8"
+    assert np.array_equal(with_w.theta_star, est.theta_star)
 
 
 @pytest.mark.parametrize("seed", [1, 2])
