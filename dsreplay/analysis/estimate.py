@@ -37,7 +37,7 @@ Lambda Jdot qdot averages 0.85 N, which is the lag model's drift, and the inerti
 varies by 17 kg along one orbit). Their constant and second-harmonic parts mimic a shift of
 the centre (a limit cycle's centre is identified by exactly those), so there the lag model's
 centre is off by 0.2-1.5 mm with every noise source switched off, and the robot's own orbit
-under the human, and the online law's Theta, are offset from the intent by 0.2-0.8 mm alike.
+under the human is offset from the intent by 0.3-0.85 mm alike (the law's Theta by 0.4-2 mm).
 The human's force does not pass through the arm:
 
     F = K_h (f(x; Theta*) - xdot) + F_0 + m xddot + mu v/|v| + eta
