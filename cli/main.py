@@ -157,8 +157,9 @@ class Bar:
         step = int(fraction * 10 + 1e-9)
         if step > self.shown:
             self.shown = step
-            self.owner.line(f"[{step * 10:3d}%] {self.label}: {fraction * self.total:.1f} of "
-                            f"{self.total:g} {self.unit}")
+            # its own scale, not the stage lines' "[ 60%]" (a sweep's bar follows its fit)
+            self.owner.line(f"{self.label}: {fraction * self.total:.4g} of {self.total:.4g} "
+                            f"{self.unit} ({step * 10}%)")
 
     def count(self, done: int, total: int) -> None:
         """Show ``done`` of ``total`` items (the total may grow)."""

@@ -56,8 +56,8 @@ def test_simulate_progress_is_plain_lines_when_redirected(tmp_path: Path) -> Non
             "--out", str(tmp_path / "s.mcap"))
     assert r.returncode == 0, r.stderr
     assert "\r" not in r.stderr and "\x1b[" not in r.stderr
-    pct = _percentages(r.stderr)
-    assert pct and pct == sorted(pct) and pct[-1] == 100
+    pct = [int(m) for m in re.findall(r"^simulating: .* s \((\d+)%\)$", r.stderr, flags=re.M)]
+    assert pct and pct == sorted(pct) and pct[-1] == 100, r.stderr
     assert "wrote" in r.stdout
 
 
