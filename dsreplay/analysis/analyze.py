@@ -291,7 +291,8 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
         elif ccols.size:
             est = estimate_theta_star(task, params, streams.x[sel_s], streams.xdot[sel_s],
                                       theta_r[sel_s], modes_s[sel_s], theta_end,
-                                      alpha=cfg.alpha)
+                                      alpha=cfg.alpha, t=ts[sel_s],
+                                      wrench=streams.wrench[sel_s][:, streams.axis_index])
             if not est.success:
                 missing = f"the fit of Eq. 8 failed: {est.message}"
             if task.settings.get("ds") == "polishing":
