@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,11 @@ from dsreplay.errors import DataError
 AXIS_NAMES = ("x", "y", "z")
 
 FloatArray = NDArray[np.float64]
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    a.setflags(write=False)
+    return a
 
 
 @dataclass(frozen=True)
@@ -73,23 +79,25 @@ class Streams:
         """Column indices of :attr:`axes` in the 3-D position."""
         return [AXIS_NAMES.index(a) for a in self.axes]
 
-    @property
+    # x, xdot and force_norm are computed once per Streams (read-only arrays): the analysis
+    # asks for them once per segment, and an hour-long log has dozens of segments.
+    @cached_property
     def x(self) -> FloatArray:
         """(N, m) x_r on the DS axes."""
-        return np.ascontiguousarray(self.position[:, self.axis_index])
+        return _frozen(np.ascontiguousarray(self.position[:, self.axis_index]))
 
-    @property
+    @cached_property
     def xdot(self) -> FloatArray:
         """(N, m) xdot_r on the DS axes; raises if no velocity is available."""
         if self.velocity is None:
             raise DataError("streams carry no velocity: estimate it first (dsreplay.velocity)")
-        return np.ascontiguousarray(self.velocity[:, self.axis_index])
+        return _frozen(np.ascontiguousarray(self.velocity[:, self.axis_index]))
 
-    @property
+    @cached_property
     def force_norm(self) -> FloatArray:
         """(N,) ||F_ext|| of the force part, the quantity the adaptation gate thresholds."""
         f = np.nan_to_num(self.wrench[:, :3])
-        return np.asarray(np.sqrt(np.einsum("ij,ij->i", f, f)), dtype=np.float64)
+        return _frozen(np.asarray(np.sqrt(np.einsum("ij,ij->i", f, f)), dtype=np.float64))
 
     @property
     def duration(self) -> float:
