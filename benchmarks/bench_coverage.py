@@ -9,9 +9,9 @@ with the truth per (case, parameter) pair, ellipses in the canonical form (a >= 
 pi; the raw intervals follow the swap). Prints coverage per engine, the median centre
 half-width (max of cx, cy), the median half-width per parameter, the model chosen, the cost
 of the estimate per segment and the ratios to the targets (coverage >= 90 %, median centre
-half-width <= 5 mm), twice per engine: as the pipeline runs the estimate (x, xdot) and with
-the log's wrench on the DS axes (``estimate_theta_star(..., wrench=...)``, the force model;
-``--model`` sets its ``model``).
+half-width <= 5 mm), as ``dsreplay fit`` runs the estimate (x, xdot and the log's wrench on
+the DS axes: Eq. 8, its lag model or the force model by the stated rule); ``--model`` also
+reports the estimate with that model forced.
 
     .venv/bin/python benchmarks/bench_coverage.py [--kinematic N] [--truthgen N] [--physics N]
 
@@ -116,7 +116,7 @@ def evaluate(path: Path, model: str = "auto") -> dict[str, Any] | None:
     theta_r, _ = robot_theta_samples(st, fr.replay, "auto")
     lm = st.extras.get("mode")
     modes = (np.asarray(lm, dtype=np.int64) if lm is not None else fr.replay.mode_at(ts))
-    # with the wrench on the DS axes (the force model); analyze.py does not pass it (yet)
+    # the estimate alone (its cost; and another model with --model)
     force = np.nan_to_num(st.wrench[:, st.axis_index])[sel]
     t0 = time.perf_counter()
     wst = estimate_theta_star(fr.task, fr.task.parameters, st.x[sel], st.xdot[sel],
@@ -174,10 +174,11 @@ def main() -> int:
             row = evaluate(makers[engine](seed), args.model)
             if row is not None:
                 rows.append(row)
-        print("as the pipeline runs it (x, xdot; Eq. 8 / Eq. 8 + lag):")
+        print("as `dsreplay fit` runs it (x, xdot and the wrench on the DS axes):")
         summarise(engine, rows)
-        print(f"with the wrench (estimate_theta_star(..., wrench=, model={args.model!r})):")
-        summarise(engine, rows, "w_")
+        if args.model != "auto":
+            print(f"the estimate alone with model={args.model!r}:")
+            summarise(engine, rows, "w_")
         print(f"{'':10s} ({time.perf_counter() - t0:.0f} s wall)", flush=True)
     return 0
 
