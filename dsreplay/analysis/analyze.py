@@ -201,13 +201,27 @@ def _reference(seg: Segment, references: Sequence[tuple[float, float, ArrayLike]
     return best
 
 
-def _noise_floor(task: Task, streams: Streams, sel: NDArray[np.bool_],
+def _within(t: FloatArray, seg: Segment, ordered: bool) -> slice | NDArray[np.bool_]:
+    """The samples of ``t`` inside ``seg``: a slice (a view, no copy of the log) where ``t``
+    is non-decreasing, else the mask ``seg.contains(t)``; both select the same samples."""
+    if not ordered:
+        return seg.contains(t)
+    return slice(int(np.searchsorted(t, seg.t_start, "left")),
+                 int(np.searchsorted(t, seg.t_end, "right")))
+
+
+def _count(sel: slice | NDArray[np.bool_]) -> int:
+    return max(0, sel.stop - sel.start) if isinstance(sel, slice) else int(sel.sum())
+
+
+def _noise_floor(task: Task, streams: Streams, sel: slice | NDArray[np.bool_],
                  modes: NDArray[np.int64], theta_star: FloatArray, theta_r: FloatArray,
                  alpha: float) -> float | None:
     """J's noise floor: 1/2 mean ||eta||^2 over the segment's last fifth, with eta the
     residual of Eq. 8, xdot - (1 - alpha) f(x; Theta_r) - alpha f(x; Theta*) (the per-sample
     cost the law would have there at Theta_r = Theta*)."""
-    idx = np.flatnonzero(sel)
+    idx = (np.arange(sel.start, max(sel.start, sel.stop)) if isinstance(sel, slice)
+           else np.flatnonzero(sel))
     if idx.size < 5:
         return None
     idx = idx[-max(5, idx.size // 5):]
@@ -265,9 +279,13 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
     names = list(params.names)
     pe_T = cfg.pe_window or (hyper.window if hyper.window > 0 else 1.0)
     reports = []
+    # the segments' samples as slices of the (ordered) clocks: no mask over the whole log
+    # per segment
+    ordered_u = bool(np.all(np.diff(result.t) >= 0))
+    ordered_s = bool(np.all(np.diff(ts) >= 0))
     for seg in segs:
-        sel_u = seg.contains(result.t)
-        active = (np.unique(result.mode[sel_u]) if sel_u.any() else np.array([], dtype=int))
+        sel_u = _within(result.t, seg, ordered_u)
+        active = (np.unique(result.mode[sel_u]) if _count(sel_u) else np.array([], dtype=int))
         cols = sorted({i for md in active for i in task.modes[int(md)].index
                        if params.adapt[i]})
         ccols = np.array(cols, dtype=np.int64)
@@ -282,12 +300,13 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
         span = params.span[ccols] if scaled else np.ones(ccols.size)
         seg_names = [names[i] for i in cols]
         est: BatchEstimate | None = None
-        sel_s = seg.contains(ts)
+        sel_s = _within(ts, seg, ordered_s)
+        n_s = _count(sel_s)
         missing = ""
         if not cfg.estimate:
             missing = "analysis.estimate = false"
-        elif sel_s.sum() < 10:
-            missing = f"{int(sel_s.sum())} samples in the segment, fewer than 10"
+        elif n_s < 10:
+            missing = f"{n_s} samples in the segment, fewer than 10"
         elif ccols.size:
             est = estimate_theta_star(task, params, streams.x[sel_s], streams.xdot[sel_s],
                                       theta_r[sel_s], modes_s[sel_s], theta_end,
