@@ -773,7 +773,10 @@ def view(path: Annotated[Path, typer.Argument(help="A result folder or a .rrd fi
         if not quiet:
             typer.echo(f"rerun's web viewer on {rrd}, listening on {bind} (Ctrl-C to stop)",
                        err=True)
-    _exec_rerun([*args, str(rrd.resolve())], verbose)
+    if web:
+        _exec_rerun([*args, str(rrd.resolve())], verbose)
+    else:
+        _native_viewer([*args, str(rrd.resolve())], verbose, path)
 
 
 def _rr(flag: str, *values: str) -> list[str]:
@@ -796,16 +799,43 @@ def _free_port(bind: str, port: int, option: str) -> int:
         return int(sock.getsockname()[1])
 
 
+def _rerun_cmd(args: list[str]) -> list[str]:
+    import os
+
+    import rerun_cli  # type: ignore[import-untyped]
+
+    exe = Path(rerun_cli.__file__).with_name("rerun" + (".exe" if os.name == "nt" else ""))
+    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "rerun_cli", *args]
+
+
+def _native_viewer(args: list[str], verbose: bool, path: Path) -> None:
+    """rerun's native viewer as a child; if it fails (no usable display), one line naming
+    its error and --web, exit 2. Its banner and log only with --verbose."""
+    import re
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryFile() as err:
+        try:
+            rc = subprocess.call(_rerun_cmd(args), stderr=None if verbose else err)
+        except KeyboardInterrupt:
+            rc = 130
+        if rc not in (0, 130) and not verbose:
+            err.seek(0)
+            text = re.sub(r"\x1b\[[0-9;]*m", "", err.read().decode("utf-8", "replace"))
+            lines = [ln for ln in text.splitlines() if "Error" in ln or "ERROR" in ln]
+            _fail(f"rerun's viewer failed (exit {rc}): {lines[-1] if lines else 'no message'}"
+                  f"; dsreplay view {path} --web serves it to a browser instead")
+    raise typer.Exit(rc)
+
+
 def _exec_rerun(args: list[str], verbose: bool) -> None:
     """Replace this process by rerun's viewer binary (signals go straight to it); its banner
     and log on stderr only with --verbose."""
     import os
     import subprocess
 
-    import rerun_cli  # type: ignore[import-untyped]
-
-    exe = Path(rerun_cli.__file__).with_name("rerun" + (".exe" if os.name == "nt" else ""))
-    cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "rerun_cli", *args]
+    cmd = _rerun_cmd(args)
     sys.stdout.flush()
     sys.stderr.flush()
     if os.name != "posix":
@@ -814,6 +844,22 @@ def _exec_rerun(args: list[str], verbose: bool) -> None:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, 2)
     os.execv(cmd[0], cmd)
+
+
+@app.command()
+@friendly
+def schema(check: Annotated[Path | None, typer.Option(
+        "--check", help="Validate this results.json (or result folder) against the schema "
+        "instead of printing it.")] = None) -> None:
+    """Print the JSON Schema of results.json (the published one, generated from the
+    results contract in dsreplay.outputs.contract)."""
+    from dsreplay.outputs.contract import load_results, published_schema
+
+    if check is None:
+        typer.echo(json.dumps(published_schema(), indent=2))
+        return
+    load_results(check)  # a DataError (one line, exit 2) names the first bad key
+    typer.echo(f"{check}: matches the results contract")
 
 
 def main() -> None:

@@ -163,3 +163,15 @@ def test_recording_log10_lambda_and_start_time(fitted: Path) -> None:
     pos = raw_a > 0
     np.testing.assert_allclose(10 ** log_a[pos], raw_a[pos], rtol=1e-9)
     assert np.isnan(log_a[~pos]).all()
+
+
+def test_native_viewer_failing_is_one_line(fitted: Path) -> None:
+    """A display that cannot be opened: rerun's own error in one line, and --web offered."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("X display names are for Linux")
+    env = {k: v for k, v in os.environ.items() if k != "WAYLAND_DISPLAY"}
+    env["DISPLAY"] = ":97"  # no X server there
+    r = run("view", str(fitted), "--grpc-port", "0", env=env)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "--web" in r.stderr
+    assert "Welcome to Rerun" not in r.stderr
