@@ -91,7 +91,11 @@ def write_parquet(frame: pd.DataFrame | Mapping[str, Any], path: str | Path) -> 
 
 
 def results_json(results: dict[str, Any]) -> str:
-    return json.dumps(_clean(results), indent=2, sort_keys=False, allow_nan=False) + "\n"
+    """results.json's text: ``schema_version`` first (:mod:`dsreplay.outputs.contract`)."""
+    from dsreplay.outputs.contract import SCHEMA_VERSION
+
+    stamped = {"schema_version": SCHEMA_VERSION, **results}
+    return json.dumps(_clean(stamped), indent=2, sort_keys=False, allow_nan=False) + "\n"
 
 
 def streams_frame(fr: FitResult) -> pd.DataFrame:
