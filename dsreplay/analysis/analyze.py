@@ -48,6 +48,8 @@ class AnalysisConfig:
         alpha: ``"fit"`` or a fixed blend rate for the batch estimate (Eq. 8).
         robot_theta: ``"auto"`` (logged Theta(t) if the log has it, else the replay's),
             ``"replay"``, ``"logged"`` or ``"fixed"`` (the robot did not adapt: Theta_0).
+        workers: processes for the segments' batch estimates (0: up to 2 where the amount of
+            work pays for it; 1: none); the results do not depend on it.
     """
 
     merge_gap: float = 0.5
@@ -61,6 +63,7 @@ class AnalysisConfig:
     alpha: float | str = "fit"
     robot_theta: str = "auto"
     estimate: bool = True
+    workers: int = 0
 
     def __post_init__(self) -> None:
         for name in ("merge_gap", "min_duration", "settle_tolerance", "settle_hold",
@@ -76,6 +79,10 @@ class AnalysisConfig:
                                   or not math.isfinite(v) or v <= 0):
                 raise ConfigError(f"analysis.{name}", f"must be omitted or a finite number "
                                   f"> 0, got {v!r}")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not (
+                0 <= self.workers <= 64):
+            raise ConfigError("analysis.workers", f"must be an integer from 0 (automatic) to "
+                              f"64, got {self.workers!r}")
         if self.robot_theta not in ("auto", "replay", "logged", "fixed"):
             raise ConfigError("analysis.robot_theta", "must be auto, replay, logged or fixed")
         if self.alpha != "fit" and not (isinstance(self.alpha, int | float)
@@ -133,7 +140,8 @@ class SegmentReport:
                 None if (not np.isfinite(v) or not self.estimate.fitted[i]
                          or (i < len(names) and names[i] in self.at_bound)) else float(v)
                 for i, v in enumerate(self.estimate.theta_star_ci)]
-            out["estimate"] = {**self.estimate.as_dict(), "at_bound": list(self.at_bound)}
+            out["estimate"] = {**self.estimate.as_dict(), "at_bound": list(self.at_bound),
+                               "fitted": [bool(v) for v in self.estimate.fitted]}
         else:
             out["theta_star"] = None
             out["theta_star_ci"] = None
@@ -214,6 +222,60 @@ def _count(sel: slice | NDArray[np.bool_]) -> int:
     return max(0, sel.stop - sel.start) if isinstance(sel, slice) else int(sel.sum())
 
 
+#: The estimate jobs of the running :func:`analyze`, read by its forked workers.
+_JOBS: list[tuple[Task, Parameters, dict[int, dict[str, Any]]]] = []
+
+#: Parallel estimates only above this many samples in all (below, the pool's start-up of
+#: ~0.1 s costs more than it saves).
+PARALLEL_MIN_SAMPLES = 200_000
+
+
+def _estimate_job(k: int) -> BatchEstimate | None:
+    """One segment's estimate in a forked worker (None: it raised; the parent repeats it
+    to raise the error itself)."""
+    task, params, jobs = _JOBS[0]
+    try:
+        return estimate_theta_star(task, params, **jobs[k])
+    except Exception:  # repeated in the parent, which raises it
+        return None
+
+
+def _estimate_all(task: Task, params: Parameters, jobs: dict[int, dict[str, Any]],
+                  workers: int) -> dict[int, BatchEstimate]:
+    """The batch estimates of the segments ``jobs`` (index -> arguments), in ``workers``
+    forked processes (0: up to 2 where the cores and the amount of work pay for it; 1: in
+    this process). Each estimate is the same computation either way: identical results."""
+    import multiprocessing as mp
+    import os
+
+    n_samples = sum(int(j["x"].shape[0]) for j in jobs.values())
+    if workers == 0:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        workers = min(2, cores) if n_samples >= PARALLEL_MIN_SAMPLES else 1
+    workers = min(workers, len(jobs))
+    out: dict[int, BatchEstimate] = {}
+    if (workers > 1 and "fork" in mp.get_all_start_methods()
+            and not mp.current_process().daemon):
+        from concurrent.futures import ProcessPoolExecutor
+
+        # the longest segments first, so that the two workers finish together
+        order = sorted(jobs, key=lambda k: -int(jobs[k]["x"].shape[0]))
+        _JOBS[:] = [(task, params, jobs)]
+        try:
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+                for k, est in zip(order, pool.map(_estimate_job, order), strict=True):
+                    if est is not None:
+                        out[k] = est
+        except (OSError, RuntimeError):  # no processes here (limits, a sandbox): serially
+            out.clear()
+        finally:
+            _JOBS.clear()
+    for k, job in jobs.items():
+        if k not in out:
+            out[k] = estimate_theta_star(task, params, **job)
+    return out
+
+
 def _noise_floor(task: Task, streams: Streams, sel: slice | NDArray[np.bool_],
                  modes: NDArray[np.int64], theta_star: FloatArray, theta_r: FloatArray,
                  alpha: float) -> float | None:
@@ -283,24 +345,34 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
     # per segment
     ordered_u = bool(np.all(np.diff(result.t) >= 0))
     ordered_s = bool(np.all(np.diff(ts) >= 0))
-    for seg in segs:
+    preludes = []
+    jobs: dict[int, dict[str, Any]] = {}
+    for k, seg in enumerate(segs):
         sel_u = _within(result.t, seg, ordered_u)
         active = (np.unique(result.mode[sel_u]) if _count(sel_u) else np.array([], dtype=int))
         cols = sorted({i for md in active for i in task.modes[int(md)].index
                        if params.adapt[i]})
-        ccols = np.array(cols, dtype=np.int64)
-        tu = result.t[sel_u]
         theta_u = result.theta[sel_u]
         if theta_u.shape[0]:
             theta_end = theta_u[-1].copy()
         else:
             theta_end = result.theta_at(np.array([seg.t_end]))[0]
+        sel_s = _within(ts, seg, ordered_s)
+        preludes.append((seg, sel_u, cols, theta_u, theta_end, sel_s))
+        if cfg.estimate and _count(sel_s) >= 10 and cols:
+            jobs[k] = {"x": streams.x[sel_s], "xdot": streams.xdot[sel_s],
+                       "theta_robot": theta_r[sel_s], "modes": modes_s[sel_s],
+                       "theta_guess": theta_end, "alpha": cfg.alpha, "t": ts[sel_s],
+                       "wrench": streams.wrench[sel_s][:, streams.axis_index]}
+    estimates = _estimate_all(task, params, jobs, cfg.workers)
+    for k, (seg, sel_u, cols, theta_u, theta_end, sel_s) in enumerate(preludes):
+        ccols = np.array(cols, dtype=np.int64)
+        tu = result.t[sel_u]
         scaled = hyper.normalize or params.bounded
         u = params.normalize(theta_u)[:, ccols] if scaled else theta_u[:, ccols]
         span = params.span[ccols] if scaled else np.ones(ccols.size)
         seg_names = [names[i] for i in cols]
         est: BatchEstimate | None = None
-        sel_s = _within(ts, seg, ordered_s)
         n_s = _count(sel_s)
         missing = ""
         if not cfg.estimate:
@@ -308,10 +380,7 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
         elif n_s < 10:
             missing = f"{n_s} samples in the segment, fewer than 10"
         elif ccols.size:
-            est = estimate_theta_star(task, params, streams.x[sel_s], streams.xdot[sel_s],
-                                      theta_r[sel_s], modes_s[sel_s], theta_end,
-                                      alpha=cfg.alpha, t=ts[sel_s],
-                                      wrench=streams.wrench[sel_s][:, streams.axis_index])
+            est = estimates[k]
             if not est.success:
                 missing = f"the fit of Eq. 8 failed: {est.message}"
             if task.settings.get("ds") == "polishing":
