@@ -438,6 +438,9 @@ def _write_views(fr: Any, out_dir: Path, progress: Progress) -> None:
         from dsreplay.outputs.html_report import write_html_report
     except ImportError:
         write_html_report = None
+    from dsreplay.outputs.folder import views_source
+
+    fr = views_source(fr, out_dir)  # drawn from the tables written: as report DIR draws them
     args = (fr.task, fr.streams, fr.replay, fr.analysis, fr.results)
     if write_recording is not None:
         progress("rerun recording", 0.9)
@@ -707,8 +710,16 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
             typer.echo(f"wrote {path}")
         return
     from dsreplay.fitting import fit as run_fit
+    from dsreplay.outputs.folder import has_tables, load_folder
 
     res = load_results(dirs[0])
+    if has_tables(dirs[0]) and res.get("mode") != "demonstration":  # no log, no re-fit
+        dest = OutputFolder(dirs[0], keep=True, option="DIR")
+        _write_views(load_folder(dirs[0]), dest.stage, Progress(quiet))
+        dest.commit()
+        if not quiet:
+            typer.echo(f"re-rendered {dirs[0]}/report.html and recording.rrd from its files")
+        return
     demo_logs = res.get("joint", {}).get("logs") if res.get("mode") == "demonstration" else None
     srcs = [Path(p) for p in demo_logs or [res.get("input", {}).get("path", "")]]
     for src in srcs:

@@ -120,3 +120,59 @@ def test_public_api_returns_the_typed_contract(folders: dict[str, Path]) -> None
     assert isinstance(res, Results)
     assert res.param_names == loaded.param_names
     assert res.segments[0].theta_star == loaded.segments[0].theta_star  # deterministic
+
+
+# -- views as functions of a result folder (issue 11 item 2) -------------------------------
+
+def test_report_dir_rerenders_the_same_page_without_the_log(tmp_path: Path) -> None:
+    import shutil
+
+    log = tmp_path / "pickplace.mcap"
+    shutil.copy(PICKPLACE, log)
+    out = tmp_path / "res"
+    fit = run("-m", "cli.main", "fit", str(log), "--out", str(out), "-q")
+    assert fit.returncode == 0, fit.stderr
+    page = (out / "report.html").read_text()
+    rrd_size = (out / "recording.rrd").stat().st_size
+    log.unlink()  # the log is gone: report DIR must not need it
+    (out / "report.html").unlink()
+    (out / "recording.rrd").unlink()
+    again = run("-m", "cli.main", "report", str(out))
+    assert again.returncode == 0, again.stderr
+    assert "from its files" in again.stdout
+    assert (out / "report.html").read_text() == page  # no timestamp on the page
+    # the recording carries a fresh recording id; its content has the same size
+    assert abs((out / "recording.rrd").stat().st_size - rrd_size) < 0.01 * rrd_size
+    assert json.loads((out / "results.json").read_text())["schema_version"]
+
+
+def test_folder_reads_back_the_verdicts_fit_wrote(folders: dict[str, Path]) -> None:
+    from dsreplay.outputs.folder import load_folder
+
+    d = folders["polishing"]
+    fr = load_folder(d)
+    res = _load(d)
+    assert fr.task.param_names == tuple(res["param_names"])
+    for rep, seg in zip(fr.analysis.segments, res["segments"], strict=True):
+        assert (rep.segment.t_start, rep.segment.t_end) == (seg["t_start"], seg["t_end"])
+        assert rep.pe.rank == seg["pe"]["rank"]
+        assert rep.estimate is not None
+        assert rep.estimate.theta_star.tolist() == seg["theta_star"]
+        assert rep.estimate.fitted.tolist() == seg["estimate"]["fitted"]
+    assert fr.replay.theta.shape == (res["replay"]["updates"], len(res["param_names"]))
+    assert fr.replay.theta[-1].tolist() == pytest.approx(res["theta_final"], rel=1e-6)
+    assert fr.analysis.pe_series["t"].size == res["replay"]["updates"]
+
+
+def test_parquet_files_carry_units_and_the_time_origin(folders: dict[str, Path]) -> None:
+    import pyarrow.parquet as pq
+
+    for name in ("streams", "theta", "pe"):
+        meta = pq.read_schema(folders["polishing"] / f"{name}.parquet").metadata
+        units = json.loads(meta[b"dsreplay.units"])
+        assert units["t"] == "s"
+        assert float(meta[b"dsreplay.t0"]) > 0 and b"first sample" in meta[
+            b"dsreplay.time_origin"]
+    streams = json.loads(pq.read_schema(folders["polishing"] / "streams.parquet")
+                         .metadata[b"dsreplay.units"])
+    assert streams["fx"] == "N" and streams["vx"] == "m/s" and streams["x"] == "m"

@@ -231,6 +231,7 @@ class Estimate(Record):
     force_hausman: Num = opt()
     residuals: Residuals | None = opt()
     at_bound: list[str] | None = opt("parameters whose Theta* is at a bound")
+    fitted: list[bool] | None = opt("per parameter: whether Theta* was fitted (else held)")
 
 
 @dataclass(frozen=True, kw_only=True)

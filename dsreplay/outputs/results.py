@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -66,10 +67,12 @@ def _as_float32(v: np.ndarray) -> np.ndarray | None:
     return f32 if noise > 0.0 and top <= 0.01 * noise else None
 
 
-def write_parquet(frame: pd.DataFrame | Mapping[str, Any], path: str | Path) -> None:
+def write_parquet(frame: pd.DataFrame | Mapping[str, Any], path: str | Path,
+                  metadata: Mapping[str, str] | None = None) -> None:
     """A table as compressed Parquet: zstd, floats byte-stream-split (no dictionary, which
     noisy floats defeat at a high cost), other columns dictionary-encoded; float64 columns
-    that are float32-precise are stored as float32 (:func:`float32_precise`)."""
+    that are float32-precise are stored as float32 (:func:`float32_precise`).
+    ``metadata``: key/value pairs of the file's schema (units, time origin)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -85,6 +88,8 @@ def write_parquet(frame: pd.DataFrame | Mapping[str, Any], path: str | Path) -> 
             floats.append(name)
         arrays.append(pa.array(v))
     table = pa.table(arrays, names=names)
+    if metadata:
+        table = table.replace_schema_metadata(dict(metadata))
     pq.write_table(table, str(path), compression="zstd",
                    use_dictionary=[c for c in names if c not in floats],
                    column_encoding=dict.fromkeys(floats, "BYTE_STREAM_SPLIT"))
@@ -119,9 +124,53 @@ def streams_columns(fr: FitResult) -> dict[str, Any]:
             cols[f"v{a}_raw"] = np.asarray(raw)[:, j]
     for j, name in enumerate(("fx", "fy", "fz", "tx", "ty", "tz")):
         cols[name] = s.wrench[:, j]
+    xdot_d = s.extras.get("xdot_d")  # the robot's own logged desired velocity (views)
+    if xdot_d is not None and np.shape(xdot_d) == (s.n, 3):
+        for j, a in enumerate("xyz"):
+            cols[f"v{a}_d"] = np.asarray(xdot_d, dtype=np.float64)[:, j]
     cols["force_norm"] = s.force_norm
     cols["gate"] = s.force_norm > fr.replay.hyper.force_threshold
     return cols
+
+
+#: Units of the Parquet columns by name (``{name}_normalized``: 1; a parameter: the task's).
+COLUMN_UNITS = {"t": "s", **{a: "m" for a in "xyz"}, **{f"v{a}": "m/s" for a in "xyz"},
+                **{f"v{a}_raw": "m/s" for a in "xyz"}, **{f"v{a}_d": "m/s" for a in "xyz"},
+                **{f"f{a}": "N" for a in "xyz"}, **{f"t{a}": "N m" for a in "xyz"},
+                **{f"e_{a}": "m/s" for a in "xyz"}, "force_norm": "N", "gate": "bool",
+                "mode": "", "cost": "m^2/s^2", "min_eigenvalue": "s^2/m^2 (Gram of S)",
+                "max_eigenvalue": "s^2/m^2 (Gram of S)", "rank": "1"}
+
+
+def parquet_metadata(fr: FitResult, columns: Mapping[str, Any]) -> dict[str, str]:
+    """Schema metadata of a Parquet file of a fit: each column's unit and the time origin
+    (``t`` is seconds from the log's first sample; ``dsreplay.t0`` its absolute time)."""
+    units = {}
+    for c in columns:
+        if c in COLUMN_UNITS:
+            units[c] = COLUMN_UNITS[c]
+        elif c.endswith("_normalized"):
+            units[c] = "1 (0 at min, 1 at max)"
+        else:
+            units[c] = "task units (see results.json task.params)"
+    t0 = float(fr.streams.t0) + float(fr.streams.t[0])
+    return {"dsreplay.units": json.dumps(units), "dsreplay.t0": repr(t0),
+            "dsreplay.time_origin": "t [s] from the log's first sample, whose time is "
+                                    "dsreplay.t0 [s, the log's clock]",
+            "dsreplay.schema": "results.json schema_version " + _schema_version()}
+
+
+def _schema_version() -> str:
+    from dsreplay.outputs.contract import SCHEMA_VERSION
+
+    return SCHEMA_VERSION
+
+
+def pe_columns(fr: FitResult) -> dict[str, Any]:
+    """The columns of pe.parquet: Eq. 13 over the sliding window at each update."""
+    pe = fr.analysis.pe_series
+    return {k: np.asarray(pe[k], dtype=np.float64)
+            for k in ("t", "min_eigenvalue", "max_eigenvalue", "rank") if k in pe}
 
 
 def theta_frame(fr: FitResult) -> pd.DataFrame:
@@ -156,15 +205,20 @@ def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
     the time the outputs took)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {
-        "streams": write_atomic(out / "streams.parquet",
-                                lambda p: write_parquet(streams_columns(fr), p)),
-        "theta": write_atomic(out / "theta.parquet",
-                              lambda p: write_parquet(theta_columns(fr), p)),
-    }
+    tables = {"streams": streams_columns(fr), "theta": theta_columns(fr),
+              "pe": pe_columns(fr)}
+    paths = {}
+    for name, cols in tables.items():
+        meta = parquet_metadata(fr, cols)
+        paths[name] = write_atomic(out / f"{name}.parquet",
+                                   functools.partial(_write_table, cols, meta))
     if json_file:
         paths["results"] = write_text_atomic(out / "results.json", results_json(fr.results))
     return paths
+
+
+def _write_table(cols: Mapping[str, Any], meta: Mapping[str, str], path: Path) -> None:
+    write_parquet(cols, path, meta)
 
 
 def process_age() -> float | None:
@@ -201,7 +255,12 @@ def load_results(path: str | Path) -> dict[str, Any]:
 
 
 def write_views(fr: FitResult, out_dir: str | Path) -> None:
-    """recording.rrd and report.html of a fit (each skipped if its library is missing)."""
+    """recording.rrd and report.html of a fit (each skipped if its library is missing),
+    drawn from the tables just written to ``out_dir`` (:func:`~dsreplay.outputs.folder.
+    views_source`: the same page as ``dsreplay report DIR`` gives later)."""
+    from dsreplay.outputs.folder import views_source
+
+    fr = views_source(fr, out_dir)
     args = (fr.task, fr.streams, fr.replay, fr.analysis, fr.results)
     try:
         from dsreplay.outputs.rerun_rec import write_recording

@@ -1,0 +1,222 @@
+"""A result folder read back (issue 11 item 2): what the views need, from results.json and the
+Parquet files ``fit`` writes, without the log and without re-fitting.
+
+:func:`load_folder` gives the :class:`~dsreplay.fitting.pipeline.FitResult` the views take:
+the task rebuilt from results.json's saved ``config.task`` section, the streams from
+streams.parquet, the replay's trajectory from theta.parquet, the sliding PE from pe.parquet
+and every segment's verdicts from results.json (the same numbers ``fit`` wrote, not a new
+analysis).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dsreplay.adaptation.hyper import Hyperparameters
+from dsreplay.adaptation.law import coordinate_scale
+from dsreplay.adaptation.replay import ReplayResult
+from dsreplay.analysis.analyze import Analysis, SegmentReport
+from dsreplay.analysis.convergence import Convergence
+from dsreplay.analysis.estimate import BatchEstimate
+from dsreplay.analysis.pe import PEReport
+from dsreplay.analysis.segments import Segment
+from dsreplay.errors import DataError
+from dsreplay.fitting.config import FitConfig, build_task, resolve
+from dsreplay.fitting.pipeline import FitResult
+from dsreplay.streams.series import Streams
+
+#: The files a result folder needs for the views to be rebuilt from it.
+FOLDER_FILES = ("results.json", "streams.parquet", "theta.parquet", "pe.parquet")
+
+
+def has_tables(folder: str | Path, *, results: bool = True) -> bool:
+    """True if ``folder`` holds every file :func:`load_folder` reads (older folders lack
+    pe.parquet); ``results=False``: the Parquet files only."""
+    need = FOLDER_FILES if results else FOLDER_FILES[1:]
+    return all((Path(folder) / f).is_file() for f in need)
+
+
+def views_source(fr: FitResult, folder: str | Path) -> FitResult:
+    """What the views of a fit are drawn from: the fit read back from ``folder``'s Parquet
+    files (with its results dictionary), so that ``fit`` and a later ``dsreplay report DIR``
+    draw the same numbers; ``fr`` itself if the folder lacks them."""
+    if not has_tables(folder, results=False) or fr.results.get("mode") == "demonstration":
+        return fr
+    back = load_folder(folder, results=fr.results)
+    return FitResult(back.config, back.task, back.streams, back.replay, back.analysis,
+                     fr.results, fr.load_report, fr.ground_truth, fr.timings)
+
+
+def _f(v: Any) -> float:
+    """A results.json number (null: NaN)."""
+    return float("nan") if v is None else float(v)
+
+
+def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[bytes, bytes]]:
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(str(path))
+    except (OSError, ValueError) as err:
+        raise DataError(f"{path}: not a readable Parquet file ({err})") from None
+    cols = {name: table.column(name).to_numpy(zero_copy_only=False)
+            for name in table.column_names}
+    return cols, dict(table.schema.metadata or {})
+
+
+def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[str, ...],
+             path: Path) -> Streams:
+    def block(names: list[str]) -> np.ndarray | None:
+        if not all(n in cols for n in names):
+            return None
+        return np.column_stack([np.asarray(cols[n], dtype=np.float64) for n in names])
+
+    position = block(["x", "y", "z"])
+    wrench = block(["fx", "fy", "fz", "tx", "ty", "tz"])
+    if position is None or wrench is None or "t" not in cols:
+        raise DataError(f"{path}: not the streams table of dsreplay fit (no t, x..z, fx..tz)")
+    extras: dict[str, Any] = {}
+    for key, names in (("velocity_raw", ["vx_raw", "vy_raw", "vz_raw"]),
+                       ("xdot_d", ["vx_d", "vy_d", "vz_d"])):
+        b = block(names)
+        if b is not None:
+            extras[key] = b
+    t0 = float(meta.get(b"dsreplay.t0", b"0"))
+    t = np.asarray(cols["t"], dtype=np.float64)
+    return Streams(t=t, position=position, wrench=wrench, velocity=block(["vx", "vy", "vz"]),
+                   axes=axes, t0=t0, extras=extras)
+
+
+def _replay(cols: dict[str, np.ndarray], res: dict[str, Any], task: Any,
+            hyper: Hyperparameters) -> ReplayResult:
+    names = tuple(res["param_names"])
+    t = np.asarray(cols["t"], dtype=np.float64)
+    u = t.size
+    theta = (np.column_stack([np.asarray(cols[n], dtype=np.float64) for n in names])
+             if u else np.zeros((0, len(names))))
+    error = (np.column_stack([np.asarray(cols[f"e_{a}"], dtype=np.float64)
+                              for a in task.axes]) if u else np.zeros((0, len(task.axes))))
+    index = {m.name: i for i, m in enumerate(task.modes)}
+    mode = np.array([index.get(str(m), 0) for m in cols.get("mode", [])], dtype=np.int64)
+    p, m = len(names), len(task.axes)
+    scale = coordinate_scale(task.parameters, hyper)
+    zeros = np.broadcast_to(0.0, (u, m, p))  # not kept by fit (no view draws them)
+    return ReplayResult(t=t, theta=theta, theta0=np.asarray(res["theta0"], dtype=np.float64),
+                        error=error, cost=np.asarray(cols["cost"], dtype=np.float64),
+                        gate=np.asarray(cols["gate"], dtype=bool), mode=mode,
+                        grad=np.broadcast_to(0.0, (u, p)), S=zeros, info=None,
+                        scale=np.asarray(scale, dtype=np.float64), param_names=names,
+                        hyper=hyper, parameters=task.parameters,
+                        engine=str((res.get("replay") or {}).get("engine", "")))
+
+
+def _pe(d: dict[str, Any]) -> PEReport:
+    return PEReport(satisfied=bool(d.get("satisfied")), rank=int(d.get("rank") or 0),
+                    size=int(d.get("size") or 0), min_eigenvalue=_f(d.get("min_eigenvalue")),
+                    condition=_f(d.get("condition")), delta=_f(d.get("delta")),
+                    unexcited=list(d.get("unexcited") or []),
+                    eigenvalues=[_f(v) for v in d.get("eigenvalues") or []],
+                    predicted_rates=[_f(v) for v in d.get("predicted_rates") or []],
+                    params=list(d.get("params") or []))
+
+
+def _estimate(seg: dict[str, Any], names: list[str]) -> BatchEstimate | None:
+    est = seg.get("estimate")
+    if est is None or seg.get("theta_star") is None:
+        return None
+    star = np.array([_f(v) for v in seg["theta_star"]])
+    ci = np.array([_f(v) for v in seg.get("theta_star_ci") or [None] * star.size])
+    fitted = (np.asarray(est["fitted"], dtype=bool) if est.get("fitted") is not None
+              else np.isfinite(ci))  # folders written before 'fitted' was kept
+    known: dict[str, Any] = {k: est[k] for k in ("model", "ci_method", "message")
+                             if isinstance(est.get(k), str)}
+    floats: dict[str, Any] = {k: _f(est.get(k)) for k in (
+        "tau", "tau_ci", "friction", "friction_ci", "lag_wald", "hausman", "k_h", "k_h_ci",
+        "force_rms_velocity", "force_hausman") if k in est}
+    arrays: dict[str, Any] = {k: np.array([_f(v) for v in est[k]]) for k in (
+        "drift", "tau_anisotropy", "theta_star_ci_iid", "force_offset") if est.get(k)}
+    return BatchEstimate(theta_star=star, theta_star_ci=ci, fitted=fitted,
+                         alpha=_f(est.get("alpha")), alpha_ci=_f(est.get("alpha_ci")),
+                         alpha_fitted=bool(est.get("alpha_fitted")),
+                         rms_residual=_f(est.get("rms_residual")),
+                         n_samples=int(est.get("n_samples") or 0),
+                         success=bool(est.get("success")), **known, **floats, **arrays)
+
+
+def _segment(seg: dict[str, Any], names: list[str]) -> SegmentReport:
+    c = seg.get("convergence") or {}
+    conv = Convergence(converged=bool(seg.get("converged")),
+                       convergence_time=seg.get("convergence_time"),
+                       cost_start=_f(c.get("cost_start")), cost_end=_f(c.get("cost_end")),
+                       observed_rate=(seg.get("pe") or {}).get("observed_rate"),
+                       tolerance=_f(c.get("tolerance")), reason=str(c.get("reason", "")),
+                       status=str(c.get("status", "")),
+                       parameters=list(c.get("parameters") or []),
+                       noise_floor=c.get("noise_floor"))
+    pe = seg.get("pe") or {}
+    window = (None if pe.get("worst_window") is None or pe.get("window") is None else
+              (float(pe["worst_window"][0]), float(pe["worst_window"][1]), float(pe["window"])))
+    est = _estimate(seg, names)
+    return SegmentReport(segment=Segment(float(seg["t_start"]), float(seg["t_end"])),
+                         theta_end=np.array([_f(v) for v in seg["theta_end"]]),
+                         adapted=list(seg.get("adapted") or []), convergence=conv,
+                         pe=_pe(pe), estimate=est,
+                         pe_average=_pe(pe["average"]) if pe.get("average") else None,
+                         pe_window=window, rates=list(pe.get("rates") or []),
+                         at_bound=list((seg.get("estimate") or {}).get("at_bound") or []),
+                         param_names=tuple(names))
+
+
+def _config(res: dict[str, Any]) -> FitConfig:
+    saved = res.get("config") or {}
+    sec = saved.get("task") if isinstance(saved.get("task"), dict) else None
+    return resolve([saved], sec.get("kind") if sec else None, {"task": sec} if sec else None)
+
+
+def load_folder(folder: str | Path, results: dict[str, Any] | None = None) -> FitResult:
+    """The fit behind a result folder, read back from its files (no log, no re-fit);
+    ``results``: its results dictionary if results.json is not written yet."""
+    from dsreplay.outputs.contract import from_json
+    from dsreplay.outputs.results import load_results, results_json
+
+    d = Path(folder)
+    missing = [f for f in FOLDER_FILES if not (d / f).is_file()
+               and not (results is not None and f == "results.json")]
+    if missing:
+        raise DataError(f"{d}: no {', '.join(missing)} (written by dsreplay fit)")
+    if results is not None:
+        res = json.loads(results_json(results))
+    else:
+        try:
+            res = load_results(d)
+        except (OSError, ValueError) as err:
+            raise DataError(f"{d / 'results.json'}: not readable ({err})") from None
+        from_json(res)  # the contract's check: a wrong key is one line, not a traceback
+    cfg = _config(res)
+    axes = tuple(res["task"]["axes"])
+    task = build_task(cfg.task_section, axes)
+    hyper = Hyperparameters(**res["hyperparameters"])
+    s_cols, s_meta = _read(d / "streams.parquet")
+    streams = _streams(s_cols, s_meta, axes, d / "streams.parquet")
+    t_cols, _ = _read(d / "theta.parquet")
+    replay = _replay(t_cols, res, task, hyper)
+    p_cols, _ = _read(d / "pe.parquet")
+    names = list(res["param_names"])
+    analysis = Analysis(segments=[_segment(s, names) for s in res.get("segments") or []],
+                        pe_series={k: np.asarray(v, dtype=np.float64) for k, v in p_cols.items()},
+                        robot_theta_source=str((res.get("replay") or {}).get("robot_theta",
+                                                                              "replay")))
+    streams_info = {"velocity_estimation": res.get("velocity", {}),
+                    "warnings": list((res.get("input") or {}).get("warnings", []))}
+    streams = Streams(t=streams.t, position=streams.position, wrench=streams.wrench,
+                      velocity=streams.velocity, axes=streams.axes, t0=streams.t0,
+                      extras=streams.extras, info=streams_info)
+    timing = {k: float(v) for k, v in (res.get("timing_s") or {}).items()
+              if isinstance(v, int | float) and math.isfinite(v)}
+    return FitResult(cfg, task, streams, replay, analysis, res,
+                     ground_truth=res.get("ground_truth"), timings=timing)
