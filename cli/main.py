@@ -433,11 +433,11 @@ def _write_views(fr: Any, out_dir: Path, progress: Progress) -> None:
     try:
         from dsreplay.outputs.rerun_rec import write_recording
     except ImportError:
-        write_recording = None
+        write_recording = None  # type: ignore[assignment]
     try:
         from dsreplay.outputs.html_report import write_html_report
     except ImportError:
-        write_html_report = None
+        write_html_report = None  # type: ignore[assignment]
     from dsreplay.outputs.folder import views_source
 
     fr = views_source(fr, out_dir)  # drawn from the tables written: as report DIR draws them
