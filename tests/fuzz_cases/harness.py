@@ -189,9 +189,10 @@ def materialize(case: dict[str, Any], root: Path, work: Path) -> Path:
 # --- the worker ---------------------------------------------------------------------------
 
 #: Lines a library prints to stderr by itself, not part of dsreplay's message. mcap_ros2's
-#: vendored rosidl parser prints "Error processing ..." before raising on a damaged schema;
-#: the fix belongs in dsreplay/readers/decode.py (contextlib.redirect_stderr around it).
-KNOWN_CHATTER = ("Error processing '",)
+#: vendored rosidl parser (rosidl_adapter/parser.py) prints "Error processing ..." and
+#: "Error with: ..." before raising on a damaged schema; the fix belongs in
+#: dsreplay/readers/decode.py (contextlib.redirect_stderr around the decoder factory).
+KNOWN_CHATTER = ("Error processing '", "Error with: ")
 
 
 def classify(exit_code: int, stderr: str, exc: BaseException | None) -> tuple[str, str]:
