@@ -162,12 +162,14 @@ def test_folder_reads_back_the_verdicts_fit_wrote(folders: dict[str, Path]) -> N
     assert fr.replay.theta.shape == (res["replay"]["updates"], len(res["param_names"]))
     assert fr.replay.theta[-1].tolist() == pytest.approx(res["theta_final"], rel=1e-6)
     assert fr.analysis.pe_series["t"].size == res["replay"]["updates"]
+    assert sorted(p.name for p in d.iterdir()) == ["results.json", "streams.parquet",
+                                                   "theta.parquet"]  # (--no-report)
 
 
 def test_parquet_files_carry_units_and_the_time_origin(folders: dict[str, Path]) -> None:
     import pyarrow.parquet as pq
 
-    for name in ("streams", "theta", "pe"):
+    for name in ("streams", "theta"):
         meta = pq.read_schema(folders["polishing"] / f"{name}.parquet").metadata
         units = json.loads(meta[b"dsreplay.units"])
         assert units["t"] == "s"

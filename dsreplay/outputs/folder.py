@@ -3,8 +3,8 @@ Parquet files ``fit`` writes, without the log and without re-fitting.
 
 :func:`load_folder` gives the :class:`~dsreplay.fitting.pipeline.FitResult` the views take:
 the task rebuilt from results.json's saved ``config.task`` section, the streams from
-streams.parquet, the replay's trajectory from theta.parquet, the sliding PE from pe.parquet
-and every segment's verdicts from results.json (the same numbers ``fit`` wrote, not a new
+streams.parquet, the replay's trajectory and the sliding PE (``pe_*``) from theta.parquet and
+every segment's verdicts from results.json (the same numbers ``fit`` wrote, not a new
 analysis).
 """
 
@@ -31,12 +31,12 @@ from dsreplay.fitting.pipeline import FitResult
 from dsreplay.streams.series import Streams
 
 #: The files a result folder needs for the views to be rebuilt from it.
-FOLDER_FILES = ("results.json", "streams.parquet", "theta.parquet", "pe.parquet")
+FOLDER_FILES = ("results.json", "streams.parquet", "theta.parquet")
 
 
 def has_tables(folder: str | Path, *, results: bool = True) -> bool:
-    """True if ``folder`` holds every file :func:`load_folder` reads (older folders lack
-    pe.parquet); ``results=False``: the Parquet files only."""
+    """True if ``folder`` holds every file :func:`load_folder` reads; ``results=False``:
+    the Parquet files only."""
     need = FOLDER_FILES if results else FOLDER_FILES[1:]
     return all((Path(folder) / f).is_file() for f in need)
 
@@ -205,10 +205,12 @@ def load_folder(folder: str | Path, results: dict[str, Any] | None = None) -> Fi
     streams = _streams(s_cols, s_meta, axes, d / "streams.parquet")
     t_cols, _ = _read(d / "theta.parquet")
     replay = _replay(t_cols, res, task, hyper)
-    p_cols, _ = _read(d / "pe.parquet")
     names = list(res["param_names"])
+    pe_series = ({"t": replay.t, **{k: np.asarray(t_cols[f"pe_{k}"], dtype=np.float64) for k in
+                                    ("min_eigenvalue", "max_eigenvalue", "rank")}}
+                 if "pe_rank" in t_cols else {})
     analysis = Analysis(segments=[_segment(s, names) for s in res.get("segments") or []],
-                        pe_series={k: np.asarray(v, dtype=np.float64) for k, v in p_cols.items()},
+                        pe_series=pe_series,
                         robot_theta_source=str((res.get("replay") or {}).get("robot_theta",
                                                                               "replay")))
     streams_info = {"velocity_estimation": res.get("velocity", {}),

@@ -138,8 +138,10 @@ COLUMN_UNITS = {"t": "s", **{a: "m" for a in "xyz"}, **{f"v{a}": "m/s" for a in 
                 **{f"v{a}_raw": "m/s" for a in "xyz"}, **{f"v{a}_d": "m/s" for a in "xyz"},
                 **{f"f{a}": "N" for a in "xyz"}, **{f"t{a}": "N m" for a in "xyz"},
                 **{f"e_{a}": "m/s" for a in "xyz"}, "force_norm": "N", "gate": "bool",
-                "mode": "", "cost": "m^2/s^2", "min_eigenvalue": "s^2/m^2 (Gram of S)",
-                "max_eigenvalue": "s^2/m^2 (Gram of S)", "rank": "1"}
+                "mode": "", "cost": "m^2/s^2 (the adaptation.cost form)",
+                "pe_min_eigenvalue": "Gram of S (Eq. 13), the step's coordinates",
+                "pe_max_eigenvalue": "Gram of S (Eq. 13), the step's coordinates",
+                "pe_rank": "1"}
 
 
 def parquet_metadata(fr: FitResult, columns: Mapping[str, Any]) -> dict[str, str]:
@@ -166,13 +168,6 @@ def _schema_version() -> str:
     return SCHEMA_VERSION
 
 
-def pe_columns(fr: FitResult) -> dict[str, Any]:
-    """The columns of pe.parquet: Eq. 13 over the sliding window at each update."""
-    pe = fr.analysis.pe_series
-    return {k: np.asarray(pe[k], dtype=np.float64)
-            for k in ("t", "min_eigenvalue", "max_eigenvalue", "rank") if k in pe}
-
-
 def theta_frame(fr: FitResult) -> pd.DataFrame:
     import pandas as pd
 
@@ -194,6 +189,10 @@ def theta_columns(fr: FitResult) -> dict[str, Any]:
     cols["gate"] = r.gate
     names = np.array([m.name for m in fr.task.modes], dtype=object)
     cols["mode"] = names[np.asarray(r.mode, dtype=np.int64)]
+    pe = fr.analysis.pe_series  # Eq. 13 over the sliding window ending at each update
+    if pe and "t" in pe and np.shape(pe["t"]) == r.t.shape:
+        for k in ("min_eigenvalue", "max_eigenvalue", "rank"):
+            cols[f"pe_{k}"] = np.asarray(pe[k], dtype=np.float64)
     return cols
 
 
@@ -205,8 +204,7 @@ def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
     the time the outputs took)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tables = {"streams": streams_columns(fr), "theta": theta_columns(fr),
-              "pe": pe_columns(fr)}
+    tables = {"streams": streams_columns(fr), "theta": theta_columns(fr)}
     paths = {}
     for name, cols in tables.items():
         meta = parquet_metadata(fr, cols)
