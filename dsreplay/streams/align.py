@@ -58,9 +58,25 @@ def gap_stats(t_ns: IntArray) -> dict[str, float | int | None]:
     }
 
 
+def _same_clock(src_ns: IntArray, dst_ns: IntArray) -> slice | None:
+    """The slice of ``src_ns`` equal to ``dst_ns`` where the destination clock is a run of the
+    source's own stamps (a sensor logged on the pose's clock) and the source's stamps strictly
+    increase (np.interp then finds each x at its own xp[j]), else None."""
+    n = dst_ns.shape[0]
+    if n == 0 or src_ns.shape[0] < n or not bool(np.all(np.diff(src_ns) > 0)):
+        return None
+    i0 = int(np.searchsorted(src_ns, dst_ns[0], side="left"))
+    if i0 + n > src_ns.shape[0] or not np.array_equal(src_ns[i0:i0 + n], dst_ns):
+        return None
+    return slice(i0, i0 + n)
+
+
 def interp_linear(src_ns: IntArray, values: FloatArray, dst_ns: IntArray, origin: int
                   ) -> FloatArray:
     """Linear interpolation per column; NaN outside the source range."""
+    same = _same_clock(src_ns, dst_ns)
+    if same is not None:  # np.interp returns fp[j] where x == xp[j]: the same values, copied
+        return np.array(values[same], dtype=np.float64, order="C")
     x = (dst_ns - origin).astype(np.float64)
     xp = (src_ns - origin).astype(np.float64)
     out = np.empty((dst_ns.shape[0], values.shape[1]), dtype=np.float64)

@@ -207,7 +207,9 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
         far = ~nonfinite & (_norm(np.nan_to_num(pos, posinf=0.0, neginf=0.0)) > lim.position)
     ok = ~(island | nonfinite | far)
     jump = np.zeros(n0, dtype=bool)
-    if ok.sum() >= 5:
+    if ok.all() and n0 >= 5:  # H11: no copies of a clean log
+        jump = _spikes(t, pos, lim)
+    elif ok.sum() >= 5:
         jump[ok] = _spikes(t[ok], pos[ok], lim)
     bad_pose = island | nonfinite | far | jump
     why = _count(time=island, nonfinite=nonfinite, magnitude=far, jump=jump)
@@ -216,9 +218,11 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
         _too_few("pose", int(bad_pose.sum()), n0, int((~bad_pose).sum()), lim,
                  _describe({"pose": rejected["pose"]}))
     keep = ~bad_pose
+    all_kept = bool(keep.all())
 
-    wrench = np.asarray(streams.wrench, dtype=np.float64).copy()
-    present = [j for j in range(6) if np.isfinite(wrench[keep, j]).any()]
+    wrench = np.asarray(streams.wrench, dtype=np.float64)  # H11: copied where it is changed
+    finite_cols = np.isfinite(wrench if all_kept else wrench[keep]).any(axis=0)
+    present = [j for j in range(6) if finite_cols[j]]
     w_bad = np.zeros(n0, dtype=bool)
     w_nonfinite = ~np.isfinite(wrench[:, present]).all(axis=1) if present else w_bad
     fcols = [j for j in present if j < 3]
@@ -228,7 +232,7 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
         w_torque = (_norm(np.nan_to_num(wrench[:, tcols])) > lim.torque) if tcols else w_bad
     w_bad = (w_nonfinite | w_force | w_torque) & keep
     velocity = None if streams.velocity is None else np.asarray(streams.velocity,
-                                                                dtype=np.float64).copy()
+                                                                dtype=np.float64)
     v_bad = np.zeros(n0, dtype=bool)
     if velocity is not None:
         v_nonfinite = _nonfinite(velocity)
@@ -249,10 +253,12 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
                      _describe({name: rejected[name]}))
     tk = t[keep]
     if w_bad.any():
+        wrench = wrench.copy()
         sub = wrench[keep]
         sub[:, present] = _reinterp(tk, sub[:, present], w_bad[keep])
         wrench[keep] = sub
     if velocity is not None and v_bad.any():
+        velocity = velocity.copy()
         velocity[keep] = _reinterp(tk, velocity[keep], v_bad[keep])
 
     warnings: list[str] = []
@@ -262,8 +268,8 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
         if a.shape[:1] != (n0,) or a.dtype.kind not in "fiub":
             extras[name] = arr if a.shape[:1] != (n0,) else a[keep]
             continue
-        a = a[keep]
-        af = a.astype(np.float64).reshape(n, -1)
+        a = a if all_kept else a[keep]
+        af = a.astype(np.float64, copy=False).reshape(n, -1)
         with np.errstate(invalid="ignore"):
             e_bad = _nonfinite(af) | (np.abs(np.nan_to_num(af)) > lim.extra).any(axis=1)
         if not e_bad.any():
