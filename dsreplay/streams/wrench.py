@@ -114,8 +114,12 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArr
     w = int(np.clip(round(QUIET_BLOCK_S * (n - 1) / span) if span > 0 else 5, 3, n // 2))
     k = n // w
     blocks = f[: k * w].reshape(k, w, 3)
-    spread = np.sqrt(np.nansum(np.nanvar(blocks, axis=1), axis=1))
-    med = np.nanmedian(blocks, axis=1)
+    if np.isfinite(blocks).all():  # the same values as the nan-functions, at half the cost
+        spread = np.sqrt(np.sum(np.var(blocks, axis=1), axis=1))
+        med = np.median(blocks, axis=1)
+    else:
+        spread = np.sqrt(np.nansum(np.nanvar(blocks, axis=1), axis=1))
+        med = np.nanmedian(blocks, axis=1)
     calm = np.flatnonzero(spread <= np.nanmedian(spread))
     if calm.shape[0] > 1500:  # pairwise distances below: bound the work (18 MB)
         calm = calm[np.linspace(0, calm.shape[0] - 1, 1500).astype(int)]
