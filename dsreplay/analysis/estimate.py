@@ -539,10 +539,19 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         xk, xdk, xddk, mk, frk, vk = (x[keep], xdot[keep], xddot[keep], modes[keep],
                                       f_robot[keep], vhat[keep])
         nz = nc + int(fit_alpha)
+        last: list[tuple[FloatArray, FloatArray]] = []  # (z, f*) of the latest residual
+
+        def f_star_at(z: FloatArray, th: FloatArray) -> FloatArray:
+            """f(x; Theta*(z)): the residual's, reused by the Jacobian at the same z."""
+            if last and np.array_equal(last[0][0], z):
+                return last[0][1]
+            f = task.velocity_modes(xk, th, mk)
+            last[:] = [(z.copy(), f)]
+            return f
 
         def resid(z: FloatArray) -> FloatArray:
             a = z[nc] if fit_alpha else alpha_value
-            f_star = task.velocity_modes(xk, theta_of(z), mk)
+            f_star = f_star_at(z, theta_of(z))
             r = (1.0 - a) * frk + a * f_star - xdk
             if fit_lag:  # Eq. 8 with the impedance lag, sliding friction and a drift
                 r = (r - z[nz] * xddk - z[nz + 1] * vk + z[nz + 2:nz + 2 + m]
@@ -561,7 +570,7 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
             """Forward differences for Theta* (one DS call each), exact for the rest."""
             a = z[nc] if fit_alpha else alpha_value
             th = theta_of(z)
-            f_star = task.velocity_modes(xk, th, mk)
+            f_star = f_star_at(z, th)
             out = np.empty((nk * m, z.size))
             for j in range(nc):
                 dz = 1.5e-8 * max(1.0, abs(float(z[j])))

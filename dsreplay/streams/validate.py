@@ -221,7 +221,7 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
     all_kept = bool(keep.all())
 
     wrench = np.asarray(streams.wrench, dtype=np.float64)  # H11: copied where it is changed
-    finite_cols = np.isfinite(wrench if all_kept else wrench[keep]).any(axis=0)
+    finite_cols = np.asarray(np.isfinite(wrench if all_kept else wrench[keep]).any(axis=0))
     present = [j for j in range(6) if finite_cols[j]]
     w_bad = np.zeros(n0, dtype=bool)
     w_nonfinite = ~np.isfinite(wrench[:, present]).all(axis=1) if present else w_bad
