@@ -147,7 +147,12 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
             f"the streams do not overlap in time ({spans}); they may use different clocks: "
             "try streams.time_source = \"log\" (--set streams.time_source=log) or check the "
             "topics")
-    keep = (pose.t_ns >= lo) & (pose.t_ns <= hi)
+    keep: slice | NDArray[np.bool_]
+    if bool(np.all(np.diff(pose.t_ns) >= 0)):  # ordered stamps: the overlap is a run (a view)
+        keep = slice(int(np.searchsorted(pose.t_ns, lo, "left")),
+                     int(np.searchsorted(pose.t_ns, hi, "right")))
+    else:
+        keep = (pose.t_ns >= lo) & (pose.t_ns <= hi)
     clock = pose.t_ns[keep]
     if clock.shape[0] < 2:
         raise DataError(f"only {clock.shape[0]} pose samples lie in the overlap of the streams "
@@ -165,9 +170,14 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
     w = np.full((n, 6), np.nan)
     names = ("fx", "fy", "fz", "tx", "ty", "tz")
     have = [c for c in names if c in wrench.columns]
-    w_i = interp_linear(wrench.t_ns, _cols(wrench, tuple(have)), clock, origin)
-    for j, c in enumerate(have):
-        w[:, names.index(c)] = w_i[:, j]
+    same = _same_clock(wrench.t_ns, clock)
+    if same is not None:  # the wrench on the pose's clock: its values, no interpolation
+        for c in have:
+            w[:, names.index(c)] = wrench.values[same, wrench.columns.index(c)]
+    else:
+        w_i = interp_linear(wrench.t_ns, _cols(wrench, tuple(have)), clock, origin)
+        for j, c in enumerate(have):
+            w[:, names.index(c)] = w_i[:, j]
     if len(have) < 6:
         missing = ", ".join(c for c in names if c not in have)
         warnings.append(f"wrench {wrench.topic} has no {missing}: those columns are NaN")
