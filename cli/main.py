@@ -674,7 +674,7 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
 
     df = run_sweep(fr.task, fr.streams, fr.config.hyper, g, random, _ranges(range_) or None,
                    fr.config.analysis, executor, scheduler, workers,  # type: ignore[arg-type]
-                   tick, ground_truth=fr.ground_truth)
+                   tick, ground_truth=fr.ground_truth, baseline=True)
     bar.close()
     paths = write_sweep_outputs(df, dest.stage)
     dest.commit()

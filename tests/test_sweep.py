@@ -175,10 +175,11 @@ def test_comparison_report(polishing_log: KinematicLog, tmp_path: Path, browser:
     assert path == tmp_path / "compare.html"
     text = path.read_text(encoding="utf-8")
     assert "run_0.5.mcap" in text and "run_1.0.mcap" in text
+    assert "Theta* per segment" in text and "&plusmn;" in text  # Theta* with intervals
     page, errors = _render(browser, path, "compare_results.png")
-    assert page.evaluate("window.DSREPLAY_PLOTS") == 1
-    drawn = page.evaluate("Array.from(document.querySelectorAll('#f_theta_cmp path.trace'))"
-                          ".filter(p => (p.getAttribute('d') || '').length > 20).length")
-    assert drawn == 2
+    # every run's Theta* and Theta_final on the categorical parameter strips (5 parameters)
+    dots = page.evaluate("document.querySelectorAll('td span[style*=\"border-radius\"]')"
+                         ".length")
+    assert dots == 2 * 2 * 5
     assert errors == []
     page.close()

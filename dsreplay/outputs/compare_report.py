@@ -19,29 +19,40 @@ METRIC_INFO: dict[str, tuple[str, str, bool]] = {
     "convergence_time": ("convergence time", "s", True),
     "final_error": ("final error vs Theta*", "m or raw units", True),
     "fluctuation": ("fluctuation after convergence", "normalised std", True),
-    "pe_margin": ("PE margin lambda_min / delta", "", False),
+    "pe_margin": ("PE margin lambda_min / delta", "ratio; > 1: PE holds", False),
 }
 
 
-def _color(v: float, lo: float, hi: float, lower_better: bool) -> str:
-    """Green (good) to red (bad) on a log scale when the range spans decades."""
-    if not math.isfinite(v):
+#: Units of the swept keys (heatmap axes, table heads).
+KEY_UNITS = {"epsilon": "1", "h": "1", "window": "s", "samples": "1", "dt": "s",
+             "force_threshold": "N", "normalize": "", "cost": "", "step": ""}
+
+
+def key_label(key: str) -> str:
+    """A swept key with its unit: ``adaptation.window [s]``."""
+    unit = KEY_UNITS.get(key.rsplit(".", maxsplit=1)[-1], "")
+    return f"{key} [{unit}]" if unit else key
+
+
+def _color(v: float, ref: float, lower_better: bool) -> str:
+    """A diverging scale around ``ref`` (the baseline run): white = the same, green =
+    better, red = worse, full colour at a factor of 10 (or a difference as large as
+    ``|ref|``), so a tiny difference stays pale."""
+    if not math.isfinite(v) or not math.isfinite(ref):
         return "#e0e0e0"
-    if lo > 0 and hi / lo > 20:
-        x = (math.log(v) - math.log(lo)) / (math.log(hi) - math.log(lo)) if hi > lo else 0.5
-    else:
-        x = (v - lo) / (hi - lo) if hi > lo else 0.5
-    x = min(1.0, max(0.0, x))
-    if not lower_better:
-        x = 1.0 - x
-    r = round(60 + 180 * x)
-    g = round(170 - 110 * x)
-    b = round(90 - 30 * x)
-    return f"rgb({r},{g},{b})"
+    x = math.log10(v / ref) if v > 0 and ref > 0 else (v - ref) / max(abs(ref), 1e-300)
+    x = max(-1.0, min(1.0, x))
+    good = -x if lower_better else x  # > 0: better than the reference
+    a = abs(good)
+    r, g, b = (60, 170, 90) if good > 0 else (220, 60, 50)
+    mix = [round(255 + (c - 255) * a) for c in (r, g, b)]
+    return f"rgb({mix[0]},{mix[1]},{mix[2]})"
 
 
 def _heatmap(df: pd.DataFrame, xk: str, yk: str, metric: str) -> str:
     label, unit, lower = METRIC_INFO[metric]
+    base = df[(df["source"] == "baseline") & (df["status"] == "ok")] if "source" in df else df[:0]
+    ref_v = float(base[metric].astype(float).iloc[0]) if len(base) else math.nan
     if "source" in df and (df["source"] == "grid").any():
         df = df[df["source"] == "grid"]  # random draws would scatter the axes
     ok = df[df["status"] == "ok"]
@@ -49,20 +60,24 @@ def _heatmap(df: pd.DataFrame, xk: str, yk: str, metric: str) -> str:
     ys = sorted(df[yk].dropna().unique().tolist())
     piv = ok.groupby([yk, xk])[metric].mean() if len(ok) else pd.Series(dtype=float)
     vals = np.array([v for v in piv.to_numpy(dtype=float) if math.isfinite(v)])
-    lo, hi = (float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0)
+    ref = ref_v if math.isfinite(ref_v) else (float(np.median(vals)) if vals.size else math.nan)
     rows = []
     for y in ys:
         cells = [f"<th>{esc(y)}</th>"]
         for x in xs:
             v = float(piv.get((y, x), math.nan)) if len(piv) else math.nan
-            cells.append(f'<td style="background:{_color(v, lo, hi, lower)}" title="{esc(xk)} = '
+            cells.append(f'<td style="background:{_color(v, ref, lower)}" title="{esc(xk)} = '
                          f'{esc(x)}, {esc(yk)} = {esc(y)}: {fnum(v)}">{fnum(v, ".3g")}</td>')
         rows.append("<tr>" + "".join(cells) + "</tr>")
-    head = f"<tr><th>{esc(yk)} \\ {esc(xk)}</th>" + "".join(f"<th>{esc(x)}</th>"
-                                                            for x in xs) + "</tr>"
+    head = (f"<tr><th>{esc(key_label(yk))} \\ {esc(key_label(xk))}</th>"
+            + "".join(f"<th>{esc(x)}</th>" for x in xs) + "</tr>")
+    what = ("the baseline run (the log's own hyper-parameters)" if math.isfinite(ref_v)
+            else "the median cell (no baseline run)")
+    note = (f'<p class="help">colour: relative to {what}, {fnum(ref, ".3g")}; white = the same, '
+            "green better, red worse, full colour at 10x.</p>")
     return (f'<div class="heatwrap"><h3>{esc(label)}{" [" + esc(unit) + "]" if unit else ""}'
             f'</h3><table class="heat"><thead>{head}</thead><tbody>{"".join(rows)}</tbody>'
-            "</table></div>")
+            f"</table>{note}</div>")
 
 
 def _pareto_figure(df: pd.DataFrame, keys: list[str], figs: list[dict[str, Any]]) -> str:
@@ -84,7 +99,8 @@ def _pareto_figure(df: pd.DataFrame, keys: list[str], figs: list[dict[str, Any]]
     figs.append({"id": "f_pareto", "spec": {
         "kind": "xy", "equal": False, "height": 420, "title":
         "Speed vs fluctuation (red: Pareto front; hover for the configuration)",
-        "xlabel": "convergence time [s]", "ylabel": "fluctuation", "series": series,
+        "xlabel": "convergence time [s]", "ylabel": "fluctuation [normalised std]",
+        "series": series,
         "points": pts}})
     return '<div class="fig" id="f_pareto"></div>'
 
@@ -117,8 +133,10 @@ def sweep_report_html(df: pd.DataFrame, axes: Sequence[str] | None = None) -> st
         body.append('<div class="grid2">' + "".join(_heatmap(df, ax[0], ax[1], m)
                                                   for m in METRIC_INFO) + "</div>")
     body.append("<h2>All runs</h2>")
-    cols = ["config_id", *keys, "convergence_time", "converged_fraction", "final_error",
-            "fluctuation", "pe_margin", "pareto", "status", "error", "runtime_s"]
+    cols = ["config_id", "source", *keys, "convergence_time", "converged_fraction",
+            "final_error", "fluctuation", "pe_margin", "pareto", "status", "error",
+            "runtime_s"]
+    cols = [c for c in cols if c != "source" or "source" in df]
     rows = []
     for _, r in df.iterrows():
         cells = []
@@ -126,6 +144,8 @@ def sweep_report_html(df: pd.DataFrame, axes: Sequence[str] | None = None) -> st
             v = r.get(c)
             if c == "status":
                 cells.append(f'<span class="{"ok" if v == "ok" else "bad"}">{esc(v)}</span>')
+            elif c == "source" and v == "baseline":
+                cells.append("<b>baseline</b>")
             elif c == "pareto":
                 cells.append("&#9733;" if bool(v) else "")
             elif c == "error":
@@ -135,7 +155,9 @@ def sweep_report_html(df: pd.DataFrame, axes: Sequence[str] | None = None) -> st
             else:
                 cells.append(esc(v))
         rows.append(cells)
-    body.append(table([esc(c) for c in cols], rows))
+    heads = {"convergence_time": "convergence_time [s]", "runtime_s": "runtime_s [s]",
+             **{k: key_label(k) for k in keys}}
+    body.append(table([esc(heads.get(c, c)) for c in cols], rows))
     return page(f"dsreplay sweep: {df.attrs.get('task', '')}", "\n".join(body), figs)
 
 
@@ -180,37 +202,177 @@ def comparison_html(results_list: Sequence[dict[str, Any]],
                           esc(", ".join(f"{a} = {fnum(b)}" for a, b in err.items()))])
     body.append(table(["run", "#", "t [s]", "converged", "t_conv [s]", "PE rank",
                        "lambda_min", "error of Theta_end vs truth"], srows))
-    names = list(dict.fromkeys(n for r in results_list for n in (r.get("param_names") or [])))
-    if names:
-        body.append("<h2>Theta at the end of each run</h2>")
-        trows = []
-        series = []
-        for i, (lab, r) in enumerate(zip(labels, results_list, strict=True)):
-            pn = list(r.get("param_names") or [])
-            th = r.get("theta_final") or []
-            vals = {n: th[j] for j, n in enumerate(pn) if j < len(th)}
-            trows.append([esc(lab), *[fnum(vals.get(n)) for n in names]])
-            lo = {n: v.get("min") for n, v in ((r.get("task") or {}).get("params") or {})
-                  .items()}
-            hi = {n: v.get("max") for n, v in ((r.get("task") or {}).get("params") or {})
-                  .items()}
-            ys = []
-            for n in names:
-                v, a, b = vals.get(n), lo.get(n), hi.get(n)
-                if v is None or a is None or b is None or not float(b) > float(a):
-                    ys.append(math.nan)
-                else:
-                    ys.append((float(v) - float(a)) / (float(b) - float(a)))
-            series.append({"name": lab, "x": list(range(len(names))), "y": ys,
-                           "color": PALETTE[i % len(PALETTE)], "width": 1.6})
-        body.append(table(["run", *[esc(n) for n in names]], trows))
-        figs.append({"id": "f_theta_cmp", "spec": {
-            "kind": "xy", "equal": False, "height": 320,
-            "title": "Theta_final, normalised by the bounds (x: parameter index: "
-                     + ", ".join(f"{i} = {n}" for i, n in enumerate(names)) + ")",
-            "xlabel": "parameter", "ylabel": "normalised", "series": series}})
-        body.append('<div class="fig" id="f_theta_cmp"></div>')
+    groups = task_groups(results_list)
+    if len(groups) > 1:
+        body.append('<p class="bad">These results are of ' + str(len(groups)) + " different "
+                    "tasks (" + esc("; ".join(g[0] for g in groups)) + "): Theta is compared "
+                    "only within a task, in a section of its own below.</p>")
+    for title, idx in groups:
+        runs = [(labels[i], results_list[i], PALETTE[i % len(PALETTE)]) for i in idx]
+        if len(groups) > 1:
+            body.append(f"<hr><h2>Task {esc(title)}: {len(runs)} run(s)</h2>")
+        body.append(theta_sections(runs, figs))
     return page("dsreplay comparison", "\n".join(body), figs)
+
+
+def task_groups(results_list: Sequence[dict[str, Any]]) -> list[tuple[str, list[int]]]:
+    """Runs grouped by task (kind, axes and parameter names): only these compare."""
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, r in enumerate(results_list):
+        task = r.get("task") or {}
+        key = (task.get("kind"), tuple(task.get("axes") or ()),
+               tuple(r.get("param_names") or ()))
+        groups.setdefault(key, []).append(i)
+    return [(f"{k[0]} on {', '.join(k[1])}", v) for k, v in groups.items()]
+
+
+def _bounds(r: dict[str, Any]) -> dict[str, tuple[float, float]]:
+    out = {}
+    for n, v in ((r.get("task") or {}).get("params") or {}).items():
+        lo, hi = v.get("min"), v.get("max")
+        if isinstance(lo, int | float) and isinstance(hi, int | float) and hi > lo:
+            out[n] = (float(lo), float(hi))
+    return out
+
+
+def _strip(name: str, marks: list[tuple[str, str, float | None, float | None]],
+           bounds: tuple[float, float] | None) -> str:
+    """One parameter's row of a categorical strip chart: each run's value (and 95 % interval)
+    placed between the parameter's bounds."""
+    if bounds is None:
+        return (f"<tr><th>{esc(name)}</th><td>no bounds</td><td></td></tr>")
+    lo, hi = bounds
+    lanes = []
+    for k, (lab, color, v, ci) in enumerate(marks):
+        if v is None or not math.isfinite(v):
+            continue
+        top = 4 + 9 * k
+        pos = 100 * min(1.0, max(0.0, (v - lo) / (hi - lo)))
+        tip = f"{lab}: {fnum(v)}" + (f" \u00b1 {fnum(ci)}" if ci else "")
+        if ci is not None and math.isfinite(ci) and ci > 0:
+            a = 100 * min(1.0, max(0.0, (v - ci - lo) / (hi - lo)))
+            b = 100 * min(1.0, max(0.0, (v + ci - lo) / (hi - lo)))
+            lanes.append(f'<span title="{esc(tip)}" style="position:absolute;left:{a:.2f}%;'
+                         f"width:{max(b - a, 0.3):.2f}%;top:{top + 2}px;height:3px;"
+                         f'background:{color};opacity:0.45"></span>')
+        lanes.append(f'<span title="{esc(tip)}" style="position:absolute;left:calc({pos:.2f}% '
+                     f"- 3px);top:{top}px;width:7px;height:7px;border-radius:50%;"
+                     f'background:{color}"></span>')
+    height = 8 + 9 * len(marks)
+    return (f"<tr><th>{esc(name)}</th><td style=\"min-width:320px\"><div style=\"position:"
+            f'relative;height:{height}px;background:#f3f3f3;border-left:1px solid #999;'
+            f'border-right:1px solid #999">{"".join(lanes)}</div></td>'
+            f"<td>{fnum(lo)} .. {fnum(hi)}</td></tr>")
+
+
+def _strip_table(names: list[str], runs: list[tuple[str, str]],
+                 values: list[dict[str, tuple[float | None, float | None]]],
+                 bounds: dict[str, tuple[float, float]]) -> str:
+    legend = " ".join(f'<span style="color:{c}">&#9679;</span> {esc(lab)}' for lab, c in runs)
+    rows = [_strip(n, [(lab, c, *vals.get(n, (None, None))) for (lab, c), vals in
+                       zip(runs, values, strict=True)], bounds.get(n)) for n in names]
+    return (f'<p class="help">{legend}; each bar spans the parameter\'s bounds (min .. max, '
+            "in its own units, from results.json task.params); a band: the 95 % interval."
+            f'</p><table><thead><tr><th>parameter</th><th>value (min left, max right)</th>'
+            f'<th>bounds</th></tr></thead><tbody>{"".join(rows)}</tbody></table>')
+
+
+def _star_figure(runs: list[tuple[str, dict[str, Any], str]],
+                 bounds: dict[str, tuple[float, float]], figs: list[dict[str, Any]]) -> str:
+    """Theta* of every segment, normalised by the bounds, the runs side by side within each
+    segment (x: the segment number), with the 95 % intervals; hover for run and parameter."""
+    fid = "f_theta_cmp" if not any(f["id"] == "f_theta_cmp" for f in figs) else (
+        f"f_theta_cmp_{len(figs)}")
+    pts, rects = [], []
+    width = 0.6 / max(1, len(runs))
+    n_seg = max(len(r.get("segments") or []) for _, r, _ in runs)
+    for i, (lab, r, color) in enumerate(runs):
+        pn = list(r.get("param_names") or [])
+        for k, seg in enumerate(r.get("segments") or []):
+            star = seg.get("theta_star") or []
+            ci = seg.get("theta_star_ci") or []
+            x = k + 1 + i * width  # the first run on the segment number, the next beside
+            for j, n in enumerate(pn):
+                b = bounds.get(n)
+                v = star[j] if j < len(star) else None
+                if b is None or v is None:
+                    continue
+                span = b[1] - b[0]
+                y = (float(v) - b[0]) / span
+                e = ci[j] if j < len(ci) else None
+                tip = f"{lab}: {n} = {fnum(v)}" + (f" \u00b1 {fnum(e)}" if e else "")
+                pts.append({"x": x, "y": y, "color": color, "r": 3.5, "tip": tip})
+                if e:
+                    rects.append({"x0": x - 0.02, "x1": x + 0.02, "y0": y - float(e) / span,
+                                  "y1": y + float(e) / span, "color": color, "opacity": 0.3})
+    if not pts:
+        return ""
+    figs.append({"id": fid, "spec": {
+        "kind": "xy", "equal": False, "height": 300,
+        "title": "Theta* per segment, normalised by each parameter's bounds (runs side by "
+                 "side; hover: run, parameter, value and 95 % interval)",
+        "xlabel": "segment number", "ylabel": "Theta* (0 = min, 1 = max of its bounds)",
+        "xrange": [0.7, n_seg + 0.8], "series": [], "points": pts, "rects": rects}})
+    return f'<div class="fig" id="{fid}"></div>'
+
+
+def theta_sections(runs: list[tuple[str, dict[str, Any], str]],
+                   figs: list[dict[str, Any]] | None = None) -> str:
+    """Theta* with its intervals per segment, the runs side by side; Theta_final per run;
+    both as tables and on a categorical parameter axis."""
+    names = list(dict.fromkeys(n for _, r, _ in runs for n in (r.get("param_names") or [])))
+    if not names:
+        return ""
+    bounds: dict[str, tuple[float, float]] = {}
+    for _, r, _ in runs:
+        bounds = {**_bounds(r), **bounds}
+    out = ["<h2>Theta* per segment (batch estimate, 95 % interval), side by side</h2>"]
+    if figs is not None:
+        out.append(_star_figure(runs, bounds, figs))
+    n_seg = max(len(r.get("segments") or []) for _, r, _ in runs)
+    for k in range(n_seg):
+        head = ["parameter"]
+        cols: list[dict[str, tuple[float | None, float | None]]] = []
+        who: list[tuple[str, str]] = []
+        for lab, r, color in runs:
+            segs = r.get("segments") or []
+            if k >= len(segs):
+                continue
+            seg = segs[k]
+            pn = list(r.get("param_names") or [])
+            star = seg.get("theta_star") or []
+            ci = seg.get("theta_star_ci") or []
+            cols.append({n: (star[j] if j < len(star) else None,
+                             ci[j] if j < len(ci) else None) for j, n in enumerate(pn)})
+            who.append((lab, color))
+            head.append(f"{esc(lab)} ({fnum(seg.get('t_start'), '.1f')}-"
+                        f"{fnum(seg.get('t_end'), '.1f')} s)")
+        rows = []
+        for n in names:
+            cells = [esc(n)]
+            for c in cols:
+                v, e = c.get(n, (None, None))
+                cells.append("-" if v is None else fnum(v) + (f" &plusmn; {fnum(e, '.2g')}"
+                                                             if e is not None else ""))
+            rows.append(cells)
+        out.append(f"<h3>Segment {k + 1}</h3>")
+        out.append(table(head, rows))
+        out.append(_strip_table(names, who, cols, bounds))
+    out.append("<h2>Theta at the end of each run</h2>")
+    finals: list[dict[str, tuple[float | None, float | None]]] = []
+    trows = []
+    for lab, r, _ in runs:
+        pn = list(r.get("param_names") or [])
+        th = r.get("theta_final") or []
+        vals: dict[str, tuple[float | None, float | None]] = {
+            n: (th[j] if j < len(th) else None, None) for j, n in enumerate(pn)}
+        finals.append(vals)
+        trows.append([esc(lab), *[fnum(vals.get(n, (None, None))[0]) for n in names]])
+    out.append(table(["run", *[esc(n) for n in names]], trows))
+    out.append(_strip_table(names, [(lab, c) for lab, _, c in runs], finals, bounds))
+    return "\n".join(out)
+
+
 
 
 def write_comparison_report(results_list: Sequence[dict[str, Any]], path: str | Path,

@@ -299,7 +299,8 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
               ranges: Mapping[str, Sequence[float]] | None = None,
               analysis_config: AnalysisConfig | None = None, executor: Executor = "local",
               scheduler: Any = None, workers: int = 2, progress: Progress | None = None, *,
-              ground_truth: Mapping[str, Any] | None = None, seed: int = 0) -> pd.DataFrame:
+              ground_truth: Mapping[str, Any] | None = None, seed: int = 0,
+              baseline: bool = False) -> pd.DataFrame:
     """Replay and analyse ``streams`` for every configuration of the sweep.
 
     Args:
@@ -314,6 +315,8 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
         progress: called as ``progress(done, total)`` after each chunk of runs.
         ground_truth: ``{"segments": [{"t_start", "t_end", "theta_star"}]}`` (results.json's
             ``ground_truth``) for the final error; without it the batch estimates are used.
+        baseline: also run ``base_hyper`` itself (the log's own hyper-parameters), as the last
+            row with ``source = "baseline"``: the reference the comparison page colours by.
 
     Returns:
         One row per configuration: ``config_id``, ``source`` ("grid" or "random"), the swept
@@ -323,6 +326,9 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
     """
     cfg = analysis_config or AnalysisConfig()
     configs = configurations(grid, random, ranges, seed)
+    baseline_id = len(configs) if baseline and configs != [{}] else None
+    if baseline_id is not None:
+        configs = [*configs, {}]
     run_cfg = replace(cfg, estimate=False)
     n_workers = max(1, int(workers))
     parallel = executor == "dask" or n_workers > 1
@@ -382,6 +388,8 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
     df = pd.DataFrame(rows).sort_values("config_id").reset_index(drop=True)
     n_grid = len(configurations(grid)) if grid else 0
     df["source"] = np.where(df["config_id"] < n_grid, "grid", "random")
+    if baseline_id is not None:
+        df.loc[df["config_id"] == baseline_id, "source"] = "baseline"
     keys = list(dict.fromkeys(k for c in configs for k in c))
     for m in METRICS:
         if m not in df:
@@ -416,10 +424,15 @@ def write_sweep_outputs(df: pd.DataFrame, out_dir: str | Path,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     flat = df.copy()
-    if "theta_final" in flat:
-        flat["theta_final"] = [None if v is None or (isinstance(v, float) and math.isnan(v))
-                               else ",".join(f"{x:.10g}" for x in v)
-                               for v in flat["theta_final"]]
+    if "theta_final" in flat:  # one column per parameter (theta_final.<name>)
+        names = list(df.attrs.get("param_names") or [])
+        vals = [None if v is None or (isinstance(v, float) and math.isnan(v)) else list(v)
+                for v in flat.pop("theta_final")]
+        width = max([len(names), *(len(v) for v in vals if v is not None)])
+        names += [f"p{j}" for j in range(len(names), width)]
+        for j, n in enumerate(names):
+            flat[f"theta_final.{n}"] = [v[j] if v is not None and j < len(v) else math.nan
+                                        for v in vals]
     flat.attrs = {}
     return {
         "parquet": write_atomic(out / "sweep.parquet",
