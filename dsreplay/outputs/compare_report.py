@@ -185,7 +185,7 @@ def comparison_html(results_list: Sequence[dict[str, Any]],
                      *[esc(hyp.get(k, "")) for k in hkeys],
                      esc(r.get("dsreplay_version", ""))])
     body.append(table(["run", "task", "sha256", "segments", "converged", "PE ok",
-                       *[esc(k) for k in hkeys], "dsreplay"], rows))
+                       *[esc(key_label(k)) for k in hkeys], "dsreplay"], rows))
     body.append("<h2>Segments</h2>")
     srows = []
     for lab, r in zip(labels, results_list, strict=True):
