@@ -66,14 +66,14 @@ def fuzz_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.timeout(240)
 def test_seeded_mutants_end_in_exit_0_or_one_line(fuzz_root: Path) -> None:
     """Every format, every mutation kind; DSREPLAY_FUZZ_SEED / _CASES choose another run."""
-    cases = [draw_case(SEED, i, FORMATS, BASE) for i in range(CASES)]
+    cases = [draw_case(SEED, i, [FORMATS[i % len(FORMATS)]], BASE) for i in range(CASES)]
     assert {c["format"] for c in cases} == set(FORMATS)
     with Runner(fuzz_root, timeout=60.0, mem_mb=3072, cpu_s=60) as run:
         bad = [r for r in map(run.run, cases) if failed(r)]
         counts = tally(run.results)
     assert not bad, "\n".join(
         f"{r['name']} ({r['case']['format']}, replay with draw_case({SEED}, "
-        f"{r['name'].split('-')[1]})): {r['stages']}" for r in bad)
+        f"{r['name'].split('-')[1]}, [{r['case']['format']!r}])): {r['stages']}" for r in bad)
     assert sum(counts["fit"].values()) == CASES
 
 
