@@ -9,6 +9,8 @@ default store for logs that embed none); if rosbags cannot parse a definition, t
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from collections.abc import Callable
 from types import SimpleNamespace
@@ -89,7 +91,17 @@ def _mcap_decoder(channel: RawChannel) -> DecodeFn:
         return fn1
     from mcap_ros2.decoder import DecoderFactory as Ros2Factory
 
-    fn2 = Ros2Factory().decoder_for("cdr", schema)
+    # mcap_ros2's bundled rosidl parser prints "Error processing ..." / "Error with: ..." to
+    # stderr before it raises on a damaged schema: keep that off the user's terminal (the
+    # raised error carries the reason) and out of dsreplay's one-line error.
+    chatter = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(chatter), contextlib.redirect_stdout(chatter):
+            fn2 = Ros2Factory().decoder_for("cdr", schema)
+    except Exception as exc:
+        said = " ".join(chatter.getvalue().split())[:200]
+        raise DecodeError(f"mcap_ros2 cannot parse the schema: {exc}"
+                          + (f" ({said})" if said else "")) from None
     if fn2 is None:
         raise DecodeError("mcap_ros2 has no decoder for this schema")
     return fn2

@@ -188,11 +188,10 @@ def materialize(case: dict[str, Any], root: Path, work: Path) -> Path:
 
 # --- the worker ---------------------------------------------------------------------------
 
-#: Lines a library prints to stderr by itself, not part of dsreplay's message. mcap_ros2's
-#: vendored rosidl parser (rosidl_adapter/parser.py) prints "Error processing ..." and
-#: "Error with: ..." before raising on a damaged schema; the fix belongs in
-#: dsreplay/readers/decode.py (contextlib.redirect_stderr around the decoder factory).
-KNOWN_CHATTER = ("Error processing '", "Error with: ")
+#: Lines a library prints to stderr by itself, not part of dsreplay's message: none known
+#: (mcap_ros2's rosidl parser prints before it raises; dsreplay/readers/decode.py keeps that
+#: off stderr). A line here would count as clean; keep the tuple empty unless unavoidable.
+KNOWN_CHATTER: tuple[str, ...] = ()
 
 
 def classify(exit_code: int, stderr: str, exc: BaseException | None) -> tuple[str, str]:
