@@ -79,6 +79,12 @@ def read_table(path: Path) -> tuple[NDArray[np.int64], list[TableTopic], list[st
     t_ns = np.full(t.shape, np.iinfo(np.int64).min, dtype=np.int64)
     ok = np.isfinite(t) & (np.abs(t) < 9e9)
     t_ns[ok] = np.round(t[ok] * 1e9).astype(np.int64)
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        rows = ", ".join(str(int(i) + 2) for i in bad[:5]) + (", ..." if bad.size > 5 else "")
+        warnings.append(f"{path.name}: {bad.size} of {t.size} rows have no usable time 't' "
+                        f"(empty, not a number or beyond 9e9 s; file lines {rows}) and are "
+                        "dropped")
     used = {"t"}
     topics: list[TableTopic] = []
 
