@@ -140,7 +140,9 @@ def test_sweep_report_and_view(polishing_mcap: Path, tmp_path: Path) -> None:
             "--grid", "adaptation.samples=1,10", "--out", str(out), "-q")
     assert r.returncode == 0, r.stderr
     df = pd.read_parquet(out / "sweep.parquet")
-    assert len(df) == 4 and set(df["status"]) == {"ok"}
+    assert len(df) == 5 and set(df["status"]) == {"ok"}
+    assert df["source"].tolist()[-1] == "baseline"  # the log's own hyper-parameters
+    df = df[df["source"] == "grid"]
     assert sorted(df["adaptation.epsilon"].unique()) == [0.5, 1.0]
     assert (out / "sweep.csv").exists() and (out / "compare.html").stat().st_size > 1000
     # epsilon = 1 (what the robot used) ends closer to the truth than 0.5 with K = 10
