@@ -258,8 +258,12 @@ def _estimate_all(task: Task, params: Parameters, jobs: dict[int, dict[str, Any]
             and not mp.current_process().daemon):
         from concurrent.futures import ProcessPoolExecutor
 
-        # the longest segments first, so that the two workers finish together
+        # the longest segments first, so that the two workers finish together; the shortest
+        # here first, so that what scipy loads and initialises on a first fit is loaded once,
+        # before the fork, not in every worker
         order = sorted(jobs, key=lambda k: -int(jobs[k]["x"].shape[0]))
+        first = order.pop()
+        out[first] = estimate_theta_star(task, params, **jobs[first])
         _JOBS[:] = [(task, params, jobs)]
         try:
             with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:

@@ -1,0 +1,92 @@
+"""The analysis of 1 hour of 500 Hz pose + wrench (a push every minute: 60 segments), serial
+and in the forked workers, against issue 10's target of <= 1 s for the hour's segments.
+
+The log is bench_fit's (cached in /tmp/dsreplay-bench); it is loaded, filtered and replayed
+once, then :func:`dsreplay.analysis.analyze` is timed with ``workers=1`` and with the
+default (``workers=0``: up to 2 processes where the work pays), alternating, wall and CPU
+(this process and its reaped children). The batch estimates of both runs are compared: the
+workers must not change a single number.
+
+    .venv/bin/python benchmarks/bench_analysis.py [--cache /tmp/dsreplay-bench] [--repeat 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+TARGET_S = 1.0
+
+
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/dsreplay-bench"))
+    ap.add_argument("--format", default="mcap")
+    ap.add_argument("--repeat", type=int, default=2)
+    args = ap.parse_args()
+    import importlib
+
+    from bench_fit import ensure_log
+
+    pipeline = importlib.import_module("dsreplay.fitting.pipeline")
+    from dsreplay.analysis.analyze import analyze
+
+    args.cache.mkdir(parents=True, exist_ok=True)
+    path = ensure_log(args.cache, args.format)
+    captured: dict[str, Any] = {}
+    real = pipeline.analyze
+
+    def grab(task: Any, streams: Any, result: Any, cfg: Any = None, **kw: Any) -> Any:
+        captured.update(task=task, streams=streams, result=result, cfg=cfg)
+        return real(task, streams, result, cfg, **kw)
+
+    pipeline.analyze = grab  # type: ignore[assignment]
+    load0 = os.getloadavg()[0]
+    fr = pipeline.fit(path, sets={"adaptation": {"epsilon": 0.1}})
+    pipeline.analyze = real  # type: ignore[assignment]
+    n_seg = len(fr.analysis.segments)
+    print(f"1 h log ({args.format}, {captured['streams'].n} samples): {n_seg} segments; "
+          f"in the fit: analysis {fr.timings['analysis']:.2f} s")
+    runs: dict[int, list[tuple[float, float]]] = {1: [], 0: []}
+    estimates: dict[int, list[Any]] = {}
+    for _ in range(args.repeat):
+        for workers in (1, 0):
+            cfg = replace(captured["cfg"], workers=workers)
+            c0, t0 = _cpu(), time.perf_counter()
+            an = analyze(captured["task"], captured["streams"], captured["result"], cfg)
+            runs[workers].append((time.perf_counter() - t0, _cpu() - c0))
+            estimates[workers] = [s.estimate for s in an.segments]
+    same = all((a is None) == (b is None) and (a is None or (
+        np.array_equal(a.theta_star, b.theta_star, equal_nan=True)
+        and np.array_equal(a.theta_star_ci, b.theta_star_ci, equal_nan=True)))
+        for a, b in zip(estimates[1], estimates[0], strict=True))
+    for workers, label in ((1, "serial (analysis.workers = 1)"),
+                           (0, "default (analysis.workers = 0)")):
+        wall = min(w for w, _ in runs[workers])
+        cpu = min(c for _, c in runs[workers])
+        print(f"  {label}: {wall:.2f} s wall (best of {args.repeat}), {cpu:.2f} s CPU, "
+              f"{1e3 * wall / max(n_seg, 1):.0f} ms per segment "
+              f"(target <= {TARGET_S:.0f} s: {'OK' if wall <= TARGET_S else 'MISSED'})")
+    print(f"  the workers change no estimate: {'OK' if same else 'MISSED'}")
+    print(f"(load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
+          f"{os.cpu_count()} CPUs; the target is for a quiet machine)")
+
+
+if __name__ == "__main__":
+    main()
