@@ -13,6 +13,7 @@ import weakref
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from dsreplay._swap import exchange
 from dsreplay.errors import DsreplayError
 
 
@@ -59,25 +60,6 @@ RESULT_FILES = frozenset({
 
 #: A folder holding one of these is a dsreplay result folder (replaced whole).
 MARKERS = ("results.json", "sweep.parquet")
-
-_RENAME_EXCHANGE = 2
-_AT_FDCWD = -100
-
-
-def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths in one step (Linux ``renameat2(RENAME_EXCHANGE)``); False if the
-    system or the file system cannot."""
-    import ctypes
-
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        fn = libc.renameat2
-    except (OSError, AttributeError):
-        return False
-    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
-    return bool(fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b),
-                   _RENAME_EXCHANGE) == 0)
-
 
 def _fsync_tree(root: Path) -> None:
     for p in sorted(root.rglob("*")):
@@ -179,7 +161,7 @@ class OutputFolder:
         try:
             if not self.path.exists():
                 os.rename(self.stage, self.path)
-            elif _exchange(self.stage, self.path):
+            elif exchange(self.stage, self.path):
                 shutil.rmtree(self.stage, ignore_errors=True)  # now the old set
             else:
                 os.rename(self.path, self._old)

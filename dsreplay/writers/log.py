@@ -29,6 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from dsreplay._swap import exchange
 from dsreplay.errors import DataError
 from dsreplay.readers.errors import LogWriteError
 from dsreplay.readers.log import METADATA_TOPIC
@@ -194,18 +195,23 @@ def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogForma
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise LogWriteError(f"cannot create {target.parent}: {err.strerror}") from None
+    _remove_stale(target)
     tmp = _tmp_name(target)
     try:
         if folder:
             tmp.mkdir()
             inner = tmp / target.name
             _write_rosbags(inner, all_topics, format)
-            old = _tmp_name(target) if target.exists() else None
-            if old is not None:
-                target.rename(old)
-            inner.rename(target)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
+            if target.exists() and exchange(inner, target):
+                # one step: a crash leaves the old bag or the new one at target, never none
+                shutil.rmtree(inner, ignore_errors=True)
+            else:
+                old = _tmp_name(target) if target.exists() else None
+                if old is not None:
+                    target.rename(old)
+                inner.rename(target)
+                if old is not None:
+                    shutil.rmtree(old, ignore_errors=True)
             tmp.rmdir()
         elif format == "mcap":
             _write_mcap(tmp, all_topics, metadata, mcap_compression)
@@ -220,6 +226,24 @@ def write_log(path: str | Path, topics: Sequence[TopicData], *, format: LogForma
         _cleanup(tmp)
         raise LogWriteError(f"writing {target} failed: {type(err).__name__}: {err}") from err
     return target
+
+
+def _remove_stale(target: Path) -> None:
+    """Remove what a killed writer left beside ``target`` (``.NAME.tmp-PID-*`` of a process
+    that no longer runs)."""
+    for p in target.parent.glob(f".{target.name}.tmp-*"):
+        try:
+            pid = int(p.name[len(target.name) + 6:].split("-", 1)[0])
+        except ValueError:
+            continue
+        if pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            _cleanup(p)
+        except OSError:
+            continue
 
 
 def _cleanup(tmp: Path) -> None:
