@@ -713,7 +713,7 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
     from dsreplay.outputs.folder import has_tables, load_folder
 
     res = load_results(dirs[0])
-    if has_tables(dirs[0]) and res.get("mode") != "demonstration":  # no log, no re-fit
+    if has_tables(dirs[0]):  # no log, no re-fit
         dest = OutputFolder(dirs[0], keep=True, option="DIR")
         _write_views(load_folder(dirs[0]), dest.stage, Progress(quiet))
         dest.commit()

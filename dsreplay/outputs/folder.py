@@ -45,7 +45,7 @@ def views_source(fr: FitResult, folder: str | Path) -> FitResult:
     """What the views of a fit are drawn from: the fit read back from ``folder``'s Parquet
     files (with its results dictionary), so that ``fit`` and a later ``dsreplay report DIR``
     draw the same numbers; ``fr`` itself if the folder lacks them."""
-    if not has_tables(folder, results=False) or fr.results.get("mode") == "demonstration":
+    if not has_tables(folder, results=False):
         return fr
     back = load_folder(folder, results=fr.results)
     return FitResult(back.config, back.task, back.streams, back.replay, back.analysis,
