@@ -361,7 +361,7 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
 
 
 def _record(cls: type[T], data: dict[str, Any], where: str) -> T:
-    hints = _hints(cls)
+    hints = _hints(typing.cast(type, cls))
     kwargs: dict[str, Any] = {}
     known = set()
     for f in dataclasses.fields(cls):
