@@ -69,14 +69,11 @@ class Interval(Constraint):
             return False
         if not math.isfinite(value):
             return False
-        if self.left is not None:
-            if value < self.left or (value == self.left and self.closed in ("right", "neither")):
-                return False
-        if self.right is not None:
-            if value > self.right or (value == self.right
-                                      and self.closed in ("left", "neither")):
-                return False
-        return True
+        lo_out = self.left is not None and (
+            value < self.left or (value == self.left and self.closed in ("right", "neither")))
+        hi_out = self.right is not None and (
+            value > self.right or (value == self.right and self.closed in ("left", "neither")))
+        return not (lo_out or hi_out)
 
     def describe(self) -> str:
         what = "an integer" if self.kind is Integral else "a finite number"

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, fields
+from numbers import Integral, Real
 from typing import Any, Literal
 
 from dsreplay.errors import ConfigError
+from dsreplay.validation import Boolean, Interval, Options, Table, check
 
 CostForm = Literal["per-sample", "mean-error"]
 StepConvention = Literal["per-second", "per-update"]
@@ -21,6 +22,19 @@ UNITS = {
     "normalize": "bool",
     "cost": "per-sample | mean-error",
     "step": "per-second (epsilon in 1/s) | per-update (epsilon per update)",
+}
+
+#: Declared constraints of ``[adaptation]`` (defaults: the paper's polishing settings, Sec. III-A).
+CONSTRAINTS: Table = {
+    "epsilon": [Interval(Real, 0, None, closed="neither")],  # Eq. 7's rate; 0.1 (Sec. III-A)
+    "h": [Interval(Real, 0, None, closed="neither")],  # Eq. 6's step; 0.01 (Sec. III-A)
+    "window": [Interval(Real, 0, None, closed="left")],  # Delta t_s of Eq. 4; 5 s (Sec. III-A)
+    "samples": [Interval(Integral, 1, None)],  # K of Eq. 4; 10 (Sec. III-A)
+    "dt": [Interval(Real, 0, None, closed="neither")],  # Delta t of Eq. 7; 0.05 s (Sec. III-A)
+    "force_threshold": [Interval(Real, 0, None)],  # the force gate; 10 N (Sec. III)
+    "normalize": [Boolean()],
+    "cost": [Options({"per-sample", "mean-error"})],  # Eqs. 4-5
+    "step": [Options({"per-second", "per-update"})],  # Eq. 7
 }
 
 
@@ -60,37 +74,10 @@ class Hyperparameters:
     step: StepConvention = "per-second"
 
     def __post_init__(self) -> None:
-        def num(name: str, positive: bool = True, allow_zero: bool = False) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ConfigError(f"adaptation.{name}", f"must be a finite number, got {v!r}")
-            if positive and (v < 0 or (v == 0 and not allow_zero)):
-                need = "must be >= 0" if allow_zero else "must be > 0"
-                raise ConfigError(f"adaptation.{name}", f"{need}, got {v!r}")
-
-        num("epsilon")
-        num("h")
-        num("dt")
-        num("force_threshold", allow_zero=True)
-        num("window", positive=False)
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int):
-            raise ConfigError("adaptation.samples", f"must be an integer, got {self.samples!r}")
-        if self.samples < 1:
-            raise ConfigError("adaptation.samples", f"K must be >= 1, got {self.samples}")
-        if self.window < 0 and self.samples > 1:
-            raise ConfigError("adaptation.window", f"must be >= 0 with K > 1, got {self.window}")
+        check("adaptation", CONSTRAINTS, self)
         if self.samples > 1 and self.window == 0:
             raise ConfigError("adaptation.window", "must be > 0 with K > 1 (the K samples "
                               "would all coincide)")
-        if not isinstance(self.normalize, bool):
-            raise ConfigError("adaptation.normalize", f"must be true or false, got "
-                              f"{self.normalize!r}")
-        if self.cost not in ("per-sample", "mean-error"):
-            raise ConfigError("adaptation.cost", f"must be 'per-sample' or 'mean-error', got "
-                              f"{self.cost!r}")
-        if self.step not in ("per-second", "per-update"):
-            raise ConfigError("adaptation.step", f"must be 'per-second' or 'per-update', got "
-                              f"{self.step!r}")
 
     @property
     def step_factor(self) -> float:
