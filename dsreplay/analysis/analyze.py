@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
@@ -26,8 +26,26 @@ from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
 from dsreplay.errors import ConfigError
 from dsreplay.streams.series import Streams
+from dsreplay.validation import Boolean, Interval, NoneValue, Options, Table, check
 
 FloatArray = NDArray[np.float64]
+
+_NONNEG = [Interval(Real, 0, None)]
+#: Declared constraints of ``[analysis]`` (checked by :func:`dsreplay.validation.check`).
+CONSTRAINTS: Table = {
+    "merge_gap": _NONNEG,  # segment hysteresis [s]
+    "min_duration": _NONNEG,  # [s]
+    "settle_tolerance": _NONNEG,  # band around Theta*, fraction of the range
+    "settle_hold": _NONNEG,  # [s]
+    "at_bound_tolerance": _NONNEG,
+    "pe_delta": [NoneValue(), Interval(Real, 0, None, closed="neither")],  # delta of Eq. 13
+    "pe_rel_tol": _NONNEG,
+    "pe_window": [NoneValue(), Interval(Real, 0, None, closed="neither")],  # T of Eq. 13 [s]
+    "alpha": [Options({"fit"}), Interval(Real, 0, 1, closed="right")],  # alpha of Eq. 8
+    "robot_theta": [Options({"auto", "replay", "logged", "fixed"})],
+    "estimate": [Boolean()],
+    "workers": [Interval(Integral, 0, 64)],  # 0: automatic
+}
 
 
 @dataclass(frozen=True)
@@ -66,30 +84,7 @@ class AnalysisConfig:
     workers: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("merge_gap", "min_duration", "settle_tolerance", "settle_hold",
-                     "pe_rel_tol", "at_bound_tolerance"):
-            v = getattr(self, name)
-            if (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
-                    or v < 0):
-                raise ConfigError(f"analysis.{name}", f"must be a finite number >= 0, got "
-                                  f"{v!r}")
-        for name in ("pe_delta", "pe_window"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
-                                  or not math.isfinite(v) or v <= 0):
-                raise ConfigError(f"analysis.{name}", f"must be omitted or a finite number "
-                                  f"> 0, got {v!r}")
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not (
-                0 <= self.workers <= 64):
-            raise ConfigError("analysis.workers", f"must be an integer from 0 (automatic) to "
-                              f"64, got {self.workers!r}")
-        if self.robot_theta not in ("auto", "replay", "logged", "fixed"):
-            raise ConfigError("analysis.robot_theta", "must be auto, replay, logged or fixed")
-        if self.alpha != "fit" and not (isinstance(self.alpha, int | float)
-                                        and math.isfinite(self.alpha)
-                                        and 0 < float(self.alpha) <= 1):
-            raise ConfigError("analysis.alpha", f"must be 'fit' or in (0, 1], got "
-                              f"{self.alpha!r}")
+        check("analysis", CONSTRAINTS, self)
 
 
 @dataclass(frozen=True)
