@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from numbers import Real
 from typing import Any, Literal
 
 from dsreplay.errors import ConfigError
+from dsreplay.validation import Boolean, Interval, NoneValue, Options, Table, check
 
 ModelName = Literal["cv", "ca"]
 MethodName = Literal["smoother", "filter"]
@@ -20,6 +21,24 @@ DEFAULT_PROCESS_STD: dict[str, float] = {"cv": 1.5, "ca": 50.0}
 DEFAULT_MEASURED_PROCESS_STD: dict[str, float] = {"rw": 1.0, "cv": 50.0}
 
 _PREFIX = "velocity"
+
+_POSITIVE = [Interval(Real, 0, None, closed="neither")]
+#: Declared constraints of ``[velocity]`` (checked by :func:`dsreplay.validation.check`).
+CONSTRAINTS: Table = {
+    "model": [Options({"cv", "ca"})],
+    "method": [Options({"smoother", "filter"})],
+    "measurement_std": _POSITIVE,  # sigma_m [m]
+    "process_std": [NoneValue(), *_POSITIVE],  # sigma_w; None: DEFAULT_PROCESS_STD
+    "estimate_noise": [Boolean()],
+    "noise_estimator": [Options({"auto", "spectrum", "likelihood"})],
+    "fast": [Boolean()],
+    "regular_tol": [Interval(Real, 0, 0.1)],
+    "replace_measured": [Boolean()],
+    "filter_measured": [Boolean()],
+    "measured_model": [Options({"rw", "cv"})],
+    "measured_std": _POSITIVE,  # [m/s]
+    "measured_process_std": [NoneValue(), *_POSITIVE],
+}
 
 
 @dataclass(frozen=True)
@@ -78,24 +97,7 @@ class VelocityConfig:
     measured_process_std: float | None = None
 
     def __post_init__(self) -> None:
-        _choice("model", self.model, ("cv", "ca"))
-        _choice("method", self.method, ("smoother", "filter"))
-        _choice("measured_model", self.measured_model, ("rw", "cv"))
-        _choice("noise_estimator", self.noise_estimator, ("auto", "spectrum", "likelihood"))
-        _positive("measurement_std", self.measurement_std)
-        _positive("measured_std", self.measured_std)
-        if self.process_std is not None:
-            _positive("process_std", self.process_std)
-        if self.measured_process_std is not None:
-            _positive("measured_process_std", self.measured_process_std)
-        for name in ("estimate_noise", "fast", "replace_measured", "filter_measured"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"{_PREFIX}.{name}",
-                                  f"must be true or false, got {getattr(self, name)!r}")
-        _number("regular_tol", self.regular_tol)
-        if not 0.0 <= self.regular_tol <= 0.1:
-            raise ConfigError(f"{_PREFIX}.regular_tol",
-                              f"must be in [0, 0.1], got {self.regular_tol!r}")
+        check(_PREFIX, CONSTRAINTS, self)
 
     @property
     def process_std_value(self) -> float:
@@ -134,19 +136,3 @@ class VelocityConfig:
                 values[key] = float(v)
         return cls(**values)
 
-
-def _choice(name: str, value: object, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ConfigError(f"{_PREFIX}.{name}", f"must be one of {allowed}, got {value!r}")
-
-
-def _number(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{_PREFIX}.{name}", f"must be a finite number, got {value!r}")
-
-
-def _positive(name: str, value: object) -> None:
-    _number(name, value)
-    assert isinstance(value, (int, float))
-    if value <= 0:
-        raise ConfigError(f"{_PREFIX}.{name}", f"must be > 0, got {value!r}")
