@@ -27,9 +27,9 @@ wrench column the log does not have at all (NaN by convention, see :class:`Strea
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
+from numbers import Real
 from typing import Any
 
 import numpy as np
@@ -38,9 +38,19 @@ from scipy.ndimage import median_filter
 
 from dsreplay.errors import ConfigError, DataError
 from dsreplay.streams.series import Streams
+from dsreplay.validation import Interval, Table, check
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+_POSITIVE = [Interval(Real, 0, None, closed="neither")]
+_FRACTION = [Interval(Real, 0, 1, closed="right")]
+#: Declared constraints of ``[streams.limits]`` (checked by :func:`dsreplay.validation.check`).
+LIMITS_CONSTRAINTS: Table = {
+    "position": _POSITIVE, "force": _POSITIVE, "torque": _POSITIVE, "speed": _POSITIVE,
+    "jump": _POSITIVE, "extra": _POSITIVE, "time_gap": _POSITIVE, "fill": _FRACTION,
+    "min_samples": [Interval(Real, 1, None)], "max_rejected": _FRACTION,
+}
 
 
 @dataclass(frozen=True)
@@ -83,12 +93,7 @@ class Limits:
             where = f"streams.limits.{key}"
             if key not in known:
                 raise ConfigError(where, f"unknown key; expected one of {', '.join(known)}")
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ConfigError(where, f"must be a finite number, got {v!r}")
-            if v <= 0:
-                raise ConfigError(where, f"must be > 0, got {v!r}")
-            if key in ("fill", "max_rejected") and v > 1:
-                raise ConfigError(where, f"is a fraction in (0, 1], got {v!r}")
+            check("streams.limits", LIMITS_CONSTRAINTS, {key: v})
             out[key] = int(v) if key == "min_samples" else float(v)
         return cls(**out)
 
