@@ -405,4 +405,16 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
         rec.disconnect()
         with open(tmp, "wb") as fh:
             fh.write(data)
+    # rerun keeps a disconnected recording's batching and sink threads alive until it is
+    # swept as an orphan: drop ours and sweep (each call left 4 threads behind; the 2 of the
+    # blueprint stream that rerun 0.41's send_blueprint makes itself still stay)
+    del stream, rec
+    _sweep_recordings()
     return target
+
+
+def _sweep_recordings() -> None:
+    """Free the native state of recordings no longer referenced (rerun_bindings)."""
+    import rerun_bindings
+
+    rerun_bindings.flush_and_cleanup_orphaned_recordings()
