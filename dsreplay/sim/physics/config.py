@@ -13,6 +13,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ from dsreplay.errors import ConfigError
 from dsreplay.sim.physics.controller import ControllerGains
 from dsreplay.sim.physics.human import HumanConfig, Interaction
 from dsreplay.sim.physics.sensor import SensorConfig
+from dsreplay.validation import Boolean, Interval, Table, check
 
 #: Default intent of the polishing human (cx, cy, a, b, phi): centre moved 5-6 cm, a more
 #: elongated, rotated ellipse -- within reach of the LWR 4+ on the default table.
@@ -105,6 +107,23 @@ def default_human(task: Task, params: Parameters, duration: float) -> HumanConfi
     return HumanConfig()
 
 
+_POSITIVE = [Interval(Real, 0, None, closed="neither")]
+_NONNEG = [Interval(Real, 0, None)]
+#: Declared constraints of ``[sim]``'s scalars (checked by :func:`dsreplay.validation.check`).
+CONSTRAINTS: Table = {
+    "duration": _POSITIVE,  # logged time [s]; 60 s, the paper's polishing run (Sec. III-A)
+    "settle": _NONNEG,  # [s]
+    "rate": [Interval(Real, 200, None)],  # [Hz]: the impedance controller needs >= 200 Hz
+    "log_rate": _POSITIVE,  # [Hz]; must also divide rate (checked in resolved())
+    "surface_z": [Interval(Real)],  # [m]
+    "preload": _NONNEG,  # [N]
+    "friction": _NONNEG,
+    "pad_stiffness": _POSITIVE,  # [N/m]
+    "adapt": [Boolean()],
+    "seed": [Interval(Integral, 0, None)],  # numpy's generators need a seed >= 0
+}
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Everything :func:`~dsreplay.sim.physics.simulate` needs. ``None`` = per-task default.
@@ -170,6 +189,7 @@ class SimConfig:
                 raise ConfigError(f"{prefix}.{key}", f"unknown key; expected one of "
                                   f"{', '.join(sorted(known))}")
         v = dict(values)
+        check(prefix, CONSTRAINTS, v)
         out: dict[str, Any] = {}
         for key in ("task", "robot"):
             if key in v:
@@ -180,14 +200,9 @@ class SimConfig:
                     "friction", "pad_stiffness"):
             if key in v:
                 out[key] = _number(v[key], f"{prefix}.{key}")
-        if "seed" in v:
-            if isinstance(v["seed"], bool) or not isinstance(v["seed"], int):
-                raise ConfigError(f"{prefix}.seed", f"must be an integer, got {v['seed']!r}")
-            out["seed"] = v["seed"]
-        if "adapt" in v:
-            if not isinstance(v["adapt"], bool):
-                raise ConfigError(f"{prefix}.adapt", f"must be true or false, got {v['adapt']!r}")
-            out["adapt"] = v["adapt"]
+        for key in ("seed", "adapt"):
+            if key in v:
+                out[key] = v[key]
         if "constants" in v:
             if not isinstance(v["constants"], Mapping):
                 raise ConfigError(f"{prefix}.constants", "must be a table of DS constants")
@@ -237,17 +252,7 @@ class SimConfig:
 
     def resolved(self) -> SimConfig:
         """A copy with every ``None`` replaced by its per-task default, validated."""
-        for name in ("duration", "rate", "log_rate", "pad_stiffness"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
-                    or v <= 0:
-                raise ConfigError(f"sim.{name}", f"must be a number > 0, got {v!r}")
-        for name in ("settle", "preload", "friction"):
-            v = getattr(self, name)
-            if not math.isfinite(v) or v < 0:
-                raise ConfigError(f"sim.{name}", f"must be a number >= 0, got {v!r}")
-        if self.rate < 200:
-            raise ConfigError("sim.rate", f"the controller needs >= 200 Hz, got {self.rate}")
+        check("sim", CONSTRAINTS, self)
         ratio = self.rate / self.log_rate
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError("sim.log_rate", f"must divide the control rate {self.rate} Hz, "
