@@ -66,8 +66,8 @@ class AnalysisConfig:
         alpha: ``"fit"`` or a fixed blend rate for the batch estimate (Eq. 8).
         robot_theta: ``"auto"`` (logged Theta(t) if the log has it, else the replay's),
             ``"replay"``, ``"logged"`` or ``"fixed"`` (the robot did not adapt: Theta_0).
-        workers: processes for the segments' batch estimates (0: up to 2 where the amount of
-            work pays for it; 1: none); the results do not depend on it.
+        workers: processes for the segments' batch estimates (0: 2 where the amount of work
+            pays for it and a core is idle; 1: none); the results do not depend on it.
     """
 
     merge_gap: float = 0.5
@@ -246,7 +246,9 @@ def _estimate_all(task: Task, params: Parameters, jobs: dict[int, dict[str, Any]
     n_samples = sum(int(j["x"].shape[0]) for j in jobs.values())
     if workers == 0:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
-        workers = min(2, cores) if n_samples >= PARALLEL_MIN_SAMPLES else 1
+        # a second process pays only on an idle core (the load average counts this one)
+        idle = os.getloadavg()[0] < cores - 0.5 if hasattr(os, "getloadavg") else False
+        workers = min(2, cores) if n_samples >= PARALLEL_MIN_SAMPLES and idle else 1
     workers = min(workers, len(jobs))
     out: dict[int, BatchEstimate] = {}
     if (workers > 1 and "fork" in mp.get_all_start_methods()
