@@ -2,10 +2,10 @@
 and in the forked workers, against issue 10's target of <= 1 s for the hour's segments.
 
 The log is bench_fit's (cached in /tmp/dsreplay-bench); it is loaded, filtered and replayed
-once, then :func:`dsreplay.analysis.analyze` is timed with ``workers=1`` and with the
-default (``workers=0``: up to 2 processes where the work pays), alternating, wall and CPU
-(this process and its reaped children). The batch estimates of both runs are compared: the
-workers must not change a single number.
+once, then :func:`dsreplay.analysis.analyze` is timed with ``workers=1`` and ``workers=2``
+(two forked processes; the default ``workers=0`` picks 2 where the work pays and a core is
+idle), alternating, wall and CPU (this process and its reaped children). The batch
+estimates of both runs are compared: the workers must not change a single number.
 
     .venv/bin/python benchmarks/bench_analysis.py [--cache /tmp/dsreplay-bench] [--repeat 2]
 """
@@ -63,10 +63,10 @@ def main() -> None:
     n_seg = len(fr.analysis.segments)
     print(f"1 h log ({args.format}, {captured['streams'].n} samples): {n_seg} segments; "
           f"in the fit: analysis {fr.timings['analysis']:.2f} s")
-    runs: dict[int, list[tuple[float, float]]] = {1: [], 0: []}
+    runs: dict[int, list[tuple[float, float]]] = {1: [], 2: []}
     estimates: dict[int, list[Any]] = {}
     for _ in range(args.repeat):
-        for workers in (1, 0):
+        for workers in (1, 2):
             cfg = replace(captured["cfg"], workers=workers)
             c0, t0 = _cpu(), time.perf_counter()
             an = analyze(captured["task"], captured["streams"], captured["result"], cfg)
@@ -75,9 +75,9 @@ def main() -> None:
     same = all((a is None) == (b is None) and (a is None or (
         np.array_equal(a.theta_star, b.theta_star, equal_nan=True)
         and np.array_equal(a.theta_star_ci, b.theta_star_ci, equal_nan=True)))
-        for a, b in zip(estimates[1], estimates[0], strict=True))
+        for a, b in zip(estimates[1], estimates[2], strict=True))
     for workers, label in ((1, "serial (analysis.workers = 1)"),
-                           (0, "default (analysis.workers = 0)")):
+                           (2, "two processes (analysis.workers = 2)")):
         wall = min(w for w, _ in runs[workers])
         cpu = min(c for _, c in runs[workers])
         print(f"  {label}: {wall:.2f} s wall (best of {args.repeat}), {cpu:.2f} s CPU, "
