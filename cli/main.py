@@ -693,7 +693,7 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
            quiet: QuietOpt = False, verbose: VerboseOpt = False,
            plugin: PluginOpt = None) -> None:
     """Re-render a report from its results, or compare several results in one report."""
-    from dsreplay.outputs.results import load_results
+    from dsreplay.outputs.results import load_results, write_results
 
     _plugins(plugin)
 
@@ -710,10 +710,10 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
             typer.echo(f"wrote {path}")
         return
     from dsreplay.fitting import fit as run_fit
-    from dsreplay.outputs.folder import has_tables, load_folder
+    from dsreplay.outputs.folder import current_tables, load_folder
 
     res = load_results(dirs[0])
-    if has_tables(dirs[0]):  # no log, no re-fit
+    if current_tables(dirs[0]):  # no log, no re-fit
         dest = OutputFolder(dirs[0], keep=True, option="DIR")
         _write_views(load_folder(dirs[0]), dest.stage, Progress(quiet))
         dest.commit()
@@ -740,6 +740,7 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Result folders of ds
                      command=res.get("provenance", {}).get("command"),
                      progress=Progress(quiet))
     dest = OutputFolder(dirs[0], keep=True, option="DIR")  # H6: the set is replaced whole
+    write_results(fr, dest.stage, json_file=False)  # an older folder's tables, brought up
     _write_views(fr, dest.stage, Progress(quiet))
     dest.commit()
     if not quiet:

@@ -198,3 +198,23 @@ def test_parquet_files_carry_units_and_the_time_origin(folders: dict[str, Path])
     streams = json.loads(pq.read_schema(folders["polishing"] / "streams.parquet")
                          .metadata[b"dsreplay.units"])
     assert streams["fx"] == "N" and streams["vx"] == "m/s" and streams["x"] == "m"
+
+
+def test_an_older_folder_is_refitted_once_and_brought_up(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    from dsreplay.outputs.folder import current_tables
+
+    out = tmp_path / "old"
+    fit = run("-m", "cli.main", "fit", str(POLISHING), "--out", str(out), "--no-report", "-q")
+    assert fit.returncode == 0, fit.stderr
+    theta = pq.read_table(out / "theta.parquet")  # as an earlier dsreplay wrote it
+    old = theta.drop_columns([c for c in theta.column_names if c.startswith("pe_")])
+    pq.write_table(old.replace_schema_metadata(None), out / "theta.parquet")
+    assert not current_tables(out)
+    first = run("-m", "cli.main", "report", str(out))
+    assert first.returncode == 0, first.stderr
+    assert "from its files" not in first.stdout  # re-fitted from its log
+    assert current_tables(out) and (out / "report.html").exists()
+    second = run("-m", "cli.main", "report", str(out))
+    assert second.returncode == 0 and "from its files" in second.stdout

@@ -41,6 +41,20 @@ def has_tables(folder: str | Path, *, results: bool = True) -> bool:
     return all((Path(folder) / f).is_file() for f in need)
 
 
+def current_tables(folder: str | Path) -> bool:
+    """True if ``folder``'s tables are this version's (units, time origin and the sliding PE
+    in theta.parquet): its views can be drawn from it alone."""
+    if not has_tables(folder):
+        return False
+    import pyarrow.parquet as pq
+
+    try:
+        meta = pq.read_schema(str(Path(folder) / "theta.parquet")).metadata or {}
+    except (OSError, ValueError):
+        return False
+    return b"dsreplay.units" in meta
+
+
 def views_source(fr: FitResult, folder: str | Path) -> FitResult:
     """What the views of a fit are drawn from: the fit read back from ``folder``'s Parquet
     files (with its results dictionary), so that ``fit`` and a later ``dsreplay report DIR``
