@@ -47,6 +47,10 @@ def test_sweep_files_theta_final_per_parameter_and_baseline_colours(swept: pd.Da
             f"theta_final.{n}" for n in names]
     assert csv["theta_final.cx"].tolist() == pytest.approx(
         [v[0] for v in swept["theta_final"]], rel=1e-9)
+    import pyarrow.parquet as pq
+
+    units = json.loads(pq.read_schema(paths["parquet"]).metadata[b"dsreplay.units"])
+    assert units["adaptation.window"] == "s" and units["convergence_time"] == "s"
     html = paths["html"].read_text()
     assert "relative to the baseline run" in html and "<b>baseline</b>" in html
     assert "adaptation.window [s]" in html and "adaptation.epsilon [1]" in html

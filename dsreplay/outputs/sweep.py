@@ -412,6 +412,37 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
 # --------------------------------------------------------------------------------------------
 
 
+def sweep_units(columns: Sequence[str]) -> dict[str, str]:
+    """The unit of each column of sweep.csv/parquet (as in compare.html's heads)."""
+    from dsreplay.outputs.compare_report import KEY_UNITS, METRIC_INFO
+
+    out = {}
+    for c in columns:
+        if c in METRIC_INFO:
+            out[c] = METRIC_INFO[c][1]
+        elif c.startswith(("adaptation.", "hyper.")):
+            out[c] = KEY_UNITS.get(c.rsplit(".", maxsplit=1)[-1], "")
+        elif c.startswith("theta_final."):
+            out[c] = "task units (results.json task.params)"
+        elif c == "runtime_s":
+            out[c] = "s"
+        elif c == "converged_fraction":
+            out[c] = "1"
+    return out
+
+
+def _write_sweep_parquet(flat: pd.DataFrame, path: Path) -> None:
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(flat, preserve_index=False)
+    meta = {**(table.schema.metadata or {}),
+            b"dsreplay.units": json.dumps(sweep_units(list(flat.columns))).encode()}
+    pq.write_table(table.replace_schema_metadata(meta), str(path))
+
+
 def write_sweep_outputs(df: pd.DataFrame, out_dir: str | Path,
                         axes: tuple[str, str] | None = None) -> dict[str, Path]:
     """``sweep.parquet``, ``sweep.csv`` and ``compare.html`` in ``out_dir`` (atomically).
@@ -435,8 +466,7 @@ def write_sweep_outputs(df: pd.DataFrame, out_dir: str | Path,
                                         for v in vals]
     flat.attrs = {}
     return {
-        "parquet": write_atomic(out / "sweep.parquet",
-                                lambda p: flat.to_parquet(p, index=False)),
+        "parquet": write_atomic(out / "sweep.parquet", lambda p: _write_sweep_parquet(flat, p)),
         "csv": write_atomic(out / "sweep.csv", lambda p: flat.to_csv(p, index=False)),
         "html": write_text_atomic(out / "compare.html", sweep_report_html(df, axes)),
     }
