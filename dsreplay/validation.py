@@ -23,8 +23,8 @@ from dsreplay.errors import ConfigError
 
 Closed = Literal["both", "left", "right", "neither"]
 
-__all__ = ["Boolean", "Constraint", "Interval", "NoneValue", "Options", "Table", "check",
-           "describe", "invalid_values", "valid_values"]
+__all__ = ["Boolean", "Constraint", "Interval", "NoneValue", "Options", "String", "Table",
+           "Vector", "check", "describe", "invalid_values", "valid_values"]
 
 
 class Constraint:
@@ -161,6 +161,55 @@ class Boolean(Constraint):
 
     def invalid(self) -> list[Any]:
         return [0, 1, "true", None]
+
+
+@dataclass(frozen=True)
+class String(Constraint):
+    """A string (a topic, a frame, a field path)."""
+
+    def accepts(self, value: Any) -> bool:
+        return isinstance(value, str)
+
+    def describe(self) -> str:
+        return "a string"
+
+    def valid(self) -> list[Any]:
+        return ["/x", "a.b[0]"]
+
+    def invalid(self) -> list[Any]:
+        return [1, 1.5, True, ["/x"]]
+
+
+@dataclass(frozen=True, init=False)
+class Vector(Constraint):
+    """A list of finite numbers whose length is one of ``lengths``."""
+
+    lengths: tuple[int, ...]
+
+    def __init__(self, *lengths: int) -> None:
+        object.__setattr__(self, "lengths", tuple(lengths))
+
+    def accepts(self, value: Any) -> bool:
+        if isinstance(value, str | bytes | Mapping) or not hasattr(value, "__len__"):
+            return False
+        try:
+            items = list(value)
+        except TypeError:
+            return False
+        return len(items) in self.lengths and all(
+            _is_number(x) and math.isfinite(x) for x in items)
+
+    def describe(self) -> str:
+        n = " or ".join(str(k) for k in self.lengths)
+        return f"a list of {n} finite numbers"
+
+    def valid(self) -> list[Any]:
+        return [[0.5] * k for k in self.lengths]
+
+    def invalid(self) -> list[Any]:
+        k = self.lengths[0]
+        return [[math.nan] * k, [math.inf] + [0.0] * (k - 1), [True] * k, ["1"] * k,
+                [0.0] * (max(self.lengths) + 1), 1.0, "abc", None]
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from numbers import Real
 from typing import Any, Literal
 
 import numpy as np
@@ -28,9 +29,9 @@ from numpy.typing import NDArray
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from dsreplay.errors import ConfigError
 from dsreplay.readers import Series
 from dsreplay.streams.tf import TfTree
+from dsreplay.validation import Interval, NoneValue, Options, Table, Vector, check
 
 FloatArray = NDArray[np.float64]
 
@@ -61,45 +62,26 @@ MIN_CLUSTER_FRACTION = 0.05
 """A quiet-state cluster must hold this fraction of the calm blocks (at least 3)."""
 
 
+#: Declared constraints of the wrench keys of ``[streams]``.
+WRENCH_CONSTRAINTS: Table = {
+    "wrench_frame": [Options({"auto", "as-logged"})],
+    "wrench_bias": [Options({"none", "auto"}), Vector(3, 6)],  # [fx, fy, fz(, tx, ty, tz)]
+    "tool_mass": [NoneValue(), Interval(Real, 0, None)],  # [kg]
+    "tool_com": [NoneValue(), Vector(3)],  # [m], in the sensor frame
+}
+
+
 def check_options(frame: Any = "auto", bias: Any = "none", tool_mass: Any = None,
                   tool_com: Any = None) -> tuple[WrenchFrame, str | tuple[float, ...],
                                                  float | None, tuple[float, float, float]]:
     """Validate the wrench keys (raises :class:`ConfigError` naming the key)."""
-    if frame not in ("auto", "as-logged"):
-        raise ConfigError("streams.wrench_frame", f"must be \"auto\" or \"as-logged\", "
-                          f"not {frame!r}")
-    b: str | tuple[float, ...]
-    if isinstance(bias, str):
-        if bias not in ("none", "auto"):
-            raise ConfigError("streams.wrench_bias", f"must be \"none\", \"auto\" or "
-                              f"[fx, fy, fz] (optionally with tx, ty, tz), not {bias!r}")
-        b = bias
-    else:
-        try:
-            b = tuple(float(x) for x in bias)
-        except (TypeError, ValueError):
-            raise ConfigError("streams.wrench_bias", f"must be \"none\", \"auto\" or "
-                              f"[fx, fy, fz], not {bias!r}") from None
-        if len(b) not in (3, 6) or not np.isfinite(b).all():
-            raise ConfigError("streams.wrench_bias", f"needs 3 (force) or 6 (force, torque) "
-                              f"finite numbers, got {list(bias)!r}")
-    m: float | None = None
-    if tool_mass is not None:
-        if isinstance(tool_mass, bool) or not isinstance(tool_mass, int | float) or not (
-                np.isfinite(tool_mass) and tool_mass >= 0):
-            raise ConfigError("streams.tool_mass", f"must be a mass >= 0 [kg], "
-                              f"not {tool_mass!r}")
-        m = float(tool_mass)
-    com = (0.0, 0.0, 0.0)
-    if tool_com is not None:
-        try:
-            c = tuple(float(x) for x in tool_com)
-        except (TypeError, ValueError):
-            c = ()
-        if len(c) != 3 or not np.isfinite(c).all():
-            raise ConfigError("streams.tool_com", f"must be [x, y, z] in the sensor frame "
-                              f"[m], not {tool_com!r}")
-        com = (c[0], c[1], c[2])
+    check("streams", WRENCH_CONSTRAINTS, {"wrench_frame": frame, "wrench_bias": bias,
+                                          "tool_mass": tool_mass, "tool_com": tool_com})
+    b: str | tuple[float, ...] = bias if isinstance(bias, str) else tuple(
+        float(x) for x in bias)
+    m = None if tool_mass is None else float(tool_mass)
+    c = (0.0, 0.0, 0.0) if tool_com is None else tuple(float(x) for x in tool_com)
+    com = (c[0], c[1], c[2])
     return frame, b, m, com
 
 
