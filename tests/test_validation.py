@@ -25,10 +25,12 @@ from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.analysis.analyze import CONSTRAINTS as ANALYSIS
 from dsreplay.analysis.analyze import AnalysisConfig
 from dsreplay.errors import ConfigError
+from dsreplay.fitting.config import STREAMS_CONSTRAINTS, StreamsSection, resolve
 from dsreplay.sim.physics.config import CONSTRAINTS as SIM
 from dsreplay.sim.physics.config import SimConfig
 from dsreplay.streams.validate import LIMITS_CONSTRAINTS as LIMITS
 from dsreplay.streams.validate import Limits
+from dsreplay.streams.wrench import WRENCH_CONSTRAINTS
 from dsreplay.validation import (
     Boolean,
     Interval,
@@ -95,6 +97,10 @@ def _hyper(key: str, value: Any) -> Any:
     return Hyperparameters(**{**base, key: value})
 
 
+def _streams(key: str, value: Any) -> Any:
+    return resolve([{"streams": {key: value}}])
+
+
 def _sim_invalid(key: str, value: Any) -> Any:
     return SimConfig.from_dict({key: value}).resolved()
 
@@ -116,6 +122,8 @@ SECTIONS: list[tuple[str, Table, type | None, Build, Build]] = [
     ("streams.limits", LIMITS, Limits,
      lambda k, v: Limits.from_mapping({k: v}), lambda k, v: Limits.from_mapping({k: v})),
     ("sim", SIM, None, _sim_invalid, _sim_valid),
+    ("streams", STREAMS_CONSTRAINTS, None, _streams, _streams),
+    ("streams", WRENCH_CONSTRAINTS, None, _streams, _streams),
 ]
 
 CASES_BAD = [(s, k, v, build) for s, table, _c, build, _ok in SECTIONS
@@ -148,6 +156,8 @@ def test_tables_cover_every_field() -> None:
     numbers = {f.name for f in dataclasses.fields(SimConfig)
                if f.type in ("float", "int", "bool")}
     assert numbers <= set(SIM)
+    streams = {f.name for f in dataclasses.fields(StreamsSection)}
+    assert streams == set(STREAMS_CONSTRAINTS) | set(WRENCH_CONSTRAINTS) | {"axes", "limits"}
 
 
 def test_nan_is_never_a_tolerance() -> None:

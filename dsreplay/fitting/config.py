@@ -24,12 +24,20 @@ from dsreplay.ds.registry import make_task
 from dsreplay.errors import ConfigError
 from dsreplay.streams.validate import Limits
 from dsreplay.streams.wrench import check_options as check_wrench_options
+from dsreplay.validation import NoneValue, Options, String, Table, check
 from dsreplay.velocity.config import VelocityConfig
 
 SECTIONS = ("streams", "task", "adaptation", "velocity", "analysis")
 STREAM_KEYS = ("pose", "twist", "wrench", "axes", "time_source", "child_frame", "pose_field",
                "twist_field", "wrench_field", "theta", "mode", "xdot_d", "pose_frame",
                "base_frame", "wrench_frame")  # strings; wrench_bias, tool_mass, tool_com: H4
+#: Declared constraints of ``[streams]``' string keys (wrench keys: streams.wrench, limits:
+#: streams.validate; axes: distinct x, y, z, checked in _streams).
+STREAMS_CONSTRAINTS: Table = {
+    **{k: [NoneValue(), String()] for k in STREAM_KEYS
+       if k not in ("axes", "time_source", "wrench_frame")},
+    "time_source": [Options({"header", "log"})],
+}
 TASK_KEYS = ("kind", "ds", "params", "targets", "mode")  # mode: online | demonstration
 
 #: The task's default hyper-parameters, where the paper gives them (Sec. III).
@@ -166,10 +174,7 @@ def _streams(values: Mapping[str, Any]) -> StreamsSection:
             vals[key] = tuple(v)
         elif key == "limits":
             vals[key] = Limits.from_mapping(v)
-        elif key in STREAM_KEYS and v is not None and not isinstance(v, str):
-            raise ConfigError(f"streams.{key}", f"must be a string, got {v!r}")
-    if vals.get("time_source", "header") not in ("header", "log"):
-        raise ConfigError("streams.time_source", "must be 'header' or 'log'")
+    check("streams", STREAMS_CONSTRAINTS, vals)  # H12: declared once (dsreplay/validation.py)
     _f, vals["wrench_bias"], vals["tool_mass"], vals["tool_com"] = check_wrench_options(
         vals.get("wrench_frame", "auto"), vals.get("wrench_bias", "none"),
         vals.get("tool_mass"), vals.get("tool_com"))
