@@ -218,3 +218,19 @@ def test_an_older_folder_is_refitted_once_and_brought_up(tmp_path: Path) -> None
     assert current_tables(out) and (out / "report.html").exists()
     second = run("-m", "cli.main", "report", str(out))
     assert second.returncode == 0 and "from its files" in second.stdout
+
+
+def test_a_folder_whose_tables_do_not_fit_is_one_line(tmp_path: Path) -> None:
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "res"
+    fit = run("-m", "cli.main", "fit", str(POLISHING), "--out", str(out), "--no-report", "-q")
+    assert fit.returncode == 0, fit.stderr
+    theta = pq.read_table(out / "theta.parquet")
+    pq.write_table(theta.drop_columns(["cost"]), out / "theta.parquet")  # metadata kept
+    r = run("-m", "cli.main", "report", str(out))
+    assert r.returncode == 2 and "do not fit together" in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    shutil.rmtree(out)

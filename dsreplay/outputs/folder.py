@@ -25,7 +25,7 @@ from dsreplay.analysis.convergence import Convergence
 from dsreplay.analysis.estimate import BatchEstimate
 from dsreplay.analysis.pe import PEReport
 from dsreplay.analysis.segments import Segment
-from dsreplay.errors import DataError
+from dsreplay.errors import DataError, DsreplayError
 from dsreplay.fitting.config import FitConfig, build_task, resolve
 from dsreplay.fitting.pipeline import FitResult
 from dsreplay.streams.series import Streams
@@ -211,6 +211,16 @@ def load_folder(folder: str | Path, results: dict[str, Any] | None = None) -> Fi
         except (OSError, ValueError) as err:
             raise DataError(f"{d / 'results.json'}: not readable ({err})") from None
         from_json(res)  # the contract's check: a wrong key is one line, not a traceback
+    try:
+        return _rebuild(d, res)
+    except DsreplayError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError) as err:  # tables that do not fit
+        raise DataError(f"{d}: its results.json and Parquet files do not fit together "
+                        f"({type(err).__name__}: {err}); run dsreplay fit again") from None
+
+
+def _rebuild(d: Path, res: dict[str, Any]) -> FitResult:
     cfg = _config(res)
     axes = tuple(res["task"]["axes"])
     task = build_task(cfg.task_section, axes)
