@@ -28,6 +28,10 @@ from dsreplay.errors import ConfigError
 from dsreplay.fitting.config import STREAMS_CONSTRAINTS, StreamsSection, resolve
 from dsreplay.sim.physics.config import CONSTRAINTS as SIM
 from dsreplay.sim.physics.config import SimConfig
+from dsreplay.sim.physics.human import CONSTRAINTS as HUMAN
+from dsreplay.sim.physics.human import HumanConfig
+from dsreplay.sim.physics.sensor import CONSTRAINTS as SENSOR
+from dsreplay.sim.physics.sensor import SensorConfig
 from dsreplay.streams.validate import LIMITS_CONSTRAINTS as LIMITS
 from dsreplay.streams.validate import Limits
 from dsreplay.streams.wrench import WRENCH_CONSTRAINTS
@@ -122,6 +126,10 @@ SECTIONS: list[tuple[str, Table, type | None, Build, Build]] = [
     ("streams.limits", LIMITS, Limits,
      lambda k, v: Limits.from_mapping({k: v}), lambda k, v: Limits.from_mapping({k: v})),
     ("sim", SIM, None, _sim_invalid, _sim_valid),
+    ("sim.human", HUMAN, None, lambda k, v: _sim_invalid("human", {k: v}),
+     lambda k, v: _sim_invalid("human", {k: v})),
+    ("sim.sensor", SENSOR, SensorConfig, lambda k, v: _sim_invalid("sensor", {k: v}),
+     lambda k, v: _sim_invalid("sensor", {k: v})),
     ("streams", STREAMS_CONSTRAINTS, None, _streams, _streams),
     ("streams", WRENCH_CONSTRAINTS, None, _streams, _streams),
 ]
@@ -156,6 +164,7 @@ def test_tables_cover_every_field() -> None:
     numbers = {f.name for f in dataclasses.fields(SimConfig)
                if f.type in ("float", "int", "bool")}
     assert numbers <= set(SIM)
+    assert set(HUMAN) == {f.name for f in dataclasses.fields(HumanConfig)} - {"interactions"}
     streams = {f.name for f in dataclasses.fields(StreamsSection)}
     assert streams == set(STREAMS_CONSTRAINTS) | set(WRENCH_CONSTRAINTS) | {"axes", "limits"}
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from numbers import Real
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +33,7 @@ from numpy.typing import NDArray
 from dsreplay.ds.base import Task
 from dsreplay.errors import ConfigError
 from dsreplay.sim.truth import can_engage
+from dsreplay.validation import Interval, Table, Vector, check
 
 FloatArray = NDArray[np.float64]
 
@@ -51,6 +53,21 @@ class Interaction:
     t_end: float
     theta_star: tuple[float, ...]
     mode: str | None = None
+
+
+_NONNEG = [Interval(Real, 0, None)]
+_POSITIVE = [Interval(Real, 0, None, closed="neither")]
+#: Declared constraints of ``[sim.human]``'s scalars (checked by dsreplay.validation.check).
+CONSTRAINTS: Table = {
+    "k_h": _NONNEG,  # [N s/m]; Eq. 8's alpha = k_h / (k_h + D)
+    "press": _NONNEG,  # [N]
+    "press_direction": [Vector(3)],  # non-zero when press > 0 (checked in validate)
+    "noise": _NONNEG,  # [N]
+    "noise_tau": _POSITIVE,  # [s]
+    "ramp": _NONNEG,  # [s]
+    "max_force": _NONNEG,  # [N]
+    "rate": _POSITIVE,  # [Hz]
+}
 
 
 @dataclass(frozen=True)
@@ -80,12 +97,7 @@ class HumanConfig:
     rate: float = 100.0
 
     def validate(self, task: Task, duration: float) -> None:
-        for name in ("k_h", "press", "noise", "noise_tau", "ramp", "max_force", "rate"):
-            v = getattr(self, name)
-            if not math.isfinite(v) or v < 0:
-                raise ConfigError(f"sim.human.{name}", f"must be a finite number >= 0, got {v}")
-        if self.noise_tau <= 0 or self.rate <= 0:
-            raise ConfigError("sim.human", "noise_tau and rate must be > 0")
+        check("sim.human", CONSTRAINTS, self)
         if float(np.linalg.norm(self.press_direction)) == 0 and self.press > 0:
             raise ConfigError("sim.human.press_direction", "must be a non-zero vector")
         names = task.mode_names

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from numbers import Real
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from dsreplay.errors import ConfigError
 from dsreplay.sim.physics.world import World
+from dsreplay.validation import Interval, Options, Table, check
 
 FloatArray = NDArray[np.float64]
 
@@ -32,6 +33,14 @@ Frame = Literal["base", "sensor"]
 
 #: ROS frame ids of the two choices.
 FRAME_IDS: dict[str, str] = {"base": "base_link", "sensor": "ft_sensor_link"}
+_NONNEG = [Interval(Real, 0, None)]
+#: Declared constraints of ``[sim.sensor]`` (checked by dsreplay.validation.check).
+CONSTRAINTS: Table = {
+    "frame": [Options(FRAME_IDS)],
+    **{k: _NONNEG for k in ("force_noise", "torque_noise", "force_bias", "torque_bias",
+                            "cutoff", "twist_noise", "angular_noise",
+                            "joint_velocity_noise")},
+}
 
 
 @dataclass(frozen=True)
@@ -59,15 +68,7 @@ class SensorConfig:
     joint_velocity_noise: float = 0.001
 
     def validate(self) -> None:
-        if self.frame not in FRAME_IDS:
-            raise ConfigError("sim.sensor.frame", f"must be 'base' or 'sensor', got "
-                              f"{self.frame!r}")
-        for name in ("force_noise", "torque_noise", "force_bias", "torque_bias", "cutoff",
-                     "twist_noise", "angular_noise", "joint_velocity_noise"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
-                    or v < 0:
-                raise ConfigError(f"sim.sensor.{name}", f"must be a number >= 0, got {v!r}")
+        check("sim.sensor", CONSTRAINTS, self)
 
     @property
     def frame_id(self) -> str:
