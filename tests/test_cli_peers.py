@@ -3,6 +3,7 @@ without carriage returns in a redirected stderr, units in --help, --format vs --
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -33,8 +34,11 @@ def test_shell_completion_options() -> None:
     r = run("--help")
     assert "--install-completion" in r.stdout and "--show-completion" in r.stdout
     exe = Path(sys.executable).with_name("dsreplay")  # the installed entry point
-    s = subprocess.run([str(exe), "--show-completion", "bash"], capture_output=True, text=True,
-                       timeout=60, check=False)
+    # the script `--show-completion` prints for bash, asked for by name: `--show-completion`
+    # itself detects the calling shell, which under make/CI is sh ("Shell sh not supported")
+    env = {**os.environ, "_DSREPLAY_COMPLETE": "source_bash"}
+    s = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60, check=False,
+                       env=env)
     assert s.returncode == 0 and "complete -o default -F _dsreplay_completion dsreplay" in s.stdout
 
 
