@@ -26,6 +26,8 @@ from dsreplay.analysis.analyze import CONSTRAINTS as ANALYSIS
 from dsreplay.analysis.analyze import AnalysisConfig
 from dsreplay.errors import ConfigError
 from dsreplay.fitting.config import STREAMS_CONSTRAINTS, StreamsSection, resolve
+from dsreplay.sim.kinematic import CONSTRAINTS as KINEMATIC
+from dsreplay.sim.kinematic import KinematicConfig
 from dsreplay.sim.physics.config import CONSTRAINTS as SIM
 from dsreplay.sim.physics.config import SimConfig
 from dsreplay.sim.physics.human import CONSTRAINTS as HUMAN
@@ -130,6 +132,8 @@ SECTIONS: list[tuple[str, Table, type | None, Build, Build]] = [
      lambda k, v: _sim_invalid("human", {k: v})),
     ("sim.sensor", SENSOR, SensorConfig, lambda k, v: _sim_invalid("sensor", {k: v}),
      lambda k, v: _sim_invalid("sensor", {k: v})),
+    ("sim", KINEMATIC, None, lambda k, v: KinematicConfig(**{k: v}),
+     lambda k, v: KinematicConfig(**{k: v})),
     ("streams", STREAMS_CONSTRAINTS, None, _streams, _streams),
     ("streams", WRENCH_CONSTRAINTS, None, _streams, _streams),
 ]
@@ -164,6 +168,8 @@ def test_tables_cover_every_field() -> None:
     numbers = {f.name for f in dataclasses.fields(SimConfig)
                if f.type in ("float", "int", "bool")}
     assert numbers <= set(SIM)
+    kin = {f.name for f in dataclasses.fields(KinematicConfig)}
+    assert set(KINEMATIC) == kin - {"interactions", "hyper", "params", "x0"}
     assert set(HUMAN) == {f.name for f in dataclasses.fields(HumanConfig)} - {"interactions"}
     streams = {f.name for f in dataclasses.fields(StreamsSection)}
     assert streams == set(STREAMS_CONSTRAINTS) | set(WRENCH_CONSTRAINTS) | {"axes", "limits"}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,7 @@ from dsreplay.ds.params import Parameters
 from dsreplay.errors import ConfigError
 from dsreplay.sim.truth import can_engage, expressed_parameters
 from dsreplay.streams.series import AXIS_NAMES, Streams
+from dsreplay.validation import Boolean, Interval, Table, Vector, check
 
 FloatArray = NDArray[np.float64]
 
@@ -44,6 +46,20 @@ class Interaction:
     alpha: float = 1.0
     hold_still: bool = False
     mode: str | None = None
+
+
+_NONNEG = [Interval(Real, 0, None)]
+#: Declared constraints of the kinematic simulator's scalars (checked by
+#: dsreplay.validation.check; field names as in ``[sim]``).
+CONSTRAINTS: Table = {
+    "duration": [Interval(Real, 0, None, closed="neither")],  # [s]
+    "rate": [Interval(Real, 0, None, closed="neither")],  # [Hz]
+    "adapt": [Boolean()],
+    "plane": [Vector(3)],
+    "position_noise": _NONNEG, "velocity_noise": _NONNEG, "force_noise": _NONNEG,
+    "press": _NONNEG, "k_h": _NONNEG, "ramp": _NONNEG,
+    "seed": [Interval(Integral, 0, None)],
+}
 
 
 @dataclass(frozen=True)
@@ -81,10 +97,7 @@ class KinematicConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not self.duration > 0:
-            raise ConfigError("sim.duration", f"must be > 0, got {self.duration}")
-        if not self.rate > 0:
-            raise ConfigError("sim.rate", f"must be > 0, got {self.rate}")
+        check("sim", CONSTRAINTS, self)
         for i, it in enumerate(self.interactions):
             if not 0 <= it.t_start < it.t_end:
                 raise ConfigError(f"sim.interactions[{i}]", f"bad interval {it.t_start}-"
