@@ -227,3 +227,20 @@ def test_cli_simulate_refuses_an_invalid_sim_value(tmp_path: Path) -> None:
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "sim.seed" in lines[0], r.stderr
+
+
+@pytest.mark.parametrize(("build", "field", "bad", "good"), [
+    (lambda v: Hyperparameters(samples=v), "adaptation.samples", 0, 1),
+    (lambda v: Hyperparameters(force_threshold=v), "adaptation.force_threshold", -1e-9, 0.0),
+    (lambda v: AnalysisConfig(alpha=v), "analysis.alpha", 0.0, 1.0),
+    (lambda v: AnalysisConfig(workers=v), "analysis.workers", 65, 64),
+    (lambda v: VelocityConfig(regular_tol=v), "velocity.regular_tol", 0.10001, 0.1),
+    (lambda v: Limits.from_mapping({"fill": v}), "streams.limits.fill", 1.01, 1.0),
+    (lambda v: SimConfig.from_dict({"rate": v}).resolved(), "sim.rate", 199.0, 1000.0),
+])
+def test_ranges_by_hand(build: Callable[[Any], Any], field: str, bad: Any, good: Any) -> None:
+    """The documented ranges, written out here independently of the tables."""
+    build(good)
+    with pytest.raises(ConfigError) as e:
+        build(bad)
+    assert e.value.field == field
