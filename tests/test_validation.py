@@ -30,6 +30,8 @@ from dsreplay.sim.kinematic import CONSTRAINTS as KINEMATIC
 from dsreplay.sim.kinematic import KinematicConfig
 from dsreplay.sim.physics.config import CONSTRAINTS as SIM
 from dsreplay.sim.physics.config import SimConfig
+from dsreplay.sim.physics.controller import CONSTRAINTS as GAINS
+from dsreplay.sim.physics.controller import ControllerGains
 from dsreplay.sim.physics.human import CONSTRAINTS as HUMAN
 from dsreplay.sim.physics.human import HumanConfig
 from dsreplay.sim.physics.sensor import CONSTRAINTS as SENSOR
@@ -132,6 +134,8 @@ SECTIONS: list[tuple[str, Table, type | None, Build, Build]] = [
      lambda k, v: _sim_invalid("human", {k: v})),
     ("sim.sensor", SENSOR, SensorConfig, lambda k, v: _sim_invalid("sensor", {k: v}),
      lambda k, v: _sim_invalid("sensor", {k: v})),
+    ("sim.gains", GAINS, ControllerGains, lambda k, v: _sim_invalid("gains", {k: v}),
+     lambda k, v: _sim_invalid("gains", {k: v})),
     ("sim", KINEMATIC, None, lambda k, v: KinematicConfig(**{k: v}),
      lambda k, v: KinematicConfig(**{k: v})),
     ("streams", STREAMS_CONSTRAINTS, None, _streams, _streams),

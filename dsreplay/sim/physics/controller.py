@@ -17,14 +17,28 @@ N = I - J^T Jbar^T, Jbar = M^-1 J^T (J M^-1 J^T)^-1 of the 6-D task.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from numbers import Real
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
 from dsreplay.sim.physics.world import World, orientation_error
+from dsreplay.validation import Interval, NoneValue, Table, check
 
 FloatArray = NDArray[np.float64]
+
+
+_POSITIVE = [Interval(Real, 0, None, closed="neither")]
+_NONNEG = [Interval(Real, 0, None)]
+#: Declared constraints of ``[sim.gains]`` (checked by dsreplay.validation.check).
+CONSTRAINTS: Table = {
+    "damping": _POSITIVE,  # D of Eq. 2; 150 N s/m
+    "damping_z": [NoneValue(), *_POSITIVE],  # [N s/m]
+    "hold_damping": _NONNEG, "hold_rate": _NONNEG,
+    "rot_stiffness": _NONNEG, "rot_damping": _NONNEG,
+    "null_stiffness": _NONNEG, "null_damping": _NONNEG,
+}
 
 
 @dataclass(frozen=True)
@@ -50,6 +64,9 @@ class ControllerGains:
     rot_damping: float = 2.5
     null_stiffness: float = 8.0
     null_damping: float = 1.5
+
+    def __post_init__(self) -> None:
+        check("sim.gains", CONSTRAINTS, self)
 
     def as_dict(self) -> dict[str, float | None]:
         return {k: (None if getattr(self, k) is None else float(getattr(self, k)))
