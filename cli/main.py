@@ -363,7 +363,9 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
     _plugins(plugin)
     flags = _flags(pose_field, twist_field, wrench_field, pose_frame, base_frame, child_frame)
     out_dir = out or default_out(log)
-    dest = OutputFolder(out_dir)  # H6: checked and locked now, written aside, swapped in
+    # checked and locked now, written aside, swapped in; only dsreplay's default path may
+    # create its parent folders
+    dest = OutputFolder(out_dir, create_parent=out is None)
     progress = Progress(quiet)
     if demonstration or len(logs) > 1:
         from dsreplay.fitting.demonstration import fit_demonstrations
@@ -660,7 +662,7 @@ def sweep(log: Annotated[Path, typer.Argument(help="The log to sweep over.")],
     out_dir = out or default_out(log).with_name(default_out(log).name + "-sweep")
     if workers < 1:
         _fail(f"--workers must be at least 1, got {workers}")
-    dest = OutputFolder(out_dir)  # H6: checked and locked now, written aside, swapped in
+    dest = OutputFolder(out_dir, create_parent=out is None)  # checked, locked, swapped in
     progress = Progress(quiet)
     fr = run_fit(log, config_layers=_layers(config), task=task,
                  sets=_sets(set_, pose_topic, twist_topic, wrench_topic, _flags(

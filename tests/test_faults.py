@@ -114,11 +114,11 @@ def test_two_fits_into_one_out_the_second_is_refused(small_log: Path, long_log: 
     assert set(_digest(out)) == FILES
 
 
-@pytest.mark.parametrize("case", ["file", "proc", "empty", "cwd", "foreign"])
+@pytest.mark.parametrize("case", ["file", "proc", "empty", "cwd", "foreign", "no-parent"])
 def test_unusable_out_is_one_line_before_any_work(small_log: Path, tmp_path: Path,
                                                   case: str) -> None:
     target = {"file": str(small_log), "proc": "/proc/dsreplay-x", "empty": "", "cwd": ".",
-              "foreign": str(tmp_path)}[case]
+              "foreign": str(tmp_path), "no-parent": str(tmp_path / "typo" / "run1")}[case]
     if case == "foreign":
         (tmp_path / "thesis.tex").write_text("mine")
     r = _run("fit", str(small_log), "--out", target, "-q")
@@ -128,6 +128,8 @@ def test_unusable_out_is_one_line_before_any_work(small_log: Path, tmp_path: Pat
     assert "Traceback" not in r.stderr
     if case == "foreign":
         assert (tmp_path / "thesis.tex").read_text() == "mine"
+    if case == "no-parent":
+        assert "does not exist" in lines[0] and not (tmp_path / "typo").exists()
 
 
 def _small_files() -> None:  # in the child: writes past 64 KiB fail with EFBIG (a full disk)

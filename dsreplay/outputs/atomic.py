@@ -83,11 +83,15 @@ class OutputFolder:
     renames elsewhere) and removes the old set. Leftovers of a killed run (hidden
     ``.NAME.new-*`` / ``.NAME.old-*`` siblings) are removed by the next run.
 
+    ``create_parent``: make missing parent folders (dsreplay's own default paths); a path the
+    user gave must have an existing parent, so a typo is not silently a new tree.
+
     Raises:
         OutputError: the path cannot hold results, or another run holds the lock.
     """
 
-    def __init__(self, path: str | Path, *, keep: bool = False, option: str = "--out") -> None:
+    def __init__(self, path: str | Path, *, keep: bool = False, option: str = "--out",
+                 create_parent: bool = False) -> None:
         raw = str(path)
         if not raw.strip():
             raise OutputError(f"{option} is empty; give a folder for the results")
@@ -113,6 +117,9 @@ class OutputFolder:
                     f"{', ...' if len(foreign) > 3 else ''}); results replace the whole folder, "
                     "so give a new or empty one")
         parent = self.path.parent
+        if not create_parent and not parent.is_dir():
+            raise OutputError(f"{option} {raw}: its folder {parent} does not exist; create it "
+                              "first (mkdir -p) or give another path")
         try:
             parent.mkdir(parents=True, exist_ok=True)
             self._lock_fd = os.open(parent / f".{self.path.name}.lock",
