@@ -24,7 +24,7 @@ from dsreplay.errors import ConfigError
 Closed = Literal["both", "left", "right", "neither"]
 
 __all__ = ["Boolean", "Constraint", "Interval", "NoneValue", "Options", "String", "Table",
-           "Vector", "check", "describe", "invalid_values", "valid_values"]
+           "Vector", "check", "check_keys", "describe", "invalid_values", "valid_values"]
 
 
 class Constraint:
@@ -252,6 +252,16 @@ def check(section: str, table: Table, values: Any) -> None:
         if not any(c.accepts(value) for c in constraints):
             raise ConfigError(f"{section}.{key}",
                               f"must be {describe(constraints)}, got {value!r}")
+
+
+def check_keys(section: str, known: Iterable[str], values: Mapping[str, Any]) -> None:
+    """Refuse a key of ``values`` not in ``known``: ConfigError(f"{section}.{key}", "unknown
+    key; expected one of ...")."""
+    names = set(known)
+    for key in values:
+        if key not in names:
+            raise ConfigError(f"{section}.{key}",
+                              f"unknown key; expected one of {', '.join(sorted(names))}")
 
 
 def _accepted(constraints: Sequence[Constraint], value: Any) -> bool:

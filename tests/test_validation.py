@@ -248,3 +248,17 @@ def test_ranges_by_hand(build: Callable[[Any], Any], field: str, bad: Any, good:
     with pytest.raises(ConfigError) as e:
         build(bad)
     assert e.value.field == field
+
+
+@pytest.mark.parametrize(("build", "field"), [
+    (lambda: Hyperparameters.from_dict({"epsilonn": 1.0}), "adaptation.epsilonn"),
+    (lambda: VelocityConfig.from_mapping({"modell": "cv"}), "velocity.modell"),
+    (lambda: Limits.from_mapping({"forse": 1.0}), "streams.limits.forse"),
+    (lambda: SimConfig.from_dict({"durration": 1.0}), "sim.durration"),
+    (lambda: resolve([{"analysis": {"settle": 1.0}}]), "analysis.settle"),
+])
+def test_unknown_keys_one_message(build: Callable[[], Any], field: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        build()
+    assert e.value.field == field
+    assert str(e.value).startswith(f"{field}: unknown key; expected one of ")

@@ -7,7 +7,7 @@ from numbers import Integral, Real
 from typing import Any, Literal
 
 from dsreplay.errors import ConfigError
-from dsreplay.validation import Boolean, Interval, Options, Table, check
+from dsreplay.validation import Boolean, Interval, Options, Table, check, check_keys
 
 CostForm = Literal["per-sample", "mean-error"]
 StepConvention = Literal["per-second", "per-update"]
@@ -100,11 +100,7 @@ class Hyperparameters:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any], prefix: str = "adaptation") -> Hyperparameters:
-        known = {f.name for f in fields(cls)}
-        for key in values:
-            if key not in known:
-                raise ConfigError(f"{prefix}.{key}", f"unknown key; expected one of "
-                                  f"{', '.join(sorted(known))}")
+        check_keys(prefix, (f.name for f in fields(cls)), values)
         vals = dict(values)
         if isinstance(vals.get("samples"), float) and float(vals["samples"]).is_integer():
             vals["samples"] = int(vals["samples"])

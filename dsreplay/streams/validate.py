@@ -38,7 +38,7 @@ from scipy.ndimage import median_filter
 
 from dsreplay.errors import ConfigError, DataError
 from dsreplay.streams.series import Streams
-from dsreplay.validation import Interval, Table, check
+from dsreplay.validation import Interval, Table, check, check_keys
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -90,9 +90,7 @@ class Limits:
         known = {f.name: f for f in fields(cls)}
         out: dict[str, Any] = {}
         for key, v in values.items():
-            where = f"streams.limits.{key}"
-            if key not in known:
-                raise ConfigError(where, f"unknown key; expected one of {', '.join(known)}")
+            check_keys("streams.limits", known, {key: v})
             check("streams.limits", LIMITS_CONSTRAINTS, {key: v})
             out[key] = int(v) if key == "min_samples" else float(v)
         return cls(**out)

@@ -7,8 +7,15 @@ from dataclasses import dataclass, fields
 from numbers import Real
 from typing import Any, Literal
 
-from dsreplay.errors import ConfigError
-from dsreplay.validation import Boolean, Interval, NoneValue, Options, Table, check
+from dsreplay.validation import (
+    Boolean,
+    Interval,
+    NoneValue,
+    Options,
+    Table,
+    check,
+    check_keys,
+)
 
 ModelName = Literal["cv", "ca"]
 MethodName = Literal["smoother", "filter"]
@@ -123,11 +130,7 @@ class VelocityConfig:
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> VelocityConfig:
         """Build from a ``[velocity]`` config table; unknown keys raise ConfigError."""
-        names = {f.name for f in fields(cls)}
-        for key in mapping:
-            if key not in names:
-                raise ConfigError(f"{_PREFIX}.{key}",
-                                  f"unknown key (known: {', '.join(sorted(names))})")
+        check_keys(_PREFIX, (f.name for f in fields(cls)), mapping)
         values = dict(mapping)
         for key in ("measurement_std", "process_std", "regular_tol", "measured_std",
                     "measured_process_std"):

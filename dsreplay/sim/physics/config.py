@@ -26,7 +26,7 @@ from dsreplay.errors import ConfigError
 from dsreplay.sim.physics.controller import ControllerGains
 from dsreplay.sim.physics.human import HumanConfig, Interaction
 from dsreplay.sim.physics.sensor import SensorConfig
-from dsreplay.validation import Boolean, Interval, Table, check
+from dsreplay.validation import Boolean, Interval, Table, check, check_keys
 
 #: Default intent of the polishing human (cx, cy, a, b, phi): centre moved 5-6 cm, a more
 #: elongated, rotated ellipse -- within reach of the LWR 4+ on the default table.
@@ -183,11 +183,7 @@ class SimConfig:
         ``theta_star`` either the whole Theta (a list of p values) or ``{name: value}`` (the
         other parameters keep Theta(0)). Unknown keys raise :class:`ConfigError`.
         """
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in values:
-            if key not in known:
-                raise ConfigError(f"{prefix}.{key}", f"unknown key; expected one of "
-                                  f"{', '.join(sorted(known))}")
+        check_keys(prefix, (f.name for f in dataclasses.fields(cls)), values)
         v = dict(values)
         check(prefix, CONSTRAINTS, v)
         out: dict[str, Any] = {}
