@@ -173,15 +173,9 @@ class Bar:
 
 
 def _fmt_vec(names: list[str], values: list[float] | None, ci: list[Any] | None = None) -> str:
-    if values is None:
-        return "-"
-    parts = []
-    for i, n in enumerate(names):
-        s = f"{n}={values[i]:.4f}"
-        if ci is not None and ci[i] is not None:
-            s += f"±{ci[i]:.4f}"
-        parts.append(s)
-    return " ".join(parts)
+    from dsreplay.ds.params import format_theta
+
+    return format_theta(names, values, ci)
 
 
 def print_summary(results: dict[str, Any], out_dir: Path) -> None:

@@ -111,3 +111,17 @@ class Parameters:
         return {n: {"init": float(self.init[i]), "min": float(self.lower[i]),
                     "max": float(self.upper[i]), "adapt": bool(self.adapt[i])}
                 for i, n in enumerate(self.names)}
+
+
+def format_theta(names: Sequence[str], values: Sequence[float] | None,
+                 ci: Sequence[float | None] | None = None) -> str:
+    """``cx=-0.4500±0.0012 cy=...``: Theta by name, with its 95 % half-widths where given."""
+    if values is None:
+        return "-"
+    parts = []
+    for j, n in enumerate(names):
+        s = f"{n}={values[j]:.4f}"
+        if ci is not None and ci[j] is not None:
+            s += f"±{ci[j]:.4f}"
+        parts.append(s)
+    return " ".join(parts)

@@ -29,6 +29,7 @@ from dsreplay.analysis.diagnostics import poor_fit, workspace
 from dsreplay.analysis.estimate import BatchEstimate, estimate_theta_star
 from dsreplay.analysis.segments import Segment
 from dsreplay.ds.base import Task
+from dsreplay.ds.params import format_theta
 from dsreplay.errors import ConfigError, DataError
 from dsreplay.fitting.config import FitConfig, merge, resolve
 from dsreplay.fitting.pipeline import (
@@ -296,15 +297,7 @@ def summary_lines(results: Mapping[str, Any]) -> list[str]:
     names = results["param_names"]
 
     def vec(values: Sequence[float] | None, ci: Sequence[Any] | None) -> str:
-        if values is None:
-            return "-"
-        out = []
-        for j, n in enumerate(names):
-            s = f"{n}={values[j]:.4f}"
-            if ci is not None and ci[j] is not None:
-                s += f"±{ci[j]:.4f}"
-            out.append(s)
-        return " ".join(out)
+        return format_theta(names, values, ci)
 
     lines = [f"{len(results['demonstrations'])} demonstration(s), task "
              f"{results['task']['kind']}, alpha = 1 (nothing adapted online)"]
