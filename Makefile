@@ -15,10 +15,10 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m cli.main fit datasets/polishing.mcap --out reports/polishing
+	$(PY) -m dsreplay fit datasets/polishing.mcap --out reports/polishing
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check dsreplay cli tests benchmarks
+	$(VENV)/bin/ruff check dsreplay tests benchmarks
 	$(VENV)/bin/mypy
 
 test: lint

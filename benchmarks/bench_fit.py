@@ -5,7 +5,7 @@ Issue 10's targets (quiet machine): the command with all outputs (results.json, 
 tables, recording.rrd, report.html) <= 3 s in MCAP / ROS 2 mcap and <= 4 s in ROS 1 /
 sqlite3, >= 50x the hand-written pipeline, peak RSS < 1.5 GB, recording <= 100 MB.
 
-Each fit is a subprocess (``python -m cli.main fit LOG --out DIR``) timed from outside
+Each fit is a subprocess (``python -m dsreplay fit LOG --out DIR``) timed from outside
 (wall clock, peak RSS of the child from ``wait4``); the stage breakdown comes from the
 ``timing_s`` of the results.json it writes (read, velocity, replay, analysis, outputs,
 startup = imports before the command began, total). One warm-up fit on the 1-minute sample
@@ -69,7 +69,7 @@ def ensure_log(cache: Path, fmt: str) -> Path:
 
 def run_fit(log: Path, out: Path, extra: list[str] | None = None) -> dict[str, Any]:
     """``dsreplay fit`` in a subprocess: wall, peak RSS [MB], timing_s, output sizes [MB]."""
-    cmd = [sys.executable, "-m", "cli.main", "fit", str(log), "--out", str(out), "-q",
+    cmd = [sys.executable, "-m", "dsreplay", "fit", str(log), "--out", str(out), "-q",
            *SETS, *(extra or [])]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "dsreplay", *args], cwd=cwd,
                           capture_output=True, text=True, timeout=600, check=False)
 
 

@@ -17,7 +17,7 @@ COMMANDS = ("fit", "inspect", "simulate", "sweep", "report", "view")
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "dsreplay", *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=600, check=False)
 
 

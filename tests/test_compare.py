@@ -93,7 +93,7 @@ def test_report_of_two_real_results(tmp_path: Path) -> None:
     import sys
 
     out = tmp_path / "fleet"
-    r = subprocess.run([sys.executable, "-m", "cli.main", "fit",
+    r = subprocess.run([sys.executable, "-m", "dsreplay", "fit",
                         str(ROOT / "datasets" / "polishing.mcap"),
                         str(ROOT / "datasets" / "pickplace.mcap"), "--out", str(out),
                         "--no-report", "-q"], cwd=ROOT, capture_output=True, text=True,

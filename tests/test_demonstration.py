@@ -71,7 +71,7 @@ def run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedPr
 
 
 def dsreplay(*args: str) -> subprocess.CompletedProcess[str]:
-    return run("-m", "cli.main", *args)
+    return run("-m", "dsreplay", *args)
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ FILES = {"results.json", "streams.parquet", "theta.parquet", "recording.rrd", "r
 
 
 def _cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "cli.main", *args]
+    return [sys.executable, "-m", "dsreplay", *args]
 
 
 def _run(*args: str, **kw: object) -> subprocess.CompletedProcess[str]:

@@ -97,14 +97,14 @@ def test_fleet_in_process_matches_single_fits(fleet_dir: Path, tmp_path: Path) -
 def test_fleet_cli_pool_and_dask_agree(fleet_dir: Path, tmp_path: Path) -> None:
     """The command line, a local pool of two processes, then a Dask LocalCluster: the same
     dataset table; the broken log is one failed row and the exit code is 1."""
-    cmd = [sys.executable, "-m", "cli.main", "fit", str(fleet_dir), "--no-report", "-q",
+    cmd = [sys.executable, "-m", "dsreplay", "fit", str(fleet_dir), "--no-report", "-q",
            "--workers", "2", "--out", str(tmp_path / "pool")]
     proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 1, proc.stderr
     assert "broken.mcap: failed" in proc.stderr and "Traceback" not in proc.stderr
     pool = pd.read_parquet(tmp_path / "pool" / "dataset.parquet")
-    single = subprocess.run([sys.executable, "-m", "cli.main", "fit", str(fleet_dir / "a.mcap"),
+    single = subprocess.run([sys.executable, "-m", "dsreplay", "fit", str(fleet_dir / "a.mcap"),
                              "--out", str(tmp_path / "one"), "-q"], check=True, cwd=ROOT,
                             capture_output=True, text=True, timeout=600)
     assert not single.stderr

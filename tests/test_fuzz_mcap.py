@@ -127,7 +127,7 @@ def test_a_zstd_bomb_chunk_costs_no_memory(tmp_path: Path) -> None:
 
 def test_message_index_cut_short_is_rewalked(tmp_path: Path) -> None:
     log_path = tmp_path / "k.mcap"
-    r = subprocess.run([sys.executable, "-m", "cli.main", "simulate", "--engine", "kinematic",
+    r = subprocess.run([sys.executable, "-m", "dsreplay", "simulate", "--engine", "kinematic",
                         "--duration", "20", "--log-rate", "100", "--out", str(log_path), "-q"],
                        check=False, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

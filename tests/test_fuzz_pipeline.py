@@ -24,7 +24,7 @@ BASE = {"duration": 8.0, "log_rate": 50.0, "seed": 0, "interactions": "1.2-4.8"}
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], check=False,
+    return subprocess.run([sys.executable, "-m", "dsreplay", *args], check=False,
                           capture_output=True, text=True, cwd=ROOT, timeout=300)
 
 

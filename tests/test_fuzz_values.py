@@ -112,12 +112,12 @@ def test_limits_are_validated(bad: dict[str, object]) -> None:
 ])
 def test_impossible_work_is_refused_before_it_starts(tmp_path: Path, args: list[str]) -> None:
     log = tmp_path / "k.mcap"
-    r = subprocess.run([sys.executable, "-m", "cli.main", "simulate", "--engine", "kinematic",
+    r = subprocess.run([sys.executable, "-m", "dsreplay", "simulate", "--engine", "kinematic",
                         "--duration", "6", "--log-rate", "50", "--out", str(log), "-q"],
                        check=False, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stderr
     argv = [a.format(log=log) for a in args] + ["--out", str(tmp_path / "o"), "-q"]
-    r = subprocess.run([sys.executable, "-m", "cli.main", *argv], check=False,
+    r = subprocess.run([sys.executable, "-m", "dsreplay", *argv], check=False,
                        capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2, r.stderr[-2000:]
     lines = r.stderr.strip().splitlines()
@@ -128,7 +128,7 @@ def test_impossible_work_is_refused_before_it_starts(tmp_path: Path, args: list[
 def test_non_utf8_config_is_one_line(tmp_path: Path) -> None:
     cfg = tmp_path / "c.toml"
     cfg.write_bytes(b'x = "\xff\xfe"\n')
-    r = subprocess.run([sys.executable, "-m", "cli.main", "fit", str(cfg), "--config",
+    r = subprocess.run([sys.executable, "-m", "dsreplay", "fit", str(cfg), "--config",
                         str(cfg)], check=False, capture_output=True, text=True, cwd=ROOT,
                        timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import typer
 
-from cli.main import app
+from dsreplay.cli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
 FLAG = re.compile(r"(?<![\w-])--([a-z][a-z0-9-]*[a-z0-9])")
@@ -32,7 +32,7 @@ PENDING = {
 
 def _messages() -> list[tuple[str, int, str]]:
     out = []
-    files = [*sorted((ROOT / "dsreplay").rglob("*.py")), *sorted((ROOT / "cli").rglob("*.py"))]
+    files = sorted((ROOT / "dsreplay").rglob("*.py"))
     for f in files:
         tree = ast.parse(f.read_text(encoding="utf-8"))
         docs = set()

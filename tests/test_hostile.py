@@ -29,7 +29,7 @@ browser = pytest.fixture(scope="module")(browser_context)
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], check=False,
+    return subprocess.run([sys.executable, "-m", "dsreplay", *args], check=False,
                           capture_output=True, text=True, cwd=ROOT, timeout=300)
 
 
@@ -128,7 +128,7 @@ def test_strings_from_a_log_are_text_in_the_report(browser: Any, results: Path) 
 
 def test_result_folder_names_are_text_in_compare(browser: Any, results: Path) -> None:
     out = results / "compare.html"
-    r = subprocess.run([sys.executable, "-m", "cli.main", "report", *FOLDERS, "--out",
+    r = subprocess.run([sys.executable, "-m", "dsreplay", "report", *FOLDERS, "--out",
                         str(out), "-q"], check=False, capture_output=True, text=True,
                        cwd=results, timeout=300)
     assert r.returncode == 0, r.stderr
@@ -177,7 +177,7 @@ def test_embedded_config_imports_nothing_and_writes_nowhere(tmp_path: Path) -> N
                 {"output": {"dir": str(tmp_path / "elsewhere")}}):
         log = tmp_path / "cfg.mcap"
         write_log(log, _topics(400), metadata={"dsreplay.config": {"json": json.dumps(cfg)}})
-        r = subprocess.run([sys.executable, "-m", "cli.main", "fit", str(log), "--out",
+        r = subprocess.run([sys.executable, "-m", "dsreplay", "fit", str(log), "--out",
                             str(tmp_path / "out"), "-q"], check=False, capture_output=True,
                            text=True, cwd=tmp_path, timeout=300,
                            env={"PYTHONPATH": f"{ROOT}:{tmp_path}", "PATH": "/usr/bin:/bin"})

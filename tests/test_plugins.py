@@ -51,7 +51,7 @@ TRUTH = {"cx": -0.42, "cy": 0.06, "k": 0.8, "omega": 1.0}
 
 def dsreplay(*args: str, cwd: Path = ROOT, env: dict[str, str] | None = None
              ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "dsreplay", *args], cwd=cwd,
                           capture_output=True, text=True, timeout=600, check=False,
                           env={**os.environ, **(env or {})})
 

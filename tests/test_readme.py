@@ -103,7 +103,7 @@ def test_toml_block_loads(block: Block) -> None:
 
 
 def _simulate(out: Path, task: str) -> None:
-    r = subprocess.run([sys.executable, "-m", "cli.main", "simulate", "--task", task,
+    r = subprocess.run([sys.executable, "-m", "dsreplay", "simulate", "--task", task,
                         "--engine", "kinematic", "--duration", "20", "--log-rate", "100",
                         "--interactions", "2-18", "--out", str(out), "-q"], cwd=ROOT,
                        capture_output=True, text=True, timeout=300, check=False)
@@ -128,7 +128,7 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         name = b.text.splitlines()[0].lstrip("#").strip()
         (wd / name).write_text(b.text)
     if any(re.search(r"\bDIR\b", c) for _b, c in CMDS):
-        r = subprocess.run([sys.executable, "-m", "cli.main", "fit", "logs/polishing.mcap",
+        r = subprocess.run([sys.executable, "-m", "dsreplay", "fit", "logs/polishing.mcap",
                             "--out", "results/polishing", "--no-report", "-q"], cwd=wd,
                            capture_output=True, text=True, timeout=300, check=False,
                            env=_env())
@@ -156,7 +156,7 @@ def substitute(token: str) -> str:
 def argv(command: str) -> list[str]:
     words = [substitute(w) for w in shlex.split(command, comments=True)]
     if words[0] == "dsreplay":
-        return [sys.executable, "-m", "cli.main", *words[1:]]
+        return [sys.executable, "-m", "dsreplay", *words[1:]]
     if words[0] == "python":
         return [sys.executable, str(ROOT / words[1]), *words[2:]]
     return ["make", "-C", str(ROOT), "-o", ".venv/.installed-stamp", *words[1:]]

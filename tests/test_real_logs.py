@@ -16,7 +16,7 @@ import pytest
 from conftest_readers import EXTERNAL, needs_external
 from typer.testing import CliRunner
 
-from cli.main import app
+from dsreplay.cli.main import app
 from dsreplay.streams.load import load_streams
 from dsreplay.streams.select import StreamConfig
 

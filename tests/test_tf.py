@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from dsreplay.cli.main import app
 from dsreplay.errors import DataError
 from dsreplay.readers import open_log
 from dsreplay.streams.load import inspect_log, load_streams

@@ -197,7 +197,7 @@ def test_cross_key_rules_stay() -> None:
 # --- through the command line: one per section, exit 2, one line --------------------------
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "dsreplay", *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=300, check=False)
 
 

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "dsreplay", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=600, check=False)
 
 
@@ -58,7 +58,7 @@ def _listening_addresses(port: int) -> set[str]:
 def test_view_web_serves_the_viewer_on_loopback(fitted: Path) -> None:
     web, grpc = _free_port(), _free_port()
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "view", str(fitted), "--web",
+    proc = subprocess.Popen([sys.executable, "-m", "dsreplay", "view", str(fitted), "--web",
                              "--web-port", str(web), "--grpc-port", str(grpc)], cwd=ROOT,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)

@@ -213,7 +213,7 @@ def run_stages(log: Path, out: Path) -> dict[str, tuple[str, str]]:
     """open (inspect --json), inspect, fit --no-report of one log, through the CLI."""
     from typer.testing import CliRunner
 
-    from cli.main import app
+    from dsreplay.cli.main import app
 
     runner = CliRunner()
     res: dict[str, tuple[str, str]] = {}
