@@ -107,6 +107,41 @@ def _time(fields: dict[str, bytes]) -> int | None:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+#: A chunk may not inflate past this, whatever it declares (a decompression bomb guard).
+MAX_CHUNK_BYTES = 512 << 20
+
+
+class ChunkSizeError(ValueError):
+    """A chunk's data does not inflate to the size its header declares."""
+
+
+def inflate(comp: bytes, data: bytes, declared: int | None, *, cut: bool = False) -> bytes:
+    """A ROS 1 chunk's payload (compression ``none``, ``bz2`` or ``lz4``), decompressed to at
+    most its declared ``size`` (and :data:`MAX_CHUNK_BYTES`): a chunk that inflates past it,
+    or (uncut) to another size, raises :class:`ChunkSizeError`; a cut chunk gives its
+    readable prefix.
+
+    Raises:
+        ChunkSizeError, ValueError (unknown compression), and bz2/lz4's own errors.
+    """
+    limit = MAX_CHUNK_BYTES if declared is None else min(declared, MAX_CHUNK_BYTES)
+    if comp == b"none":
+        out = data
+    elif comp == b"bz2":
+        out = bz2.BZ2Decompressor().decompress(data, max_length=limit + 1)
+    elif comp == b"lz4":
+        import lz4.frame  # type: ignore[import-untyped]
+
+        out = bytes(lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1))
+    else:
+        raise ValueError(f"chunk compression {comp!r} is not supported")
+    if len(out) > limit:
+        raise ChunkSizeError(f"inflates past its declared {limit} bytes")
+    if declared is not None and not cut and len(out) != declared:
+        raise ChunkSizeError(f"holds {len(out)} bytes where its header declares {declared}")
+    return out
+
+
 class Ros1ScanSource:
     """A ROS 1 bag read by walking its records (no index needed)."""
 
@@ -178,25 +213,16 @@ class Ros1ScanSource:
                             "the messages before were read", 0)
         return got
 
-    def _decompress(self, comp: bytes, data: bytes, cut: bool) -> bytes | None:
+    def _decompress(self, comp: bytes, data: bytes, cut: bool,
+                    declared: int | None = None) -> bytes | None:
         try:
-            if comp == b"none":
-                return data
-            if comp == b"bz2":
-                return bz2.BZ2Decompressor().decompress(data) if cut else bz2.decompress(data)
-            if comp == b"lz4":
-                import lz4.frame  # type: ignore[import-untyped]
-
-                if cut:
-                    return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
-                return bytes(lz4.frame.decompress(data))
-        except Exception as err:  # bz2/lz4 raise OSError, RuntimeError, ValueError ...
-            self.damage.add(f"{self.path.name}: a {comp.decode('latin-1')} chunk does not "
-                            f"decompress ({type(err).__name__}); its messages are lost",
-                            len(data))
+            return inflate(comp, data, declared, cut=cut)
+        except Exception as err:  # ChunkSizeError, bz2/lz4's OSError, RuntimeError, ...
+            why = (str(err) if isinstance(err, ValueError)
+                   else f"does not decompress ({type(err).__name__})")
+            self.damage.add(f"{self.path.name}: a {comp.decode('latin-1')} chunk {why}; its "
+                            "messages are lost", len(data))
             return None
-        self.damage.add(f"{self.path.name}: chunk compression {comp!r} is not supported", 0)
-        return None
 
     def _scan(self, mm: mmap.mmap, size: int) -> None:
         pos = len(MAGIC)
@@ -211,7 +237,7 @@ class Ros1ScanSource:
             op = fields.get("op", b"\x00")[:1]
             if op == bytes([OP_CHUNK]):
                 data = self._decompress(fields.get("compression", b"none"), mm[ds : ds + dl],
-                                        cut=False)
+                                        cut=False, declared=_u32(fields, "size"))
                 if data is not None:
                     self._inner(data, cut=False)
             elif op == bytes([OP_CONNECTION]):
@@ -238,7 +264,8 @@ class Ros1ScanSource:
                 missing = max(0, hend + 4 + dlen - size)
                 if fields.get("op", b"")[:1] == bytes([OP_CHUNK]):
                     data = self._decompress(fields.get("compression", b"none"),
-                                            mm[hend + 4 : size], cut=True)
+                                            mm[hend + 4 : size], cut=True,
+                                            declared=_u32(fields, "size"))
                     if data is not None:
                         got = self._inner(data, cut=True)
         except (_CutError, struct.error, UnicodeDecodeError):
@@ -275,6 +302,7 @@ class _Chunk:
     data_len: int
     compression: bytes
     entries: dict[int, np.ndarray]  # connection id -> index entries (sec, nsec, off)
+    size: int | None = None  # the uncompressed size the chunk header declares
 
 
 def _op(fields: dict[str, bytes]) -> int:
@@ -394,7 +422,7 @@ class Ros1IndexSource:
                 entries[cid] = e
                 per_conn.setdefault(cid, []).append(e)
             self._chunks.append(_Chunk(cpos, ds, dl, fields.get("compression", b"none"),
-                                       entries))
+                                       entries, _u32(fields, "size")))
         self._times: dict[int, np.ndarray] = {}
         for cid, ch in conns.items():
             parts = per_conn.get(cid, [])
@@ -412,15 +440,7 @@ class Ros1IndexSource:
         raw = os.pread(self._fh.fileno(), c.data_len, c.data_start)
         if len(raw) != c.data_len:
             raise IndexUnusableError(f"the chunk at byte {c.pos} is cut")
-        if c.compression == b"none":
-            return np.frombuffer(raw, dtype=np.uint8)
-        if c.compression == b"bz2":
-            return np.frombuffer(bz2.decompress(raw), dtype=np.uint8)
-        if c.compression == b"lz4":
-            import lz4.frame
-
-            return np.frombuffer(lz4.frame.decompress(raw), dtype=np.uint8)
-        raise IndexUnusableError(f"chunk compression {c.compression!r} is not supported")
+        return np.frombuffer(inflate(c.compression, raw, c.size), dtype=np.uint8)
 
     def pieces(self, keys: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
         """Messages of ``keys``: one piece per chunk and connection, in time order."""
