@@ -279,16 +279,21 @@ def fleet_job(log: str, out_dir: str, options: Any) -> dict[str, Any]:
     Never raises: a failure comes back as ``status = "failed"`` with the error's one line."""
     from dsreplay.errors import DsreplayError
     from dsreplay.fitting.pipeline import fit
+    from dsreplay.outputs.atomic import OutputFolder
 
     t0 = time.perf_counter()
+    dest: OutputFolder | None = None
     try:
+        # like `dsreplay fit`: the folder is locked, written aside and swapped in whole
+        dest = OutputFolder(out_dir, create_parent=True, option="fleet folder")
         fr = fit(log, config_layers=list(options.config_layers), task=options.task,
                  sets=dict(options.sets), command=[*options.command, log])
         t_out = time.perf_counter()
-        write_results(fr, out_dir, json_file=False)
+        write_results(fr, dest.stage, json_file=False)
         if options.report:
-            write_views(fr, out_dir)
-        finish_results(fr, out_dir, t_out)
+            write_views(fr, dest.stage)
+        finish_results(fr, dest.stage, t_out)
+        dest.commit()
         fr.results["timing_s"]["total"] = time.perf_counter() - t0
         res = json.loads(results_json({k: fr.results[k] for k in (
             "input", "task", "param_names", "segments", "theta_final", "timing_s",
@@ -298,5 +303,8 @@ def fleet_job(log: str, out_dir: str, options: Any) -> dict[str, Any]:
         msg = str(err)
     except Exception as err:  # one bad log must not stop the fleet
         msg = f"{type(err).__name__}: {str(err)[:300]}"
+    finally:
+        if dest is not None and not dest.committed:
+            dest.release()
     return {"log": log, "out": out_dir, "status": "failed", "error": msg, "results": None,
             "runtime_s": time.perf_counter() - t0}
