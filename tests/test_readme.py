@@ -127,6 +127,9 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for b in FILES:
         name = b.text.splitlines()[0].lstrip("#").strip()
         (wd / name).write_text(b.text)
+    # --out's parent must exist: reports/ ships with the repository, results/ is made here
+    (wd / "reports").mkdir(exist_ok=True)
+    (wd / "results").mkdir(exist_ok=True)
     if any(re.search(r"\bDIR\b", c) for _b, c in CMDS):
         r = subprocess.run([sys.executable, "-m", "dsreplay", "fit", "logs/polishing.mcap",
                             "--out", "results/polishing", "--no-report", "-q"], cwd=wd,
