@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -95,6 +96,20 @@ class Damage:
         self.bytes_lost += max(0, nbytes)
         if note not in self.notes:
             self.notes.append(note)
+
+
+class SourceState:
+    """What every container backend starts with: its path, no damage, warnings, metadata
+    or channels yet (the attributes :class:`RawSource` names)."""
+
+    format = ""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.damage = Damage()
+        self.warnings: list[str] = []
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.channels: list[RawChannel] = []
 
 
 class RawSource(Protocol):

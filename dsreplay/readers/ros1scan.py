@@ -31,7 +31,7 @@ import numpy as np
 
 from dsreplay.readers.errors import EmptyLogError, LogFormatError
 from dsreplay.readers.model import normalise_msgtype
-from dsreplay.readers.raw import Damage, RawChannel, RawPiece
+from dsreplay.readers.raw import RawChannel, RawPiece, SourceState
 
 MAGIC = b"#ROSBAG V2.0\n"
 
@@ -142,17 +142,13 @@ def inflate(comp: bytes, data: bytes, declared: int | None, *, cut: bool = False
     return out
 
 
-class Ros1ScanSource:
+class Ros1ScanSource(SourceState):
     """A ROS 1 bag read by walking its records (no index needed)."""
 
     format = "ros1"
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        self.damage = Damage()
-        self.warnings: list[str] = []
-        self.metadata: dict[str, dict[str, str]] = {}
-        self.channels: list[RawChannel] = []
+        super().__init__(path)
         self._conns: dict[int, RawChannel] = {}
         self._msgs: dict[int, tuple[list[int], list[bytes]]] = {}
         size = path.stat().st_size
@@ -327,17 +323,13 @@ def _gather_u32(buf: np.ndarray, at: np.ndarray) -> np.ndarray:
     return b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16) | (b[:, 3] << 24)
 
 
-class Ros1IndexSource:
+class Ros1IndexSource(SourceState):
     """An indexed ROS 1 bag read in bulk (see the module docstring)."""
 
     format = "ros1"
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        self.damage = Damage()
-        self.warnings: list[str] = []
-        self.metadata: dict[str, dict[str, str]] = {}
-        self.channels: list[RawChannel] = []
+        super().__init__(path)
         self._fh = path.open("rb")
         try:
             self._mm = mmap.mmap(self._fh.fileno(), 0, access=mmap.ACCESS_READ)

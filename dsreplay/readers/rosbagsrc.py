@@ -19,7 +19,7 @@ import numpy as np
 
 from dsreplay.readers.errors import EmptyLogError, LogFormatError, UnsupportedEncodingError
 from dsreplay.readers.model import normalise_msgtype
-from dsreplay.readers.raw import PIECE_SIZE, Damage, PieceCollector, RawChannel, RawPiece
+from dsreplay.readers.raw import PIECE_SIZE, PieceCollector, RawChannel, RawPiece, SourceState
 from dsreplay.readers.ros1scan import Ros1ScanSource
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
@@ -36,7 +36,7 @@ def _schema(conn: Any) -> tuple[str, str]:
     return "", ""
 
 
-class Ros1Source:
+class Ros1Source(SourceState):
     """A ROS 1 bag through ``rosbags.rosbag1.Reader`` (recovery scan as fallback)."""
 
     format = "ros1"
@@ -44,11 +44,7 @@ class Ros1Source:
     def __init__(self, path: Path) -> None:
         from rosbags.rosbag1 import Reader
 
-        self.path = path
-        self.damage = Damage()
-        self.warnings: list[str] = []
-        self.metadata: dict[str, dict[str, str]] = {}
-        self.channels: list[RawChannel] = []
+        super().__init__(path)
         self.scan: Ros1ScanSource | None = None
         if path.stat().st_size == 0:
             raise EmptyLogError(f"{path} is a zero-byte file: nothing was recorded; check that "
@@ -138,7 +134,7 @@ def _pack(times: tuple[int, ...], payloads: tuple[bytes, ...]) -> RawPiece:
     return RawPiece(np.fromiter(times, dtype=np.int64, count=n), buf, start, sizes)
 
 
-class Ros2Source:
+class Ros2Source(SourceState):
     """A ROS 2 bag folder (sqlite3 storage, or any compressed bag) or a lone ``.db3``.
 
     rosbags opens the bag (metadata.yaml, split files, file-compressed storages); messages
@@ -152,11 +148,7 @@ class Ros2Source:
 
         self.bulk = bulk
         self.format = fmt
-        self.path = path
-        self.damage = Damage()
-        self.warnings: list[str] = []
-        self.metadata: dict[str, dict[str, str]] = {}
-        self.channels: list[RawChannel] = []
+        super().__init__(path)
         if path.is_file() and path.stat().st_size == 0:
             raise EmptyLogError(f"{path} is a zero-byte file: nothing was recorded")
         try:
