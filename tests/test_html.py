@@ -3,13 +3,14 @@ zoom and hover work. Screenshots go to reports/screenshots/ (git-ignored)."""
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import pytest
 
@@ -25,23 +26,30 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
+def _cannot(reason: str) -> NoReturn:
+    """Skip on a user's machine; fail in CI (CI=true), where the browser tests must run."""
+    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        pytest.fail(f"CI needs the browser tests: {reason}")
+    pytest.skip(reason)
+
+
 def ensure_chromium() -> str:
-    """Debian's chromium, installed with apt-get when missing; skip if that is impossible."""
+    """Debian's chromium, installed with apt-get when missing; if that is impossible, skip
+    (fail in CI)."""
     found = shutil.which("chromium") or (CHROMIUM if Path(CHROMIUM).exists() else None)
     if found:
         return found
     if shutil.which("apt-get") is None:
-        pytest.skip("chromium is not installed and apt-get is not available")
+        _cannot("chromium is not installed and apt-get is not available")
     try:
         subprocess.run(["apt-get", "update"], check=True, capture_output=True, timeout=600)
         subprocess.run(["apt-get", "install", "-y", "chromium"], check=True,
                        capture_output=True, timeout=900)
     except (subprocess.SubprocessError, OSError) as exc:
-        pytest.skip(f"chromium is not installed and `apt-get install -y chromium` failed: "
-                    f"{exc}")
+        _cannot(f"chromium is not installed and `apt-get install -y chromium` failed: {exc}")
     found = shutil.which("chromium")
     if not found:
-        pytest.skip("apt-get installed no chromium binary")
+        _cannot("apt-get installed no chromium binary")
     return found
 
 
