@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -158,18 +158,34 @@ def _dedupe(items: list[str]) -> list[str]:
     return out
 
 
-def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = "",
-             limits: Limits | Mapping[str, Any] | None = None) -> tuple[Streams, LoadReport]:
-    """:func:`load_streams` on an already opened log."""
-    config = config or StreamConfig()
+@dataclass
+class ReadStage:
+    """What :func:`read_streams` handed over: the selection, the requests and their series."""
+
+    selection: Selection
+    todo: list[tuple[str, StreamChoice]]
+    series: list[Series]
+
+
+def read_streams(log: Log, config: StreamConfig) -> ReadStage:
+    """Choose the topics and decode them (the readers' part of :func:`load_log`)."""
     sel = select(log, config)
     todo = _requests(sel, config)
     reqs = []
     for name, c in todo:
         child = config.child_frame if name == "pose" else None
         reqs.append(ReadRequest(c.topic, c.kind, config.time_source, child, c.field_path))
-    series = log.read_many(reqs)
-    by_name = dict(zip([n for n, _c in todo], series, strict=True))
+    return ReadStage(sel, todo, log.read_many(reqs))
+
+
+def prepare_streams(log: Log, config: StreamConfig, read: ReadStage, *, sha256: str = "",
+                    limits: Limits | Mapping[str, Any] | None = None
+                    ) -> tuple[Streams, LoadReport]:
+    """The stream stage of :func:`load_log` after the readers: tf, wrench bias and frame,
+    alignment on the pose clock, validation and the report. ``read`` is left unchanged."""
+    sel = replace(read.selection, notes=list(read.selection.notes))
+    todo = list(read.todo)
+    by_name = dict(zip([n for n, _c in todo], read.series, strict=True))
     tree, base, tf_notes = _tree_and_pose(log, sel, config, by_name)
     wrench, w_notes, w_warn, w_info = prepare_wrench(by_name["wrench"], tree, base,
                                                      config.wrench_options)
@@ -210,6 +226,16 @@ def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = "",
         log_duration=log.duration, duration=streams.duration, samples=streams.n,
         notes=list(sel.notes))
     return streams, report
+
+
+
+
+def load_log(log: Log, config: StreamConfig | None = None, *, sha256: str = "",
+             limits: Limits | Mapping[str, Any] | None = None) -> tuple[Streams, LoadReport]:
+    """:func:`load_streams` on an already opened log."""
+    config = config or StreamConfig()
+    return prepare_streams(log, config, read_streams(log, config), sha256=sha256,
+                           limits=limits)
 
 
 def _config(config: StreamConfig | Mapping[str, Any] | None) -> StreamConfig:
@@ -317,5 +343,6 @@ def inspect_log(path: str | Path, config: StreamConfig | Mapping[str, Any] | Non
         return out
 
 
-__all__ = ["LoadReport", "StreamConfig", "StreamReport", "inspect_log", "load_log",
-           "load_streams", "peek_metadata", "sha256_of"]
+__all__ = ["LoadReport", "ReadStage", "StreamConfig", "StreamReport", "inspect_log", "load_log",
+           "load_streams", "peek_metadata", "prepare_streams", "read_streams",
+           "sha256_of"]
