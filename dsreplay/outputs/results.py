@@ -45,25 +45,85 @@ def float32_precise(v: np.ndarray) -> bool:
     return _as_float32(v) is not None
 
 
+#: Rounding to float32 errs by at most |float32(x)| 2^-24 (nearest, 24-bit significand) ...
+_F32_EPS = 2.0 ** -24
+#: ... or 2^-150 in its subnormal range.
+_F32_TINY = 2.0 ** -150
+#: The noise level is the median of about this many second differences.
+_NOISE_SAMPLES = 200_000
+
+
+def _second_differences(vf: np.ndarray) -> np.ndarray:
+    """|second differences| of ``vf`` over a regular subsample of about
+    :data:`_NOISE_SAMPLES` (only those are computed): the noise level is their median."""
+    m = vf.size - 2
+    if m <= 0:
+        return np.zeros(0)
+    step = max(1, m // _NOISE_SAMPLES)
+    first = vf[1:m + 1:step] - vf[0:m:step]  # np.diff(vf, 2)[::step], term by term
+    second = vf[2:m + 2:step] - vf[1:m + 1:step]
+    return np.asarray(np.abs(second - first))
+
+
+def _noise(vf: np.ndarray) -> float:
+    """The median absolute second difference of the finite values ``vf`` (subsampled)."""
+    d2 = _second_differences(vf)
+    return float(np.median(d2)) if d2.size else 0.0
+
+
+def _median_at_least(d: np.ndarray, x: float) -> bool:
+    """True if ``np.median(d) >= x`` for sure, by counting (no sort): both middle values are
+    at least ``x``."""
+    return d.size > 0 and int(np.count_nonzero(d >= x)) >= d.size - (d.size - 1) // 2
+
+
 def _as_float32(v: np.ndarray) -> np.ndarray | None:
-    """``v`` as float32 if :func:`float32_precise`, else ``None``."""
-    f32 = v.astype(np.float32)
-    back = f32.astype(np.float64)
-    if bool(np.isfinite(v).all()):
-        if not bool(np.isfinite(f32).all()):
-            return None  # overflow to inf
-        vf, err = v, np.abs(back - v)
-    else:
-        fin = np.isfinite(v)
-        if not np.array_equal(np.isfinite(f32), fin):
-            return None
-        vf, err = v[fin], np.abs(back[fin] - v[fin])
-    top = float(err.max()) if err.size else 0.0
+    """``v`` as float32 if :func:`float32_precise`, else ``None``.
+
+    The rounding error is bounded before it is computed: at most |float32(v)| 2^-24, so when
+    that bound is within 1 % of the noise the answer is yes at the cost of the conversion, a
+    min and a max; when a regular subsample already rounds worse than allowed it is no; only
+    what is left (exact data, integers) is compared in full. The verdict is the full
+    comparison's in every case."""
+    with np.errstate(over="ignore"):  # an overflow is a no, below
+        f32 = v.astype(np.float32)
+    if f32.size == 0:
+        return f32
+    lo, hi = float(f32.min()), float(f32.max())  # NaN or inf: v has them, or overflows
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return _as_float32_nonfinite(v, f32)
+    bound = max(max(-lo, hi) * _F32_EPS, _F32_TINY)  # the largest rounding error at most
+    d2 = _second_differences(v)
+    if _median_at_least(d2, 101.0 * bound):  # then 1 % of the noise exceeds the bound
+        return f32
+    noise = float(np.median(d2)) if d2.size else 0.0
+    limit = 0.01 * noise if noise > 0.0 else 0.0  # 0: float32 only if exact
+    if bound <= limit:
+        return f32
+    step = max(1, v.size // _NOISE_SAMPLES)
+    sub = v[::step]
+    if float(np.max(np.abs(f32[::step].astype(np.float64) - sub))) > limit:
+        return None
+    err = f32.astype(np.float64)
+    np.subtract(err, v, out=err)
+    np.abs(err, out=err)
+    return f32 if float(err.max()) <= limit else None
+
+
+def _as_float32_nonfinite(v: np.ndarray, f32: np.ndarray) -> np.ndarray | None:
+    """:func:`_as_float32` of a ``v`` with NaN or inf (or too large for float32): the finite
+    values decide."""
+    fin = np.isfinite(v)
+    if not np.array_equal(np.isfinite(f32), fin):
+        return None  # overflow to inf
+    if not fin.any():
+        return f32  # nothing finite: nothing rounded
+    vf = v[fin]
+    err = np.abs(f32[fin].astype(np.float64) - vf)
+    top = float(err.max())
     if top == 0.0:
         return f32
-    d2 = np.abs(np.diff(vf, 2))
-    step = max(1, d2.size // 200_000)  # the median of a regular subsample: same noise level
-    noise = float(np.median(d2[::step])) if d2.size else 0.0
+    noise = _noise(vf)
     return f32 if noise > 0.0 and top <= 0.01 * noise else None
 
 
