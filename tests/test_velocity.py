@@ -265,6 +265,28 @@ def test_mbf_equals_rts_form() -> None:
         assert np.max(np.abs(a - b)) < 1e-9 * np.abs(z).max()
 
 
+def test_lfilter_is_scipys_bit_for_bit() -> None:
+    """steady.lfilter / lfiltic (the fit does not import scipy.signal) give scipy's numbers
+    exactly: IIR with and without zi, b shorter / longer than a, a[0] != 1, FIR."""
+    from scipy import signal
+
+    rng = np.random.default_rng(7)
+    x = np.cumsum(rng.standard_normal(20_000))
+    ss = steady.steady_state(3, 1e-6, 1.0)
+    a_char, _ = steady.transfer_polynomials(ss.A)
+    cases = [(np.ones(1), a_char), (rng.standard_normal(4), a_char),
+             (rng.standard_normal(2), np.array([2.0, -1.9, 0.95])),
+             (rng.standard_normal(5), np.array([1.0, -0.5])), (rng.standard_normal(3), np.ones(1)),
+             (rng.standard_normal(3), np.array([4.0]))]
+    for b, a in cases:
+        assert np.array_equal(steady.lfilter(b, a, x), signal.lfilter(b, a, x))
+        y_past = rng.standard_normal(len(a) - 1)
+        zi = steady.lfiltic(b, a, y_past)
+        assert np.array_equal(zi, signal.lfiltic(b, a, y_past))
+        if len(zi) == max(len(a), len(b)) - 1:
+            assert np.array_equal(steady.lfilter(b, a, x, zi), signal.lfilter(b, a, x, zi=zi)[0])
+
+
 def test_steady_state_matrices_solve_the_dare() -> None:
     for n_states in (1, 2, 3):
         ss, _ = steady_at(n_states, 2.0**2 * 0.002, SIGMA**2, 0.002)

@@ -21,9 +21,12 @@ from dsreplay.ds._kernels import (
     POLISHING,
     attractor,
     eq3,
+    register_jitables,
     speed_scale,
     switches,
 )
+
+register_jitables()  # before the kernels below are compiled (or loaded from numba's cache)
 
 __all__ = ["ATTRACTOR", "POLISHING", "kernel_constants", "replay_kernel", "windows_kernel"]
 

@@ -18,7 +18,6 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from dsreplay.adaptation._fast import kernel_constants, replay_kernel, windows_kernel
 from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.adaptation.law import coordinate_scale, law_step, sample_offsets
 from dsreplay.ds.base import Task
@@ -76,6 +75,8 @@ def make_windows(streams: Streams, hyper: Hyperparameters) -> Windows:
     U, K, m = tu.size, hyper.samples, len(streams.axes)
     x, v, force = np.empty((U, K, m)), np.empty((U, K, m)), np.empty(U)
     wrench = np.nan_to_num(streams.wrench[:, :3])
+    from dsreplay.adaptation._fast import windows_kernel  # numba, on first use
+
     windows_kernel(t, np.ascontiguousarray(streams.position), np.ascontiguousarray(
         streams.velocity), np.ascontiguousarray(wrench), np.array(streams.axis_index,
         dtype=np.int64), tu, sample_offsets(hyper), x, v, force)
@@ -242,6 +243,8 @@ def _replay_fast(kind: int, task: Task, w: Windows, params: Parameters,
                  modes: NDArray[np.int64] | None, initial_step: int) -> _Out:
     out = _allocate(w.n, task.dim, params.p, keep_info)
     theta_o, err_o, cost_o, mode_o, grad_o, S_o, info_o = out
+    from dsreplay.adaptation._fast import kernel_constants, replay_kernel  # numba
+
     consts = kernel_constants(kind, task.modes[0].ds.constants())
     mode_index = np.array([m.index for m in task.modes], dtype=np.int64)
     logged = (np.asarray(modes, dtype=np.int64) if modes is not None

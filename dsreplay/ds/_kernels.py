@@ -7,16 +7,19 @@ replay kernel (:mod:`dsreplay.adaptation._fast`) and, as ``polishing_jit``, one 
 time in the 500 Hz simulator loop (:mod:`dsreplay.sim.physics.fastds`). Jitted code calls the
 plain names (``register_jitable``); ``polishing_jit`` is the same function compiled, not a
 copy.
+
+numba is imported only when compiled code needs it (:func:`register_jitables`, called by the
+modules that jit, and the first use of ``polishing_jit`` / ``attractor_point_jit``): the numpy
+path (``Task``, the configuration) costs no numba start-up.
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numpy as np
-from numba import njit
-from numba.extending import register_jitable
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -31,10 +34,28 @@ FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 R_FLOOR = 1e-12
 
 
+_JITABLE: list[Callable[..., Any]] = []
+_LOCK = threading.Lock()
+_REGISTERED: list[bool] = []
+
+
 def _jitable(fn: F) -> F:
-    """``fn`` stays a Python function; numba compiles it where jitted code calls it."""
-    register_jitable(fn)
+    """``fn`` stays a Python function; numba compiles it where jitted code calls it (once
+    :func:`register_jitables` has run)."""
+    _JITABLE.append(fn)
     return fn
+
+
+def register_jitables() -> None:
+    """Register the formulas with numba (``register_jitable``), once: call it before
+    defining jitted code that calls them."""
+    with _LOCK:
+        if not _REGISTERED:
+            from numba.extending import register_jitable
+
+            for fn in _JITABLE:
+                register_jitable(fn)
+            _REGISTERED.append(True)
 
 
 @_jitable
@@ -94,7 +115,22 @@ def switches(dist: float, force_norm: float, switch_radius: float,
     return bool(dist < switch_radius and force_norm < force_threshold)
 
 
-#: One point at a time from Python (the simulator's control tick): no fast-math, so that it
-#: equals the numpy path to rounding.
-polishing_jit = njit(cache=True, error_model="numpy")(polishing)
-attractor_point_jit = njit(cache=True, error_model="numpy")(attractor_point)
+#: One point at a time from Python (the simulator's control tick), compiled on first use:
+#: no fast-math, so that it equals the numpy path to rounding.
+_POINT_JIT = {"polishing_jit": polishing, "attractor_point_jit": attractor_point}
+
+
+def __getattr__(name: str) -> Any:
+    """``polishing_jit`` and ``attractor_point_jit``, compiled (numba imported) on first use."""
+    fn = _POINT_JIT.get(name)
+    if fn is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    register_jitables()
+    from numba import njit
+
+    with _LOCK:
+        jitted = globals().get(name)
+        if jitted is None:
+            jitted = njit(cache=True, error_model="numpy")(fn)
+            globals()[name] = jitted
+    return jitted

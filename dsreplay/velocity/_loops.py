@@ -5,6 +5,9 @@ The same recursions as filterpy's ``KalmanFilter.predict``/``update`` (Joseph fo
 an n-integrator chain (n <= 4) whose F(dt) and Q(dt) are rebuilt from every dt (see
 :mod:`dsreplay.velocity._model`). A NaN measurement is a missing sample: predict only.
 
+Also :func:`lfilter_iir`, scipy's ``lfilter`` loop for the steady-state path (without
+importing scipy.signal).
+
 Used for irregular sampling, for the exact head of the steady-state path (until the Riccati
 recursion has converged to the DARE solution) and for the likelihood in noise estimation.
 ``tests/test_velocity.py`` checks it against filterpy.
@@ -214,3 +217,37 @@ def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,
                 P[i, j] = a
                 P[j, i] = a
     return max_steps
+
+
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+def lfilter_iir(b: Any, a: Any, x: Any, zi: Any) -> Any:
+    """``scipy.signal.lfilter(b, a, x, zi=zi)[0]`` for float64 (N,) x: scipy's direct form II
+    transposed (``DOUBLE_filt``), the same operations in the same order, so bit-equal.
+
+    b and a are zero-padded to one length nb and divided by a[0]; zi (nb - 1,) is the initial
+    state d; per sample ``y = d_0 + b_0 x``, ``d_i = d_(i+1) + x b_(i+1) - y a_(i+1)``,
+    ``d_(nb-2) = x b_(nb-1) - y a_(nb-1)``.
+    """
+    nb = max(a.shape[0], b.shape[0])
+    bb = np.zeros(nb)
+    aa = np.zeros(nb)
+    bb[: b.shape[0]] = b
+    aa[: a.shape[0]] = a
+    a0 = aa[0]
+    for i in range(nb):
+        bb[i] /= a0
+        aa[i] /= a0
+    d = zi.copy()
+    N = x.shape[0]
+    y = np.empty(N)
+    for k in range(N):
+        xn = x[k]
+        if nb > 1:
+            yn = d[0] + bb[0] * xn
+            for i in range(nb - 2):
+                d[i] = d[i + 1] + xn * bb[i + 1] - yn * aa[i + 1]
+            d[nb - 2] = xn * bb[nb - 1] - yn * aa[nb - 1]
+        else:
+            yn = xn * bb[0]
+        y[k] = yn
+    return y

@@ -25,9 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsreplay.errors import DataError
-from dsreplay.velocity import _loops
 from dsreplay.velocity._model import prior, scaling, spectral_density
-from dsreplay.velocity.kalman import filterpy_run
 from dsreplay.velocity.steady import (
     SteadyState,
     steady_filter,
@@ -104,9 +102,13 @@ def run_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: f
     std_s = np.sqrt(np.diag(ss.P_smooth)) / D
 
     if not fast:
+        from dsreplay.velocity.kalman import filterpy_run  # filterpy: slow to import
+
         xf, xs = filterpy_run(t, z, n=n, q=q, r=r, x0=x0, P0=P0, smooth=smooth)
         xs_rows = None if xs is None else np.ascontiguousarray(xs.T)
         return AxisRun(np.ascontiguousarray(xf.T), xs_rows, "filterpy", len(z), std_f, std_s)
+
+    from dsreplay.velocity import _loops  # numba, on first use
 
     N = len(z)
     if regular and bool(finite.all()):
@@ -156,6 +158,8 @@ def run_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: f
 def loglik_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: float,
                 dt_nom: float, derivative_offset: int) -> float:
     """Exact Gaussian log-likelihood of z under the model (time-varying loop, any sampling)."""
+    from dsreplay.velocity import _loops
+
     finite = np.isfinite(z)
     r = sigma_m**2
     q = spectral_density(sigma_w, dt_nom)

@@ -21,8 +21,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from dsreplay.velocity._model import measurement_matrix, process_noise, transition_matrix
@@ -34,12 +32,16 @@ def continuous_q(n: int, dt: float, q: float) -> FloatArray:
     """filterpy's ``Q_continuous_white_noise`` (n = 2, 3), or ``[[q dt]]`` for n = 1."""
     if n == 1:
         return process_noise(1, dt, q)
+    from filterpy.common import Q_continuous_white_noise  # the reference: imported on use
+
     return np.asarray(Q_continuous_white_noise(dim=n, dt=dt, spectral_density=q),
                       dtype=np.float64)
 
 
 def make_filter(n: int, x0: FloatArray, P0: FloatArray, r: float) -> Any:
     """A filterpy ``KalmanFilter(dim_x=n, dim_z=1)`` set to the prior, H and R."""
+    from filterpy.kalman import KalmanFilter
+
     kf = KalmanFilter(dim_x=n, dim_z=1)
     kf.x = np.array(x0, dtype=np.float64)
     kf.P = np.array(P0, dtype=np.float64)

@@ -45,8 +45,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import minimize_scalar
-from scipy.signal import welch
 
 from dsreplay.errors import DataError
 from dsreplay.velocity.core import loglik_axis
@@ -107,6 +105,8 @@ def process_std_from_spectrum(z: FloatArray, *, n: int, sigma_m: float, dt_nom: 
     zf = z[np.isfinite(z)]
     fs = 1.0 / dt_nom
     nperseg = int(min(zf.size, max(256, 2 ** math.ceil(math.log2(fs * SPECTRUM_SEGMENT_S)))))
+    from scipy.signal import welch  # only with estimate_noise: scipy.signal is slow to import
+
     f, P = welch(zf - np.mean(zf), fs=fs, nperseg=nperseg, detrend="linear")
     f, P = f[1:], np.asarray(P[1:], dtype=np.float64)
     logf = np.log(f)
@@ -139,6 +139,8 @@ def process_std_mle(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, dt_
         return -sum(loglik_axis(t[b], z[b], n=n, sigma_m=sigma_m, sigma_w=sw, dt_nom=dt_nom,
                                 derivative_offset=derivative_offset)
                     for b in blocks)
+
+    from scipy.optimize import minimize_scalar
 
     res = minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
     return float(math.exp(res.x)), float(-res.fun)

@@ -22,8 +22,10 @@ linear time-invariant recursions::
     forward   x_k = A x_{k-1} + K z_k                         (k = 0 .. N-1)
     backward  xs_k = G xs_{k+1} + (I - G F) x_k,  xs_{N-1} = x_{N-1}   (k = N-2 .. 0)
 
-Both run as ``scipy.signal.lfilter`` passes (vectorised C loops instead of a Python loop per
-sample), in innovations form, which is exact algebra and keeps double precision when the poles
+Both run as ``scipy.signal.lfilter`` passes (compiled loops instead of a Python loop per
+sample; :func:`lfilter` is scipy's direct form II transposed, operation for operation, so that
+the fit does not import scipy.signal: tests/test_velocity.py holds it bit-equal to scipy's), in
+innovations form, which is exact algebra and keeps double precision when the poles
 of A are close to 1 (heavy smoothing at 1 kHz), where a direct-form realisation of the state
 transfer functions loses digits:
 
@@ -50,8 +52,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
-from scipy.signal import lfilter, lfiltic
 
 from dsreplay.velocity._model import measurement_matrix, process_noise, transition_matrix
 
@@ -88,6 +88,8 @@ def steady_state(n: int, q: float, r: float) -> SteadyState:
     The DARE is solved for ``P / r`` (so ``R = 1`` and ``Q / r`` is the squared tracking index
     times a constant matrix), then rescaled.
     """
+    from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+
     F = transition_matrix(n, 1.0)
     Q = process_noise(n, 1.0, q)
     H = measurement_matrix(n)
@@ -131,12 +133,46 @@ def siso_numerators(M: FloatArray, b: FloatArray, out: FloatArray | None = None)
     return np.stack([O @ B @ b for B in taps], axis=1)
 
 
-def _lfilter(b: FloatArray, a: FloatArray, x: FloatArray,
-             zi: FloatArray | None = None) -> FloatArray:
-    if zi is None:
-        return np.asarray(lfilter(b, a, x), dtype=np.float64)
-    y, _ = lfilter(b, a, x, zi=zi)
-    return np.asarray(y, dtype=np.float64)
+def lfilter(b: FloatArray, a: FloatArray, x: FloatArray,
+            zi: FloatArray | None = None) -> FloatArray:
+    """``scipy.signal.lfilter(b, a, x, zi=zi)[0]`` (or without ``zi``) for a 1-D float64 x.
+
+    FIR (``len(a) == 1``) as scipy does it, ``np.convolve``; IIR in scipy's direct form II
+    transposed (:func:`~dsreplay.velocity._loops.lfilter_iir`, compiled)."""
+    bb = np.asarray(b, dtype=np.float64)
+    aa = np.asarray(a, dtype=np.float64)
+    xx = np.asarray(x, dtype=np.float64)
+    if aa.shape[0] == 1:
+        out = np.convolve(bb / aa[0], xx)
+        if zi is not None:
+            out[: zi.shape[0]] += zi
+        return out[: xx.shape[0]]
+    from dsreplay.velocity import _loops
+
+    nz = max(aa.shape[0], bb.shape[0]) - 1
+    z0 = np.zeros(nz) if zi is None else np.asarray(zi, dtype=np.float64)
+    if z0.shape != (nz,):
+        raise ValueError(f"zi must have shape ({nz},), got {z0.shape}")
+    return np.asarray(_loops.lfilter_iir(bb, aa, np.ascontiguousarray(xx), z0))
+
+
+def lfiltic(b: FloatArray, a: FloatArray, y: FloatArray) -> FloatArray:
+    """``scipy.signal.lfiltic(b, a, y)`` (no past inputs): the initial state of
+    :func:`lfilter` that reproduces the past outputs ``y`` (most recent first)."""
+    N, M = a.shape[0] - 1, b.shape[0] - 1
+    yy = np.zeros(max(N, y.shape[0]))
+    yy[: y.shape[0]] = y
+    xx = np.zeros(M)
+    zi = np.zeros(max(M, N))
+    for m in range(M):
+        zi[m] = np.sum(b[m + 1:] * xx[: M - m], axis=0)
+    for m in range(N):
+        zi[m] -= np.sum(a[m + 1:] * yy[: N - m], axis=0)
+    if a[0] != 1.0:
+        zi /= a[0]
+    return zi
+
+
 
 
 def linear_recursion(M: FloatArray, U: FloatArray) -> FloatArray:
@@ -152,8 +188,8 @@ def linear_recursion(M: FloatArray, U: FloatArray) -> FloatArray:
         for j in range(n):
             tij = np.array([B[i, j] for B in taps])
             if np.any(tij != 0.0):
-                v[i] += _lfilter(tij, np.ones(1), U[j])
-    return np.asarray(lfilter(np.ones(1), a, v, axis=-1), dtype=np.float64)
+                v[i] += lfilter(tij, np.ones(1), U[j])
+    return np.stack([lfilter(np.ones(1), a, row) for row in v])
 
 
 def steady_filter(ss: SteadyState, z: FloatArray, x_prev: FloatArray,
@@ -191,7 +227,7 @@ def steady_filter(ss: SteadyState, z: FloatArray, x_prev: FloatArray,
     a, _ = transfer_polynomials(ss.A)
     # n-th difference first (small numbers), then the all-pole part 1/a
     zi = lfiltic(np.ones(1), a, y[n - 1::-1])
-    y[n:] = _lfilter(np.ones(1), a, np.diff(z, n=n), zi)
+    y[n:] = lfilter(np.ones(1), a, np.diff(z, n=n), zi)
     # m[j][k] = H F^j x_k for k = 0 .. L-n
     Lm = L - n + 1
     powers = [np.linalg.matrix_power(ss.F, j) for j in range(n)]
@@ -239,7 +275,7 @@ def steady_smoother(ss: SteadyState, xf: FloatArray, y: FloatArray,
     r[1:] = y[:0:-1]
     res = np.empty_like(xf) if out is None else out
     for i in range(n):
-        np.subtract(xf[i], _lfilter(num[i], a, r)[::-1], out=res[i])
+        np.subtract(xf[i], lfilter(num[i], a, r)[::-1], out=res[i])
     return res
 
 
