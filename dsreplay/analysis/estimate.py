@@ -76,10 +76,6 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
-from scipy.signal import savgol_filter
-from scipy.stats import chi2
-from scipy.stats import t as student_t
 
 from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
@@ -282,7 +278,9 @@ def ljung_box(r: FloatArray, lags: int) -> tuple[float, float]:
         rho = np.sum(rc[k:] * rc[:-k], axis=0) / var
         q += float(np.mean(rho**2)) / (n - k)
     q *= n * (n + 2)
-    return q, float(chi2.sf(q, lags))
+    from scipy.special import chdtrc  # chi^2 survival function (scipy.stats' chi2.sf)
+
+    return q, float(chdtrc(lags, q))
 
 
 def _lag1(r: FloatArray) -> float:
@@ -317,18 +315,47 @@ def sample_period(t: FloatArray | None, x: FloatArray, xdot: FloatArray) -> floa
     return float(np.sum(dx * vm) / den) if den > 0 else 1.0
 
 
+def savgol_weights(w: int, order: int, deriv: int, delta: float,
+                   k0: NDArray[np.int64]) -> FloatArray:
+    """Savitzky-Golay weights (len(k0), w): row i gives the ``deriv``-th derivative, at
+    offset ``k0[i]`` from the centre of a window of ``w`` samples (odd), of the polynomial of
+    degree ``order`` fitted by least squares to the window (Savitzky and Golay 1964; the
+    centre row is scipy.signal.savgol_coeffs', the others its ``mode="interp"`` edges)."""
+    half = max(w // 2, 1)
+    powers = np.arange(order + 1)
+    # in u = k / half (in [-1, 1]: a well-conditioned Vandermonde matrix)
+    vander = (np.arange(w, dtype=np.float64)[:, None] / half - 1.0) ** powers  # (w, order+1)
+    fit = np.linalg.pinv(vander)  # (order+1, w): the polynomial's coefficients
+    # d^deriv/du^deriv u^p at u0: p! / (p - deriv)! u0^(p - deriv)
+    falling = np.array([float(np.prod(np.arange(p - deriv + 1, p + 1))) if p >= deriv
+                        else 0.0 for p in powers])
+    expo = np.maximum(powers - deriv, 0)
+    basis = falling * (np.asarray(k0, dtype=np.float64)[:, None] / half) ** expo
+    return np.asarray(basis @ fit / (half * delta) ** deriv, dtype=np.float64)
+
+
 def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1,
-                 order: int = 2) -> FloatArray:
+                 order: int = 2, at: NDArray[np.int64] | None = None) -> FloatArray:
     """xddot (deriv=1) or the smoothed xdot (deriv=0): Savitzky-Golay of polynomial ``order``
-    (quadratic by default), ``window`` seconds (odd, >= 5 samples)."""
+    (quadratic by default), ``window`` seconds (odd, >= 5 samples); the first and last half
+    window from the polynomial fitted to the first and last window (scipy.signal.savgol_filter's
+    ``mode="interp"``). ``at``: the samples where it is wanted (default all), each computed
+    from its own window only."""
     n = xdot.shape[0]
+    idx = np.arange(n) if at is None else np.asarray(at, dtype=np.int64)
     w = round(window / dt) | 1
     w = max(order + 3, 5, min(w, n if n % 2 else n - 1))
     if w > n or n < 5:
-        return (np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64) if deriv
+        full = (np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64) if deriv
                 else xdot.copy())
-    return np.asarray(savgol_filter(xdot, w, order, deriv=deriv, delta=dt, axis=0),
-                      dtype=np.float64)
+        return full[idx]
+    half = w // 2
+    start = np.clip(idx - half, 0, n - w)
+    k0 = idx - start - half
+    offsets, row = np.unique(k0, return_inverse=True)
+    weights = savgol_weights(w, order, deriv, dt, offsets)[row]  # (len(idx), w)
+    windows = np.lib.stride_tricks.sliding_window_view(xdot, w, axis=0)[start]  # (., m, w)
+    return np.asarray(np.einsum("imw,iw->im", windows, weights), dtype=np.float64)
 
 
 def traceless_basis(m: int) -> FloatArray:
@@ -344,6 +371,14 @@ def traceless_basis(m: int) -> FloatArray:
             e[i, j] = e[j, i] = 1.0
             out.append(e)
     return np.asarray(out, dtype=np.float64).reshape(-1, m, m)
+
+
+def chi2_quantile(p: float, df: int) -> float:
+    """The chi^2 quantile: 2 P^-1(df/2, p), P the regularised lower incomplete gamma function
+    (scipy.stats' chi2.ppf)."""
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(df / 2.0, p))
 
 
 def lag_wald(beta: FloatArray, cov: FloatArray) -> float:
@@ -376,7 +411,9 @@ class _Fit:
         n = float(self.fun.size)
         ratio = np.diag(self.cov_iid) / np.maximum(np.diag(self.cov), 1e-300)
         dof = np.clip(n * np.minimum(ratio, 1.0) / self.m - 1.0, 1.0, None)
-        return np.asarray(student_t.ppf(0.975, dof) * sd, dtype=np.float64)
+        from scipy.special import stdtrit  # Student t quantile (scipy.stats' t.ppf)
+
+        return np.asarray(stdtrit(dof, 0.975) * sd, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -433,6 +470,8 @@ def _force_fit(task: Task, x: FloatArray, vsm: FloatArray, xddot: FloatArray, vh
     lo = np.concatenate(((lower - offset) / span, [K_H_RANGE[0]], np.full(m + 2, -np.inf)))
     hi = np.concatenate(((upper - offset) / span, [K_H_RANGE[1]], np.full(m + 2, np.inf)))
     z0 = np.clip(np.concatenate((z_kin, [k0], lin[1:])), lo, hi)
+    from scipy.optimize import least_squares  # here: importing scipy.optimize costs 0.3 s
+
     res = least_squares(resid, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
                         tr_solver="lsmr")
     cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
@@ -479,24 +518,24 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         raise DataError(f"a segment needs at least 10 samples for the batch estimate, has {n}")
     m = x.shape[1]
     dt = sample_period(t, x, xdot)
-    xddot = acceleration(xdot, dt, accel_window)
-    # the friction direction: the smoothed motion's (zero where the tool is nearly still),
-    # so that it does not follow the velocity's own noise
-    vsm = acceleration(xdot, dt, accel_window, deriv=0)
-    speed = np.linalg.norm(vsm, axis=1, keepdims=True)
-    vhat = np.where(speed > MOVING_SPEED, vsm / np.maximum(speed, 1e-12), 0.0)
     stride = -(-n // max_samples)  # every stride-th sample: at most max_samples, h apart
     h = stride * dt
+    at = np.arange(0, n, stride)  # the filters below only where the fit uses them
+    xddot = acceleration(xdot, dt, accel_window, at=at)
+    # the friction direction: the smoothed motion's (zero where the tool is nearly still),
+    # so that it does not follow the velocity's own noise
+    vsm = acceleration(xdot, dt, accel_window, deriv=0, at=at)
+    speed = np.linalg.norm(vsm, axis=1, keepdims=True)
+    vhat = np.where(speed > MOVING_SPEED, vsm / np.maximum(speed, 1e-12), 0.0)
     force = None if wrench is None else np.asarray(wrench, dtype=np.float64)
     if force is not None:
         # the force model's velocity: quartic smoothing (the quadratic one shrinks the cycle's
         # velocity by (omega w)^4 / ..., which K_h (f* - xdot) turns into a bias of a and b)
-        vsm4 = acceleration(xdot, dt, accel_window, deriv=0, order=4)
-        force, vsm = force[::stride], vsm4[::stride]
+        force, vsm = force[::stride], acceleration(xdot, dt, accel_window, deriv=0, order=4,
+                                                   at=at)
     if stride > 1:
-        x, xdot, theta_robot, modes, xddot, vhat = (x[::stride], xdot[::stride],
-                                                    theta_robot[::stride], modes[::stride],
-                                                    xddot[::stride], vhat[::stride])
+        x, xdot, theta_robot, modes = (x[::stride], xdot[::stride], theta_robot[::stride],
+                                       modes[::stride])
     cols_set: set[int] = set()
     for md in np.unique(modes):
         for i in task.modes[int(md)].index:
@@ -599,6 +638,8 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
             k = min(start.size, nc + int(fit_alpha))
             z0[:k] = start[:k]
         z0 = np.clip(z0, lo, hi)
+        from scipy.optimize import least_squares  # here: importing scipy.optimize costs 0.3 s
+
         res = least_squares(resid, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
                             tr_solver="lsmr")
         cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
@@ -631,7 +672,7 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         idx = np.r_[i0, i0 + 1, np.arange(i0 + 2 + m, lag.z.size)]
         wald = lag_wald(lag.z[idx], lag.cov[np.ix_(idx, idx)])
         hausman = lag_wald(lag.z[:nc] - base.z[:nc], lag.cov[:nc, :nc])
-        if model in ("eq8-lag", "force") or wald > float(chi2.ppf(0.95, idx.size)):
+        if model in ("eq8-lag", "force") or wald > chi2_quantile(0.95, idx.size):
             chosen = lag
     kin = chosen
     frc: _ForceFit | None = None
