@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from dsreplay.adaptation.hyper import Hyperparameters
 from dsreplay.analysis.analyze import Analysis
+from dsreplay.analysis.segments import Segment
 from dsreplay.ds.base import Task
 from dsreplay.streams.series import Streams
 
@@ -31,6 +32,15 @@ FloatArray = NDArray[np.float64]
 POOR_FIT = 0.3
 #: ratio of a continuous hyper-parameter to the log's own above which it is "far"
 FAR = 2.0
+
+
+def _samples(ts: FloatArray, seg: Segment, ordered: bool) -> slice | NDArray[np.bool_]:
+    """The samples of ``seg``: a slice of the non-decreasing clock ``ts`` (no mask over the
+    whole log per segment), else the mask ``seg.contains(ts)``; both select the same."""
+    if not ordered:
+        return seg.contains(ts)
+    return slice(int(np.searchsorted(ts, seg.t_start, "left")),
+                 int(np.searchsorted(ts, seg.t_end, "right")))
 
 
 def no_segment(t: FloatArray, force_norm: FloatArray, threshold: float) -> list[str]:
@@ -54,7 +64,8 @@ def workspace(task: Task, x: FloatArray) -> list[str]:
     Polishing: the motion's centre must lie in the centre's bounds and its half-extent within
     radius * max semi-axis. Attractor tasks: each adapted target's box of bounds must come
     within 5 cm of the positions the robot visits."""
-    x = x[np.all(np.isfinite(x), axis=1)]
+    if not np.isfinite(x).all():  # the copy only where a row has a gap
+        x = x[np.all(np.isfinite(x), axis=1)]
     if x.shape[0] < 2:
         return []
     p = task.parameters
@@ -93,11 +104,12 @@ def poor_fit(analysis: Analysis, streams: Streams) -> list[str]:
     """Segments where Eq. 8 leaves a residual large against the motion itself."""
     out = []
     ts = streams.t - streams.t[0]
+    ordered = bool(np.all(ts[1:] >= ts[:-1]))
     for k, rep in enumerate(analysis.segments):
         est = rep.estimate
         if est is None or not np.isfinite(est.rms_residual):
             continue
-        v = streams.xdot[rep.segment.contains(ts)]
+        v = streams.xdot[_samples(ts, rep.segment, ordered)]
         rms_v = float(np.sqrt(np.nanmean(v**2))) if v.size else 0.0
         if rms_v > 0 and est.rms_residual > POOR_FIT * rms_v:
             out.append(f"segment [{k}] ({rep.segment.t_start:.2f}-{rep.segment.t_end:.2f} s): "
@@ -114,8 +126,13 @@ def wrench_bias(analysis: Analysis, streams: Streams, threshold: float,
     median and its 10 % quantile both above max(1 N, 0.2 * threshold)."""
     ts = streams.t - streams.t[0]
     quiet = streams.force_norm <= threshold
+    ordered = bool(np.all(ts[1:] >= ts[:-1]))
     for rep in analysis.segments:
-        quiet &= ~rep.segment.contains(ts)
+        sel = _samples(ts, rep.segment, ordered)
+        if isinstance(sel, slice):
+            quiet[sel] = False
+        else:
+            quiet &= ~sel
     f = streams.wrench[quiet, :3]
     f = f[np.all(np.isfinite(f), axis=1)]
     if f.shape[0] < 10:

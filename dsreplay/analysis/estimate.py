@@ -72,6 +72,7 @@ correlation of the Eq. 8 residual with the acceleration (a lag the model misses 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -315,6 +316,17 @@ def sample_period(t: FloatArray | None, x: FloatArray, xdot: FloatArray) -> floa
     return float(np.sum(dx * vm) / den) if den > 0 else 1.0
 
 
+@lru_cache(maxsize=32)
+def _savgol_fit(w: int, order: int) -> FloatArray:
+    """(order+1, w): the least-squares polynomial of degree ``order`` through a window of ``w``
+    samples, in u = k / (w // 2) (in [-1, 1]: a well-conditioned Vandermonde matrix)."""
+    vander = (np.arange(w, dtype=np.float64)[:, None] / max(w // 2, 1) - 1.0) ** np.arange(
+        order + 1)
+    fit = np.linalg.pinv(vander)
+    fit.flags.writeable = False
+    return np.asarray(fit, dtype=np.float64)
+
+
 def savgol_weights(w: int, order: int, deriv: int, delta: float,
                    k0: NDArray[np.int64]) -> FloatArray:
     """Savitzky-Golay weights (len(k0), w): row i gives the ``deriv``-th derivative, at
@@ -323,15 +335,13 @@ def savgol_weights(w: int, order: int, deriv: int, delta: float,
     centre row is scipy.signal.savgol_coeffs', the others its ``mode="interp"`` edges)."""
     half = max(w // 2, 1)
     powers = np.arange(order + 1)
-    # in u = k / half (in [-1, 1]: a well-conditioned Vandermonde matrix)
-    vander = (np.arange(w, dtype=np.float64)[:, None] / half - 1.0) ** powers  # (w, order+1)
-    fit = np.linalg.pinv(vander)  # (order+1, w): the polynomial's coefficients
     # d^deriv/du^deriv u^p at u0: p! / (p - deriv)! u0^(p - deriv)
     falling = np.array([float(np.prod(np.arange(p - deriv + 1, p + 1))) if p >= deriv
                         else 0.0 for p in powers])
     expo = np.maximum(powers - deriv, 0)
     basis = falling * (np.asarray(k0, dtype=np.float64)[:, None] / half) ** expo
-    return np.asarray(basis @ fit / (half * delta) ** deriv, dtype=np.float64)
+    return np.asarray(basis @ _savgol_fit(w, order) / (half * delta) ** deriv,
+                      dtype=np.float64)
 
 
 def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1,
@@ -339,8 +349,8 @@ def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1,
     """xddot (deriv=1) or the smoothed xdot (deriv=0): Savitzky-Golay of polynomial ``order``
     (quadratic by default), ``window`` seconds (odd, >= 5 samples); the first and last half
     window from the polynomial fitted to the first and last window (scipy.signal.savgol_filter's
-    ``mode="interp"``). ``at``: the samples where it is wanted (default all), each computed
-    from its own window only."""
+    ``mode="interp"``). ``at`` (increasing): the samples where it is wanted (default all),
+    each computed from its own window only."""
     n = xdot.shape[0]
     idx = np.arange(n) if at is None else np.asarray(at, dtype=np.int64)
     w = round(window / dt) | 1
@@ -351,11 +361,19 @@ def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1,
         return full[idx]
     half = w // 2
     start = np.clip(idx - half, 0, n - w)
-    k0 = idx - start - half
-    offsets, row = np.unique(k0, return_inverse=True)
-    weights = savgol_weights(w, order, deriv, dt, offsets)[row]  # (len(idx), w)
-    windows = np.lib.stride_tricks.sliding_window_view(xdot, w, axis=0)[start]  # (., m, w)
-    return np.asarray(np.einsum("imw,iw->im", windows, weights), dtype=np.float64)
+    k0 = idx - start - half  # < 0 in the first half window, > 0 in the last, else 0
+    windows = np.lib.stride_tricks.sliding_window_view(xdot, w, axis=0)  # (n - w + 1, m, w)
+    out = np.empty((idx.size, xdot.shape[1]))
+    inner = np.flatnonzero(k0 == 0)  # contiguous: one weight vector for all of them
+    a, b = (int(inner[0]), int(inner[-1]) + 1) if inner.size else (0, 0)
+    if inner.size:
+        out[a:b] = windows[start[a:b]] @ savgol_weights(w, order, deriv, dt,
+                                                        np.zeros(1, dtype=np.int64))[0]
+    edge = np.r_[0:a, b:idx.size] if inner.size else np.arange(idx.size)
+    if edge.size:
+        out[edge] = np.einsum("imw,iw->im", windows[start[edge]],
+                              savgol_weights(w, order, deriv, dt, k0[edge]))
+    return out
 
 
 def traceless_basis(m: int) -> FloatArray:
