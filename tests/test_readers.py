@@ -781,7 +781,7 @@ def test_bulk_containers_equal_rosbags_on_every_layout(tmp_path: Path, fmt: str,
                      ros1_compression=compression)  # type: ignore[arg-type]
     with open_log(path) as log:
         src = type(log._source).__name__
-        assert src == ("Ros1IndexSource" if fmt == "ros1" else "Ros2Source")
+        assert src == ("Ros1IndexSource" if fmt == "ros1" else "Sqlite3Source")
         pose = log.read("/robot/ee_pose")
         assert pose.stats.decoder == "bulk" and pose.n == 300
         np.testing.assert_array_equal(pose.values[:, :3], topics[0].fields["position"])

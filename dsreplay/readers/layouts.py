@@ -188,8 +188,15 @@ def _records(piece: RawPiece, dt: np.dtype[Any]) -> NDArray[Any]:
     return gather_records(piece.buf, piece.start, dt)
 
 
-def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str) -> Bulk | None:
-    """Decode a piece of ``ft`` messages in bulk, or ``None`` if its layout is not fixed."""
+def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str, *,
+                 values_out: FloatArray | None = None, stamp_out: I64Array | None = None
+                 ) -> Bulk | None:
+    """Decode a piece of ``ft`` messages in bulk, or ``None`` if its layout is not fixed.
+
+    ``values_out`` ((n, nfloat)) and ``stamp_out`` ((n,)) receive the values and stamps
+    (slices of a caller's preallocated arrays: no intermediate copy); they are written only
+    when the piece decodes.
+    """
     size = _uniform_size(piece)
     if size is None or encoding not in ("cdr", "ros1"):
         return None
@@ -224,8 +231,15 @@ def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str) -> Bulk | None:
                 frame_id = raw[:frame_len].decode("utf-8")
             except UnicodeDecodeError:
                 return None
-        stamp = rec["sec"].astype(np.int64) * 1_000_000_000 + rec["nsec"].astype(np.int64)
-    return Bulk(np.array(rec["f"], dtype=np.float64), stamp, frame_id)
+        if stamp_out is None:
+            stamp_out = np.empty(piece.n, dtype=np.int64)
+        np.multiply(rec["sec"], np.int64(1_000_000_000), out=stamp_out)
+        np.add(stamp_out, rec["nsec"], out=stamp_out)
+        stamp = stamp_out
+    if values_out is None:
+        return Bulk(np.array(rec["f"], dtype=np.float64), stamp, frame_id)
+    values_out[...] = rec["f"]
+    return Bulk(values_out, stamp, frame_id)
 
 
 # -- std_msgs scalars and Float64MultiArray -----------------------------------------------

@@ -36,6 +36,7 @@ from dsreplay.readers.errors import (
 from dsreplay.readers.extract import Plan, array_columns, make_plan
 from dsreplay.readers.layouts import (
     FIXED_TYPES,
+    FixedType,
     decode_fixed,
     decode_multiarray,
     decode_scalar,
@@ -89,6 +90,18 @@ class _Part:
     frames: list[str]
     child: list[str] | None = None
     text: list[str] | None = None
+    at: int = -1  # first row in the request's preallocated arrays (-1: arrays of its own)
+
+
+@dataclass
+class _Prealloc:
+    """Arrays for the bulk-decoded rows of one request, sized from the index's message
+    counts, so pieces are decoded into slices instead of being joined at the end."""
+
+    values: FloatArray
+    stamp: IntArray | None
+    log: IntArray
+    used: int = 0
 
 
 @dataclass
@@ -110,6 +123,40 @@ class _Acc:
     used: set[str] = field(default_factory=set)
     tf: bool = False
     first_error: str = ""
+    pre: _Prealloc | None = None
+
+    def _slots(self, ft: FixedType, n: int) -> tuple[FloatArray, IntArray | None] | None:
+        """Slices of the preallocated arrays for ``n`` more rows of ``ft`` (``None`` when
+        they do not fit: counts that undercount, or a topic mixing layouts)."""
+        if self.pre is None:
+            cap = sum(c.count for c in self.channels)
+            if cap < n:
+                return None
+            self.pre = _Prealloc(np.empty((cap, ft.nfloat)),
+                                 np.empty(cap, np.int64) if ft.stamped else None,
+                                 np.empty(cap, np.int64))
+        pre = self.pre
+        a = pre.used
+        if (a + n > pre.values.shape[0] or pre.values.shape[1] != ft.nfloat
+                or (pre.stamp is not None) != ft.stamped):
+            return None
+        return pre.values[a : a + n], (pre.stamp[a : a + n] if pre.stamp is not None else None)
+
+    def _put(self, piece: RawPiece, frame: str) -> None:
+        """Record ``piece``'s rows just decoded into the preallocated arrays."""
+        pre = self.pre
+        assert pre is not None
+        a, n = pre.used, piece.n
+        b = a + n
+        pre.log[a:b] = piece.log_time
+        pre.used = b
+        last = self.parts[-1] if self.parts else None
+        if last is not None and last.at >= 0 and last.at + last.log.shape[0] == a and (
+                last.frames[0] == frame):  # extend the run of rows
+            a = last.at
+            self.parts.pop()
+        stamp = pre.stamp[a:b] if pre.stamp is not None else None
+        self.parts.append(_Part(stamp, pre.log[a:b], pre.values[a:b], [frame], at=a))
 
     def add(self, channel: RawChannel, piece: RawPiece) -> None:
         self.messages += piece.n
@@ -130,10 +177,19 @@ class _Acc:
         enc = channel.encoding
         ft = FIXED_TYPES.get(self.msgtype)
         if ft is not None and ft.kind == self.kind:
-            b = decode_fixed(piece, ft, enc)
+            if self.columns is not None and self.columns != ft.columns:
+                return False
+            slots = self._slots(ft, piece.n)
+            if slots is None:
+                b = decode_fixed(piece, ft, enc)
+                if b is None or not self._set_columns(ft.columns):
+                    return False
+                self.parts.append(_Part(b.stamp_ns, piece.log_time, b.values, [b.frame_id]))
+                return True
+            b = decode_fixed(piece, ft, enc, values_out=slots[0], stamp_out=slots[1])
             if b is None or not self._set_columns(ft.columns):
                 return False
-            self.parts.append(_Part(b.stamp_ns, piece.log_time, b.values, [b.frame_id]))
+            self._put(piece, b.frame_id)
             return True
         if self.kind != "array":
             return False
@@ -305,6 +361,9 @@ class _Acc:
         frame_id = self._frame_at(int(idx[0]), bounds)
         distinct = sorted({f for p in self.parts for f in set(p.frames)})
         self.parts = []  # the decoded pieces are joined: free them before the next topic
+        if self.pre is not None and whole and 10 * self.pre.used < 9 * self.pre.log.shape[0]:
+            values, t_sel = values.copy(), t_sel.copy()  # far fewer rows than counted
+        self.pre = None
         if len(distinct) > 1:
             notes.append(f"samples carry several frame_ids: {distinct[:5]}")
         decoder = ("mixed" if len(self.used) > 1 else next(iter(self.used), "per-message"))
@@ -544,6 +603,19 @@ class Log:
             for key, piece in self._source.pieces(sorted(by_key)):
                 for acc in by_key.get(key, []):
                     acc.add(chan_of[key], piece)
+            redo: set[int] = set(getattr(self._source, "unordered", ()))
+            if redo:  # sqlite3 rows out of time order: read those topics again, sorted
+                for i, acc in enumerate(accs):
+                    if redo & {c.key for c in acc.channels}:
+                        accs[i] = _Acc(acc.req, acc.kind, acc.msgtype, acc.channels, self._cache)
+                        for ch in acc.channels:
+                            by_key[ch.key] = [accs[i] if a is acc else a for a in by_key[ch.key]]
+                keys = sorted(k for k in by_key if redo & {c.key for a in by_key[k]
+                                                            for c in a.channels})
+                for key, piece in self._source.sorted_pieces(keys):  # type: ignore[attr-defined]
+                    for acc in by_key.get(key, []):
+                        if acc.channels and redo & {c.key for c in acc.channels}:
+                            acc.add(chan_of[key], piece)
         except DsreplayError:
             raise
         except Exception as err:  # safety net: never let a library exception escape
@@ -560,6 +632,7 @@ class Log:
                 out.append(acc.finish(list(dmg.notes), dmg.bytes_lost, lost))
             finally:
                 acc.parts = []
+                acc.pre = None
         return out
 
     def _read_table(self, req: ReadRequest, kind: Kind) -> Series:
@@ -651,6 +724,13 @@ def _bag_folder(path: Path, container: Container = "bulk") -> tuple[str, RawSour
         from dsreplay.readers.mcapfile import McapSource
 
         return fmt, McapSource(files, fmt)
+    if storage == "sqlite3" and container == "bulk":
+        from dsreplay.readers.sqlite import Sqlite3Source, Sqlite3UnusableError
+
+        try:
+            return fmt, Sqlite3Source(path, files, info, fmt)
+        except Sqlite3UnusableError:  # compressed, unusual or damaged: rosbags says why
+            pass
     from dsreplay.readers.rosbagsrc import Ros2Source
 
     return fmt, Ros2Source(path, fmt, bulk=container == "bulk")
@@ -693,6 +773,14 @@ def _open_source(path: Path, container: Container = "bulk"
         return "ros1", Ros1Source(path), None, []
     if head.startswith(_SQLITE_MAGIC):
         from dsreplay.readers.rosbagsrc import Ros2Source
+
+        if container == "bulk":
+            from dsreplay.readers.sqlite import Sqlite3Source, Sqlite3UnusableError
+
+            try:
+                return "ros2-sqlite3", Sqlite3Source(path, [path], None), None, []
+            except Sqlite3UnusableError:
+                pass
 
         return ("ros2-sqlite3", Ros2Source(path, "ros2-sqlite3", bulk=container == "bulk"),
                 None, [])

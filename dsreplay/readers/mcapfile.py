@@ -325,13 +325,17 @@ class McapFile:
                 f"{path} is a zero-byte file: the recording wrote no data (nothing to recover)"
             )
         try:
-            with path.open("rb") as fh:
-                self.mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            self._fd = os.open(path, os.O_RDONLY)
+        except OSError as err:
+            raise LogFormatError(f"{path}: cannot read file ({err.strerror})") from None
+        try:
+            self.mm = mmap.mmap(self._fd, 0, access=mmap.ACCESS_READ)
         except (OSError, ValueError) as err:
+            os.close(self._fd)
             raise LogFormatError(f"{path}: cannot map file ({err})") from None
         self.size = size
         if self.mm[: min(8, size)] != MAGIC[: min(8, size)] or size < 8:
-            self.mm.close()
+            self.close()
             if size < 8:
                 raise LogFormatError(f"{path}: only {size} bytes, too short for an MCAP file")
             raise LogFormatError(
@@ -481,7 +485,8 @@ class McapFile:
 
     def _decompress(self, chunk: _Chunk) -> tuple[bytes | None, str, int]:
         """Chunk records, or ``None`` and a note (pure: safe in worker threads)."""
-        raw = self.mm[chunk.rec_start : chunk.rec_start + chunk.avail]
+        # pread, not the mmap: mapped pages would stay in this process's RSS until closed
+        raw = os.pread(self._fd, chunk.avail, chunk.rec_start)
         try:
             data = decompress(chunk.compression, raw, chunk.usize, partial=chunk.truncated)
             if chunk.crc and not chunk.truncated and zlib.crc32(data) != chunk.crc:
@@ -633,9 +638,12 @@ class McapFile:
             yield cid, RawPiece.from_payloads(ts, payloads)
 
     def close(self) -> None:
-        """Unmap the file."""
+        """Unmap and close the file."""
         with contextlib.suppress(BufferError, ValueError):
             self.mm.close()
+        with contextlib.suppress(OSError):
+            os.close(self._fd)
+        self._fd = -1
 
 
 def _msgtype(schema: McapSchema | None, channel: McapChannel) -> str:

@@ -1,0 +1,337 @@
+"""The messages table of a rosbag2 sqlite3 file read from its pages with numpy.
+
+SQLite's own aggregates cost about 0.6 us a row (an hour of 500 Hz pose + wrench: 2.4 s of
+CPU before any decoding), a Python object per row more. The table is a B-tree
+(https://www.sqlite.org/fileformat2.html): interior pages list their children in rowid order,
+leaf pages hold cells ``varint payload size, varint rowid, record`` and a record is
+``varint header size, varint serial types, values``. rosbag2 declares
+``messages(id INTEGER PRIMARY KEY, topic_id INTEGER, timestamp INTEGER, data BLOB)``, so a
+record is (NULL: the rowid, a big-endian integer, another, a blob). This module walks the
+interior pages, reads the leaves in batches with ``preadv`` into one array and decodes the
+varints of every cell of a batch at once, so the payloads of a topic are located without a
+loop per message, in rowid order, exactly the rows SQLite itself would return (the main file
+only, as with ``immutable=1``: rosbags reads bags the same way).
+
+Anything it does not expect (another table layout, a page of the wrong type, a cell running
+past its page, a record with other columns, a file shorter than its pages) raises
+:class:`PagesUnusableError`; the caller reads on with SQL from the last row delivered. Payloads
+larger than a page (overflow chains) are followed one cell at a time.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsreplay.readers.layouts import strided
+
+I64 = NDArray[np.int64]
+U8 = NDArray[np.uint8]
+
+BATCH_PAGES = 2048
+"""Leaf pages per batch (8 MiB of 4 KiB pages)."""
+
+_TABLE = re.compile(
+    r"^\s*CREATE\s+TABLE\s+\"?messages\"?\s*\(\s*id\s+INTEGER\s+PRIMARY\s+KEY\s*,\s*"
+    r"topic_id\s+INTEGER(\s+NOT\s+NULL)?\s*,\s*timestamp\s+INTEGER(\s+NOT\s+NULL)?\s*,\s*"
+    r"data\s+BLOB(\s+NOT\s+NULL)?\s*\)\s*$", re.IGNORECASE | re.DOTALL)
+
+_INT_WIDTH = np.array([0, 1, 2, 3, 4, 6, 8, 0, 0, 0], dtype=np.int64)
+"""Bytes of an integer value by serial type 0..9 (8, 9: the constants 0 and 1)."""
+
+
+class PagesUnusableError(Exception):
+    """The file is not laid out as this reader expects (the caller uses SQL)."""
+
+
+def table_matches(sql: str) -> bool:
+    """Whether ``CREATE TABLE`` text is rosbag2's messages table."""
+    return bool(_TABLE.match(sql or ""))
+
+
+@dataclass
+class Batch:
+    """The cells of a run of leaf pages: rowids, topic ids, timestamps, payload places."""
+
+    buf: U8
+    last_rowid: int  # of its last cell
+    topic: I64
+    t: I64
+    start: I64
+    size: I64  # of the local part
+    full: I64  # of the whole payload (larger than ``size`` where it overflows)
+    overflow: NDArray[np.bool_]  # payloads continued on overflow pages
+    first: I64  # (n,) overflow page number of overflowing cells (0 otherwise)
+
+
+class Pages:
+    """The leaves of one table of an open sqlite3 file (``fd``), from its root page."""
+
+    def __init__(self, fd: int, root: int) -> None:
+        self.fd = fd
+        head = os.pread(fd, 100, 0)
+        if len(head) < 100 or not head.startswith(b"SQLite format 3\x00"):
+            raise PagesUnusableError("no SQLite header")
+        ps = int.from_bytes(head[16:18], "big")
+        ps = 65536 if ps == 1 else ps
+        if ps < 512 or ps & (ps - 1):
+            raise PagesUnusableError(f"page size {ps}")
+        self.page_size = ps
+        self.usable = ps - head[20]
+        if self.usable < 480:
+            raise PagesUnusableError("too many reserved bytes")
+        self.npages = os.fstat(fd).st_size // ps
+        self.leaves = self._walk(root)
+        self.last_rowid = -(1 << 63)  # of the last cell read (rowids must grow)
+
+    def _page(self, no: int) -> U8:
+        if not 1 <= no <= self.npages:
+            raise PagesUnusableError(f"page {no} lies outside the file")
+        raw = os.pread(self.fd, self.page_size, (no - 1) * self.page_size)
+        if len(raw) != self.page_size:
+            raise PagesUnusableError(f"page {no} is cut")
+        return np.frombuffer(raw, dtype=np.uint8)
+
+    def _walk(self, root: int) -> I64:
+        """Leaf page numbers in rowid order (level by level: a B-tree's leaves share one
+        depth)."""
+        level = np.asarray([root], dtype=np.int64)
+        for _depth in range(64):
+            if self._page(int(level[0]))[0] == 0x0D:
+                return level  # the leaves (each one's type is checked as it is read)
+            kinds: set[int] = set()
+            nxt: list[I64] = []
+            for no in level.tolist():
+                p = self._page(int(no))
+                kinds.add(int(p[0]))
+                if p[0] == 0x05:
+                    nxt.append(self._children(p))
+            if kinds != {0x05}:
+                raise PagesUnusableError(f"pages of types {sorted(kinds)} on one level")
+            level = np.concatenate(nxt)
+        raise PagesUnusableError("the tree is deeper than 64 levels")
+
+    def _children(self, p: U8) -> I64:
+        n = int(p[3]) << 8 | int(p[4])
+        ptr = 12 + 2 * np.arange(n)
+        if n and int(ptr[-1]) + 2 > self.usable:
+            raise PagesUnusableError("a cell pointer array runs past its page")
+        off = (p[ptr].astype(np.int64) << 8) | p[ptr + 1]
+        if n and (int(off.min()) < 12 or int(off.max()) + 4 > self.usable):
+            raise PagesUnusableError("an interior cell lies outside its page")
+        at = off[:, None] + np.arange(4)
+        child = (p[at].astype(np.int64) << np.array([24, 16, 8, 0])).sum(axis=1)
+        right = int.from_bytes(p[8:12].tobytes(), "big")
+        return np.concatenate([child, [right]]).astype(np.int64)
+
+    def batches(self, from_page: int = 0) -> Iterator[Batch]:
+        """The leaves from ``from_page`` (an index into :attr:`leaves`), in batches."""
+        for a in range(from_page, self.leaves.shape[0], BATCH_PAGES):
+            yield self._batch(self.leaves[a : a + BATCH_PAGES])
+
+    def _read(self, pages: I64) -> U8:
+        ps = self.page_size
+        n = int(pages.shape[0])
+        if int(pages.min()) < 1 or int(pages.max()) > self.npages:
+            raise PagesUnusableError("a leaf page lies outside the file")
+        buf = np.empty(n * ps + 128, dtype=np.uint8)
+        buf[n * ps :] = 0
+        breaks = np.flatnonzero(np.diff(pages) != 1) + 1
+        for a, b in zip(np.r_[0, breaks].tolist(), np.r_[breaks, n].tolist(), strict=True):
+            view = memoryview(buf[a * ps : b * ps])  # type: ignore[arg-type]
+            got = os.preadv(self.fd, [view], (int(pages[a]) - 1) * ps)
+            if got != (b - a) * ps:
+                raise PagesUnusableError("a leaf page is cut")
+        return buf
+
+    def _batch(self, pages: I64) -> Batch:
+        ps, usable = self.page_size, self.usable
+        buf = self._read(pages)
+        n = int(pages.shape[0])
+        base = np.arange(n, dtype=np.int64) * ps
+        if not bool((buf[base] == 0x0D).all()):
+            raise PagesUnusableError("a page among the leaves is not a table leaf")
+        ncell = (buf[base + 3].astype(np.int64) << 8) | buf[base + 4]
+        if int(ncell.max(initial=0)) * 2 + 8 > usable:
+            raise PagesUnusableError("a cell pointer array runs past its page")
+        total = int(ncell.sum())
+        page_of = np.repeat(np.arange(n, dtype=np.int64), ncell)
+        first = np.cumsum(ncell) - ncell
+        i = np.arange(total, dtype=np.int64) - np.repeat(first, ncell)
+        ptr = base[page_of] + 8 + 2 * i
+        off = (buf[ptr].astype(np.int64) << 8) | buf[ptr + 1]
+        if total and (int(off.min()) < 8 or int(off.max()) >= usable):
+            raise PagesUnusableError("a cell lies outside its page")
+        pos = base[page_of] + off
+        psize, psize_len = varint(buf, pos)
+        pos = pos + psize_len
+        rec = pos + varint_len(buf, pos)  # the rowids: see _check_order
+        st_id, st_topic, st_t, st_data, cur = _header(buf, rec)
+        if not (bool((st_id == 0).all()) and bool((st_topic <= 9).all())
+                and bool((st_t <= 9).all()) and bool((st_topic != 7).all())
+                and bool((st_t != 7).all()) and bool((st_data >= 12).all())
+                and bool((st_data % 2 == 0).all())):
+            raise PagesUnusableError("a record is not (NULL, integer, integer, blob)")
+        topic = bigendian(buf, cur, st_topic)
+        at_t = cur + _INT_WIDTH[st_topic]
+        t = bigendian(buf, at_t, st_t)
+        start = at_t + _INT_WIDTH[st_t]
+        size = (st_data - 12) // 2
+        if not bool((start + size - rec == psize).all()):
+            raise PagesUnusableError("a record's size differs from its cell's")
+        # a payload larger than the page keeps a local part and continues elsewhere
+        over = psize > usable - 35
+        firstpage = np.zeros(total, dtype=np.int64)
+        local_end = rec + psize
+        if bool(over.any()):
+            m = ((usable - 12) * 32 // 255) - 23
+            k = m + (psize[over] - m) % (usable - 4)
+            keep = np.where(k <= usable - 35, k, m)
+            local_end[over] = rec[over] + keep
+            at = local_end[over][:, None] + np.arange(4)
+            firstpage[over] = (buf[at].astype(np.int64) << np.array([24, 16, 8, 0])).sum(axis=1)
+            if bool((start[over] > local_end[over]).any()):
+                raise PagesUnusableError("a record header continues on an overflow page")
+        page_end = base[page_of] + usable
+        if bool((local_end + np.where(over, 4, 0) > page_end).any()):
+            raise PagesUnusableError("a cell runs past its page")
+        ends = np.flatnonzero(ncell)
+        edge = np.concatenate([first[ends], first[ends] + ncell[ends] - 1])
+        rowid_edge, _ln = varint(buf, pos[edge])
+        k = ends.shape[0]
+        lo, hi = rowid_edge[:k], rowid_edge[k:]
+        if k and not (bool((lo <= hi).all()) and bool((lo[1:] > hi[:-1]).all())
+                      and int(lo[0]) > self.last_rowid):
+            raise PagesUnusableError("rowids out of order across the leaves")
+        if k:
+            self.last_rowid = int(hi[-1])
+        return Batch(buf, self.last_rowid, topic, t, start,
+                     np.where(over, local_end - start, size), size, over, firstpage)
+
+    def payload(self, batch: Batch, i: int) -> bytes:
+        """The whole payload of cell ``i`` (following its overflow pages)."""
+        s = int(batch.start[i])
+        total = int(batch.full[i])
+        out = bytearray(batch.buf[s : s + int(batch.size[i])].tobytes())
+        no = int(batch.first[i])
+        seen = 0
+        while len(out) < total:
+            p = self._page(no)
+            seen += 1
+            if seen > self.npages:
+                raise PagesUnusableError("an overflow chain loops")
+            no = int.from_bytes(p[:4].tobytes(), "big")
+            out += p[4 : 4 + min(self.usable - 4, total - len(out))].tobytes()
+        return bytes(out)
+
+
+def _header(buf: U8, rec: I64) -> tuple[I64, I64, I64, I64, I64]:
+    """Serial types of the four columns of the records at ``rec`` and where their values
+    begin (one 8-byte read when every header is 5 or 6 bytes, as for blobs under 8 KiB)."""
+    w = strided(buf, ">u8")[rec].astype(np.int64)  # top bit: the header size (< 0x80)
+    b = [(w >> (56 - 8 * i)) & 0xFF for i in range(6)]  # h, id, topic, t, d0, d1
+    small = b[4] < 0x80
+    if (bool((np.where(small, b[0] == 5, (b[0] == 6) & (b[5] < 0x80))).all())
+            and bool(((b[1] | b[2] | b[3]) < 0x80).all())):
+        data = np.where(small, b[4], ((b[4] & 0x7F) << 7) | b[5])
+        return b[1], b[2], b[3], data, rec + b[0]
+    hsize, ln = varint(buf, rec)
+    cur = rec + ln
+    types = []
+    for _col in range(4):
+        st, ln = varint(buf, cur)
+        types.append(st)
+        cur = cur + ln
+    if not bool((cur - rec == hsize).all()):
+        raise PagesUnusableError("a record does not hold exactly four columns")
+    return types[0], types[1], types[2], types[3], cur
+
+
+def varint(buf: U8, pos: I64) -> tuple[I64, I64]:
+    """SQLite varints (1-9 bytes, big-endian 7-bit groups, the 9th byte whole) at byte
+    offsets ``pos`` of ``buf``: (values, lengths)."""
+    b0 = buf[pos]
+    val = b0.astype(np.int64)
+    ln = np.ones(pos.shape[0], dtype=np.int64)
+    more = np.flatnonzero(b0 & 0x80)
+    if more.shape[0] == 0:
+        return val, ln
+    p = pos[more]
+    b1 = buf[p + 1]
+    if not bool((b1 & 0x80).any()):  # two bytes (payload sizes, blob serial types)
+        val[more] = ((val[more] & 0x7F) << 7) | b1
+        ln[more] = 2
+        return val, ln
+    if p.shape[0] == 0:
+        return val, ln
+    raw = buf[p[:, None] + np.arange(9)].astype(np.int64)
+    cont = raw[:, :8] >= 0x80
+    n = np.where(cont.all(axis=1), 9, np.argmin(cont, axis=1) + 1)
+    v = np.zeros(p.shape[0], dtype=np.int64)
+    for j in range(9):
+        on = j < n
+        step = (v << 8) | raw[:, j] if j == 8 else (v << 7) | (raw[:, j] & 0x7F)
+        v = np.where(on, step, v)
+    val[more] = v
+    ln[more] = n
+    return val, ln
+
+
+def varint_len(buf: U8, pos: I64) -> I64:
+    """Lengths of the varints at ``pos`` (their values unread)."""
+    w = strided(buf, ">u4")[pos]  # the continuation bits of the first four bytes
+    c = (w >> np.array(31, np.uint32)) & 1
+    ln = 1 + c.astype(np.int64)
+    for shift in (23, 15):
+        c &= (w >> np.array(shift, np.uint32)) & 1
+        ln += c
+    c &= (w >> np.array(7, np.uint32)) & 1
+    long = np.flatnonzero(c)
+    if long.shape[0]:  # five bytes or more (rowids past 2^28)
+        ln[long] = 4 + _slow_len(buf, pos[long] + 4)
+    return ln
+
+
+def _slow_len(buf: U8, pos: I64) -> I64:
+    ln = np.ones(pos.shape[0], dtype=np.int64)
+    going = buf[pos] >= 0x80
+    for j in range(1, 5):
+        if not going.any():
+            break
+        ln += going
+        going &= buf[pos + j] >= 0x80
+    return ln
+
+
+def bigendian(buf: U8, pos: I64, serial: I64) -> I64:
+    """Integers of SQLite serial types ``serial`` (1-6: 1-8 bytes two's complement,
+    8: 0, 9: 1) at ``pos``."""
+    out = np.zeros(pos.shape[0], dtype=np.int64)
+    if pos.shape[0] == 0:
+        return out
+    kinds = np.flatnonzero(np.bincount(serial, minlength=10)).tolist()
+    for st in kinds:
+        sel = slice(None) if len(kinds) == 1 else np.flatnonzero(serial == st)
+        if st in (8, 9):
+            out[sel] = st - 8
+            continue
+        w = int(_INT_WIDTH[st])
+        at = pos[sel]
+        if w in (1, 2, 4, 8):
+            out[sel] = strided(buf, f">i{w}")[at]
+            continue
+        raw = buf[at[:, None] + np.arange(w)].astype(np.int64)
+        v = np.zeros(raw.shape[0], dtype=np.int64)
+        for j in range(w):
+            v = (v << 8) | raw[:, j]
+        out[sel] = np.where(v >= (1 << (8 * w - 1)), v - (1 << (8 * w)), v)
+    return out
+
+
+__all__ = ["BATCH_PAGES", "Batch", "Pages", "PagesUnusableError", "bigendian", "table_matches",
+           "varint", "varint_len"]
