@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from dsreplay.errors import DataError
 from dsreplay.readers import Series
+from dsreplay.streams._kernels import clock_order, count_steps_over, seconds_since, unit_quaternions
 from dsreplay.streams.series import Streams
 
 FloatArray = NDArray[np.float64]
@@ -47,13 +48,22 @@ def gap_stats(t_ns: IntArray) -> dict[str, float | int | None]:
     if t_ns.shape[0] < 2:
         return {"median_period": None, "rate": None, "max_gap": None, "n_gaps": 0,
                 "duration": 0.0}
-    d = np.diff(t_ns).astype(np.float64) / 1e9
-    med = float(np.median(d))
+    # the median and the max of np.diff(t_ns) / 1e9, taken on the integers (the conversion
+    # keeps the order): the same numbers without the float copy
+    d = np.diff(np.asarray(t_ns, dtype=np.int64))
+    mx = float(d.max()) / 1e9
+    h = d.shape[0] // 2
+    if d.shape[0] % 2:
+        d.partition(h)
+        med = float(d[h]) / 1e9
+    else:
+        d.partition([h - 1, h])
+        med = (float(d[h - 1]) / 1e9 + float(d[h]) / 1e9) / 2.0
     return {
         "median_period": med,
         "rate": (1.0 / med) if med > 0 else None,
-        "max_gap": float(d.max()),
-        "n_gaps": int((d > GAP_FACTOR * med).sum()) if med > 0 else 0,
+        "max_gap": mx,
+        "n_gaps": int(count_steps_over(t_ns, GAP_FACTOR * med)) if med > 0 else 0,
         "duration": float(t_ns[-1] - t_ns[0]) / 1e9,
     }
 
@@ -63,7 +73,7 @@ def _same_clock(src_ns: IntArray, dst_ns: IntArray) -> slice | None:
     source's own stamps (a sensor logged on the pose's clock) and the source's stamps strictly
     increase (np.interp then finds each x at its own xp[j]), else None."""
     n = dst_ns.shape[0]
-    if n == 0 or src_ns.shape[0] < n or not bool(np.all(np.diff(src_ns) > 0)):
+    if n == 0 or src_ns.shape[0] < n or clock_order(src_ns) != 2:
         return None
     i0 = int(np.searchsorted(src_ns, dst_ns[0], side="left"))
     if i0 + n > src_ns.shape[0] or not np.array_equal(src_ns[i0:i0 + n], dst_ns):
@@ -148,11 +158,14 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
             "try streams.time_source = \"log\" (--set streams.time_source=log) or check the "
             "topics")
     keep: slice | NDArray[np.bool_]
-    if bool(np.all(np.diff(pose.t_ns) >= 0)):  # ordered stamps: the overlap is a run (a view)
+    if clock_order(pose.t_ns) >= 1:  # ordered stamps: the overlap is a run (a view)
         keep = slice(int(np.searchsorted(pose.t_ns, lo, "left")),
                      int(np.searchsorted(pose.t_ns, hi, "right")))
+        clipped = {"pose_before": keep.start, "pose_after": pose.t_ns.shape[0] - keep.stop}
     else:
         keep = (pose.t_ns >= lo) & (pose.t_ns <= hi)
+        clipped = {"pose_before": int((pose.t_ns < lo).sum()),
+                   "pose_after": int((pose.t_ns > hi).sum())}
     clock = pose.t_ns[keep]
     if clock.shape[0] < 2:
         raise DataError(f"only {clock.shape[0]} pose samples lie in the overlap of the streams "
@@ -163,21 +176,30 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
     position = np.ascontiguousarray(pose_v[:, [pose.columns.index(c) for c in ("x", "y", "z")]])
     orientation = None
     if pose.has("qx", "qy", "qz", "qw"):
-        q = pose_v[:, [pose.columns.index(c) for c in ("qx", "qy", "qz", "qw")]]
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            norm = np.linalg.norm(q, axis=1, keepdims=True)
-            orientation = np.ascontiguousarray(q / norm)
-    w = np.full((n, 6), np.nan)
+        q_idx = [pose.columns.index(c) for c in ("qx", "qy", "qz", "qw")]
+        q_src = np.asarray(pose_v, dtype=np.float64)
+        if q_idx != list(range(q_idx[0], q_idx[0] + 4)):
+            q_src, q_idx = np.ascontiguousarray(q_src[:, q_idx]), [0]
+        orientation = unit_quaternions(q_src, q_idx[0])
     names = ("fx", "fy", "fz", "tx", "ty", "tz")
     have = [c for c in names if c in wrench.columns]
     same = _same_clock(wrench.t_ns, clock)
-    if same is not None:  # the wrench on the pose's clock: its values, no interpolation
+    whole = tuple(wrench.columns) == names  # the six columns in order: no reordering
+    w: FloatArray
+    if same is not None and whole:  # the wrench on the pose's clock: its values as they are
+        w = np.ascontiguousarray(wrench.values[same], dtype=np.float64)
+    elif same is not None:
+        w = np.full((n, 6), np.nan)
         for c in have:
             w[:, names.index(c)] = wrench.values[same, wrench.columns.index(c)]
     else:
         w_i = interp_linear(wrench.t_ns, _cols(wrench, tuple(have)), clock, origin)
-        for j, c in enumerate(have):
-            w[:, names.index(c)] = w_i[:, j]
+        if whole:
+            w = w_i
+        else:
+            w = np.full((n, 6), np.nan)
+            for j, c in enumerate(have):
+                w[:, names.index(c)] = w_i[:, j]
     if len(have) < 6:
         missing = ", ".join(c for c in names if c not in have)
         warnings.append(f"wrench {wrench.topic} has no {missing}: those columns are NaN")
@@ -200,7 +222,9 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
             warnings.append(f"extra {name} ({s.topic}) covers {s.t_ns[0] / 1e9:.3f}.."
                             f"{s.t_ns[-1] / 1e9:.3f} s, not the whole clock: outside it is "
                             "NaN (numbers) or held (modes)")
-    gaps = {"pose": gap_stats(pose.t_ns), "wrench": gap_stats(wrench.t_ns)}
+    gaps = {"pose": gap_stats(pose.t_ns)}
+    gaps["wrench"] = (dict(gaps["pose"]) if np.array_equal(wrench.t_ns, pose.t_ns)
+                      else gap_stats(wrench.t_ns))
     if twist is not None:
         gaps["twist"] = gap_stats(twist.t_ns)
     for k, g in gaps.items():
@@ -221,14 +245,13 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
         "gaps": gaps,
         "overlap": {"start": lo / 1e9, "end": hi / 1e9, "duration": overlap,
                     "log_span": span},
-        "clipped": {"pose_before": int((pose.t_ns < lo).sum()),
-                    "pose_after": int((pose.t_ns > hi).sum())},
+        "clipped": clipped,
         "clock": "pose",
         "t0_ns": origin,
         "extras_columns": extra_cols,
     }
     streams = Streams(
-        t=(clock - origin).astype(np.float64) / 1e9, position=position, wrench=w,
+        t=seconds_since(clock, origin), position=position, wrench=w,
         velocity=velocity, axes=tuple(inp.axes), t0=origin / 1e9, orientation=orientation,
         extras=extras, info=info,
     )

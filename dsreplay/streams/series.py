@@ -54,7 +54,7 @@ class Streams:
         n = t.shape[0] if t.ndim == 1 else -1
         if n < 2:
             raise DataError("streams need at least 2 samples on a 1-D clock")
-        if not np.all(np.diff(t) > 0):
+        if not np.all(t[1:] > t[:-1]):  # np.diff(t) > 0, without the float copy
             raise DataError("stream times must be strictly increasing")
         for name, arr, width in (
             ("position", self.position, 3),
@@ -96,7 +96,9 @@ class Streams:
     @cached_property
     def force_norm(self) -> FloatArray:
         """(N,) ||F_ext|| of the force part, the quantity the adaptation gate thresholds."""
-        f = np.nan_to_num(self.wrench[:, :3])
+        f = np.array(self.wrench[:, :3], dtype=np.float64, order="C")
+        if not np.isfinite(f).all():  # np.nan_to_num's copy, in one pass when all is finite
+            np.nan_to_num(f, copy=False)
         return _frozen(np.asarray(np.sqrt(np.einsum("ij,ij->i", f, f)), dtype=np.float64))
 
     @property

@@ -34,14 +34,25 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import median_filter
 
 from dsreplay.errors import ConfigError, DataError
+from dsreplay.streams._kernels import (
+    finite_columns,
+    magnitude_flags,
+    max_step,
+    nonfinite_rows,
+    out_of_range_rows,
+    pose_flags,
+    spikes,
+)
 from dsreplay.streams.series import Streams
 from dsreplay.validation import Interval, Table, check, check_keys
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+_ALL3 = np.arange(3, dtype=np.int64)
+_NONE = np.zeros(0, dtype=np.int64)
 
 _POSITIVE = [Interval(Real, 0, None, closed="neither")]
 _FRACTION = [Interval(Real, 0, 1, closed="right")]
@@ -102,6 +113,8 @@ def _islands(t: FloatArray, limits: Limits) -> BoolArray:
     bad = np.zeros(n, dtype=bool)
     if n < 3:
         return bad
+    if max_step(t) <= limits.time_gap:  # no gap can cut: the median is not needed
+        return bad
     d = np.diff(t)
     med = float(np.median(d))
     gap = max(limits.time_gap, 1000.0 * med)
@@ -129,11 +142,11 @@ def _spikes(t: FloatArray, x: FloatArray, limits: Limits) -> BoolArray:
     n = t.shape[0]
     if n < 5:
         return np.zeros(n, dtype=bool)
-    ref = median_filter(x, size=(5, 1), mode="nearest")
-    dev = np.linalg.norm(x - ref, axis=1)
-    idx = np.arange(n)
-    span = t[np.minimum(idx + 2, n - 1)] - t[np.maximum(idx - 2, 0)]
-    return np.asarray(dev > np.maximum(limits.jump, limits.speed * span), dtype=bool)
+    return np.asarray(spikes(_f64(t), _f64(x), limits.jump, limits.speed), dtype=bool)
+
+
+def _f64(a: NDArray[Any]) -> FloatArray:
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _nonfinite(a: FloatArray) -> BoolArray:
@@ -205,9 +218,7 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
     rejected: dict[str, dict[str, int]] = {}
 
     island = _islands(t, lim)
-    nonfinite = _nonfinite(pos)
-    with np.errstate(invalid="ignore"):
-        far = ~nonfinite & (_norm(np.nan_to_num(pos, posinf=0.0, neginf=0.0)) > lim.position)
+    nonfinite, far = pose_flags(_f64(pos), lim.position)
     ok = ~(island | nonfinite | far)
     jump = np.zeros(n0, dtype=bool)
     if ok.all() and n0 >= 5:  # H11: no copies of a clean log
@@ -224,23 +235,19 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
     all_kept = bool(keep.all())
 
     wrench = np.asarray(streams.wrench, dtype=np.float64)  # H11: copied where it is changed
-    finite_cols = np.asarray(np.isfinite(wrench if all_kept else wrench[keep]).any(axis=0))
+    finite_cols = finite_columns(_f64(wrench), keep, all_kept)
     present = [j for j in range(6) if finite_cols[j]]
-    w_bad = np.zeros(n0, dtype=bool)
-    w_nonfinite = ~np.isfinite(wrench[:, present]).all(axis=1) if present else w_bad
-    fcols = [j for j in present if j < 3]
-    tcols = [j for j in present if j >= 3]
-    with np.errstate(invalid="ignore"):
-        w_force = (_norm(np.nan_to_num(wrench[:, fcols])) > lim.force) if fcols else w_bad
-        w_torque = (_norm(np.nan_to_num(wrench[:, tcols])) > lim.torque) if tcols else w_bad
+    fcols = np.array([j for j in present if j < 3], dtype=np.int64)
+    tcols = np.array([j for j in present if j >= 3], dtype=np.int64)
+    w_nonfinite, w_force, w_torque = magnitude_flags(_f64(wrench), fcols, lim.force, tcols,
+                                                     lim.torque)
     w_bad = (w_nonfinite | w_force | w_torque) & keep
     velocity = None if streams.velocity is None else np.asarray(streams.velocity,
                                                                 dtype=np.float64)
     v_bad = np.zeros(n0, dtype=bool)
     if velocity is not None:
-        v_nonfinite = _nonfinite(velocity)
-        with np.errstate(invalid="ignore"):
-            v_fast = _norm(np.nan_to_num(velocity)) > lim.speed
+        v_nonfinite, v_fast, _ = magnitude_flags(_f64(velocity), _ALL3, lim.speed, _NONE,
+                                                 0.0)
         v_bad = (v_nonfinite | v_fast) & keep
         if v_bad.any():
             rejected["twist"] = {"samples": int(v_bad.sum()),
@@ -254,7 +261,7 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
         if bad.any():
             _too_few(name, int(bad.sum()), n, n - int(bad.sum()), lim,
                      _describe({name: rejected[name]}))
-    tk = t[keep]
+    tk = t[keep] if w_bad.any() or v_bad.any() else t
     if w_bad.any():
         wrench = wrench.copy()
         sub = wrench[keep]
@@ -272,9 +279,7 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
             extras[name] = arr if a.shape[:1] != (n0,) else a[keep]
             continue
         a = a if all_kept else a[keep]
-        af = a.astype(np.float64, copy=False).reshape(n, -1)
-        with np.errstate(invalid="ignore"):
-            e_bad = _nonfinite(af) | (np.abs(np.nan_to_num(af)) > lim.extra).any(axis=1)
+        e_bad = out_of_range_rows(_f64(a.reshape(n, -1)), lim.extra)
         if not e_bad.any():
             extras[name] = a
             continue
@@ -287,8 +292,9 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
         extras[name] = _fill_runs(a, e_bad)
     orientation = streams.orientation
     if orientation is not None:
-        o = np.asarray(orientation, dtype=np.float64)[keep]
-        o_bad = _nonfinite(o)
+        o = np.asarray(orientation, dtype=np.float64)
+        o = o if all_kept else o[keep]
+        o_bad = nonfinite_rows(o)[0]
         orientation = None if o_bad.all() else (_fill_runs(o, o_bad) if o_bad.any() else o)
 
     info = dict(streams.info)

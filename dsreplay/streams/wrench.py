@@ -30,6 +30,7 @@ from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
 from dsreplay.readers import Series
+from dsreplay.streams._kernels import block_medians, block_spread, masked_medians, near_rows
 from dsreplay.streams.tf import TfTree
 from dsreplay.validation import Interval, NoneValue, Options, Table, Vector, check
 
@@ -96,16 +97,15 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArr
     w = int(np.clip(round(QUIET_BLOCK_S * (n - 1) / span) if span > 0 else 5, 3, n // 2))
     k = n // w
     blocks = f[: k * w].reshape(k, w, 3)
-    if np.isfinite(blocks).all():  # the same values as the nan-functions, at half the cost
-        spread = np.sqrt(np.sum(np.var(blocks, axis=1), axis=1))
-        med = np.median(blocks, axis=1)
+    finite = bool(np.isfinite(blocks).all())
+    if finite:  # compiled, the same values as numpy's (medians of the calm blocks only)
+        spread = block_spread(f, k, w)
     else:
         spread = np.sqrt(np.nansum(np.nanvar(blocks, axis=1), axis=1))
-        med = np.nanmedian(blocks, axis=1)
     calm = np.flatnonzero(spread <= np.nanmedian(spread))
     if calm.shape[0] > 1500:  # pairwise distances below: bound the work (18 MB)
         calm = calm[np.linspace(0, calm.shape[0] - 1, 1500).astype(int)]
-    m = med[calm]
+    m = block_medians(f, calm, w) if finite else np.nanmedian(blocks, axis=1)[calm]
     m = m[np.isfinite(m).all(axis=1)]
     if m.shape[0] == 0:
         return np.full(6, np.nan), 0
@@ -124,16 +124,16 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArr
     b = centres[best]
     quiet = np.ones(n, dtype=bool)
     for _ in range(5):
-        quiet = np.linalg.norm(f - b, axis=1) < 0.5 * gate
+        quiet = near_rows(f, b, 0.5 * gate)
         if quiet.sum() < 4:
             break
-        nb = np.median(f[quiet], axis=0)
+        nb, _finite = masked_medians(wrench, quiet, 0, 3)
         if np.allclose(nb, b, atol=1e-9):
             break
         b = nb
     q = quiet if quiet.sum() >= 4 else np.ones(n, dtype=bool)
-    tb = (np.median(wrench[q, 3:], axis=0) if np.isfinite(wrench[q, 3:]).all()
-          else np.full(3, np.nan))
+    tq, t_finite = masked_medians(wrench, q, 3, wrench.shape[1])
+    tb = tq if t_finite else np.full(3, np.nan)
     return np.concatenate([b, tb]), int(q.sum())
 
 
@@ -149,9 +149,6 @@ def prepare_wrench(series: Series, tree: TfTree | None, base: str | None,
     warnings, and a JSON-ready summary for ``Streams.info["wrench"]``."""
     frame = series.frame_id.strip().strip("/")
     base_n = base.strip().strip("/") if base else None
-    w = np.array(series.values, dtype=np.float64)
-    if w.shape[1] == 3:
-        w = np.column_stack([w, np.full((w.shape[0], 3), np.nan)])
     notes: list[str] = []
     warnings: list[str] = []
     info: dict[str, Any] = {"topic": series.topic, "frame_logged": frame, "frame": frame,
@@ -167,6 +164,11 @@ def prepare_wrench(series: Series, tree: TfTree | None, base: str | None,
         where = "in the tf tree" if tree is not None and tree.edges else "(the log has no tf)"
         warnings.append(f"wrench {series.topic}: frame_id {frame!r} differs from the base "
                         f"frame {base_n!r} and no transform links them {where}: used as logged")
+    w = np.asarray(series.values, dtype=np.float64)
+    if w.shape[1] == 3:
+        w = np.column_stack([w, np.full((w.shape[0], 3), np.nan)])
+    elif w is series.values and (opts.tool_mass or opts.bias != "none" or rot is not None):
+        w = w.copy()  # changed in place below; unchanged, the logged values are used as-is
     topic = series.topic
     if opts.tool_mass:
         g_s = (rot.inv().apply(opts.tool_mass * GRAVITY) if rot is not None

@@ -1,0 +1,315 @@
+"""Compiled passes over the streams (numba), one pass where numpy made several.
+
+Each kernel does the floating-point operations of the numpy expression it replaces, in the
+same order (sums of squares accumulate column after column, as ``np.sum(..., axis=1)``
+does; medians are exact order statistics, the mean of the two middle ones for an even
+count), so the results are bit-identical to it: tests/test_validate_fast.py compares each
+with that numpy expression, kept there as the reference.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+_BIG = float(np.finfo(np.float64).max)
+"""What ``np.nan_to_num`` puts for +inf (and its negative for -inf)."""
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def clock_order(t: Any) -> int:
+    """2 if ``t`` strictly increases, 1 if it never decreases, 0 otherwise
+    (``np.all(np.diff(t) > 0)``, ``np.all(np.diff(t) >= 0)``)."""
+    out = 2
+    for i in range(1, t.shape[0]):
+        if t[i] > t[i - 1]:
+            continue
+        if t[i] == t[i - 1]:
+            out = 1
+        else:
+            return 0
+    return out
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def max_step(t: FloatArray) -> float:
+    """``np.diff(t).max()`` of a finite clock with at least 2 samples."""
+    m = t[1] - t[0]
+    for i in range(2, t.shape[0]):
+        d = t[i] - t[i - 1]
+        m = max(m, d)
+    return float(m)
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def count_steps_over(t_ns: Any, threshold: float) -> int:
+    """``((np.diff(t_ns).astype(float) / 1e9) > threshold).sum()``."""
+    c = 0
+    for i in range(1, t_ns.shape[0]):
+        if float(t_ns[i] - t_ns[i - 1]) / 1e9 > threshold:
+            c += 1
+    return c
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def pose_flags(pos: FloatArray, limit: float) -> tuple[BoolArray, BoolArray]:
+    """Rows with a non-finite value, and finite rows farther than ``limit`` from the origin
+    (``||nan_to_num(pos)|| > limit``)."""
+    n, c = pos.shape
+    nonfinite = np.zeros(n, dtype=np.bool_)
+    far = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        s = 0.0
+        bad = False
+        for j in range(c):
+            v = pos[i, j]
+            if not np.isfinite(v):
+                bad = True
+                v = 0.0
+            s += v * v
+        nonfinite[i] = bad
+        far[i] = (not bad) and np.sqrt(s) > limit
+    return nonfinite, far
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def _norm_over(a: FloatArray, i: int, cols: Any) -> tuple[float, bool]:
+    """||nan_to_num(a[i, cols])|| and whether a value was non-finite."""
+    s = 0.0
+    bad = False
+    for j in cols:
+        v = a[i, j]
+        if not np.isfinite(v):
+            bad = True
+            if np.isnan(v):
+                v = 0.0
+            elif v > 0:
+                v = _BIG
+            else:
+                v = -_BIG
+        s += v * v
+    return np.sqrt(s), bad
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def magnitude_flags(a: FloatArray, cols_a: Any, limit_a: float, cols_b: Any, limit_b: float
+                    ) -> tuple[BoolArray, BoolArray, BoolArray]:
+    """Rows with a non-finite value in ``cols_a`` or ``cols_b``, and rows whose
+    ``||nan_to_num(a[:, cols])||`` exceeds the limit, for each group of columns."""
+    n = a.shape[0]
+    nonfinite = np.zeros(n, dtype=np.bool_)
+    over_a = np.zeros(n, dtype=np.bool_)
+    over_b = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        na, bad_a = _norm_over(a, i, cols_a)
+        nb, bad_b = _norm_over(a, i, cols_b)
+        nonfinite[i] = bad_a or bad_b
+        over_a[i] = na > limit_a
+        over_b[i] = nb > limit_b
+    return nonfinite, over_a, over_b
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def finite_columns(a: FloatArray, keep: BoolArray, all_kept: bool) -> BoolArray:
+    """``np.isfinite(a if all_kept else a[keep]).any(axis=0)``."""
+    n, c = a.shape
+    out = np.zeros(c, dtype=np.bool_)
+    left = c
+    for i in range(n):
+        if not all_kept and not keep[i]:
+            continue
+        for j in range(c):
+            if not out[j] and np.isfinite(a[i, j]):
+                out[j] = True
+                left -= 1
+        if left == 0:
+            break
+    return out
+
+
+@njit(cache=True, error_model="numpy", inline="always")  # type: ignore[misc]
+def _median5(a: float, b: float, c: float, d: float, e: float) -> float:
+    """The third smallest of five finite values, branch-free: the middle two of a..d are
+    max(p, r) and min(q, s) (p, q and r, s the sorted pairs), and the median of five is e
+    clamped between them."""
+    p, q = min(a, b), max(a, b)
+    r, s = min(c, d), max(c, d)
+    u, v = max(p, r), min(q, s)
+    return min(max(e, min(u, v)), max(u, v))
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def spikes(t: FloatArray, x: FloatArray, jump: float, speed: float) -> BoolArray:
+    """``||x - median_filter(x, (5, 1), mode="nearest")|| > max(jump, speed * span)`` with
+    span the time across the 5 samples (clipped at the ends); ``x`` finite, n >= 5."""
+    n, c = x.shape
+    s = np.zeros(n)
+    col = np.empty(n)
+    for j in range(c):  # column after column, as np.linalg.norm(..., axis=1) sums
+        for i in range(n):
+            col[i] = x[i, j]
+        for i in range(2, n - 2):
+            d = col[i] - _median5(col[i - 2], col[i - 1], col[i], col[i + 1], col[i + 2])
+            s[i] += d * d
+        for i in (0, 1, n - 2, n - 1):
+            i0, i1 = max(i - 2, 0), max(i - 1, 0)
+            i3, i4 = min(i + 1, n - 1), min(i + 2, n - 1)
+            d = col[i] - _median5(col[i0], col[i1], col[i], col[i3], col[i4])
+            s[i] += d * d
+    out = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        thr = max(speed * (t[min(i + 2, n - 1)] - t[max(i - 2, 0)]), jump)
+        out[i] = np.sqrt(s[i]) > thr
+    return out
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def unit_quaternions(a: FloatArray, c0: int) -> FloatArray:
+    """``q / np.linalg.norm(q, axis=1, keepdims=True)`` with ``q = a[:, c0:c0 + 4]``."""
+    n = a.shape[0]
+    out = np.empty((n, 4))
+    for i in range(n):
+        q0, q1, q2, q3 = a[i, c0], a[i, c0 + 1], a[i, c0 + 2], a[i, c0 + 3]
+        r = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        out[i, 0] = q0 / r
+        out[i, 1] = q1 / r
+        out[i, 2] = q2 / r
+        out[i, 3] = q3 / r
+    return out
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def nonfinite_rows(a: FloatArray) -> tuple[BoolArray, bool]:
+    """``~np.isfinite(a).all(axis=1)`` and whether any row is so."""
+    n, c = a.shape
+    out = np.zeros(n, dtype=np.bool_)
+    found = False
+    for i in range(n):
+        for j in range(c):
+            if not np.isfinite(a[i, j]):
+                out[i] = True
+                found = True
+                break
+    return out, found
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def exact_median(buf: FloatArray) -> float:
+    """``np.median`` of a 1-D ``buf`` without NaN (``buf`` is left as it is)."""
+    n = buf.shape[0]
+    h = n // 2
+    p = np.partition(buf, h)
+    if n % 2:
+        return float(p[h])
+    lo = p[0]
+    for i in range(1, h):
+        lo = max(lo, p[i])
+    return float((lo + p[h]) / 2.0)
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def block_spread(f: FloatArray, k: int, w: int) -> FloatArray:
+    """``sqrt(sum(var(f[:k*w].reshape(k, w, c), axis=1), axis=1))``, the spread of each
+    block of ``w`` rows (finite ``f``)."""
+    c = f.shape[1]
+    out = np.empty(k)
+    for b in range(k):
+        tot = 0.0
+        for j in range(c):
+            s = 0.0
+            for i in range(b * w, (b + 1) * w):
+                s += f[i, j]
+            mean = s / w
+            s2 = 0.0
+            for i in range(b * w, (b + 1) * w):
+                d = f[i, j] - mean
+                s2 += d * d
+            tot += s2 / w
+        out[b] = np.sqrt(tot)
+    return out
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def block_medians(f: FloatArray, blocks: Any, w: int) -> FloatArray:
+    """``np.median(f[b*w:(b+1)*w], axis=0)`` for each block index in ``blocks`` (finite)."""
+    c = f.shape[1]
+    out = np.empty((len(blocks), c))
+    buf = np.empty(w)
+    for r in range(len(blocks)):
+        b = blocks[r]
+        for j in range(c):
+            for i in range(w):
+                buf[i] = f[b * w + i, j]
+            out[r, j] = exact_median(buf)
+    return out
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def near_rows(f: FloatArray, centre: FloatArray, radius: float) -> BoolArray:
+    """``np.linalg.norm(f - centre, axis=1) < radius``."""
+    n, c = f.shape
+    out = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        s = 0.0
+        for j in range(c):
+            d = f[i, j] - centre[j]
+            s += d * d
+        out[i] = np.sqrt(s) < radius
+    return out
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def masked_medians(a: FloatArray, rows: BoolArray, col0: int, col1: int
+                   ) -> tuple[FloatArray, bool]:
+    """``np.median(a[rows, col0:col1], axis=0)`` (NaN for a column holding a NaN) and
+    whether every value there is finite."""
+    m = 0
+    for i in range(rows.shape[0]):
+        if rows[i]:
+            m += 1
+    out = np.empty(col1 - col0)
+    buf = np.empty(m)
+    finite = True
+    for j in range(col0, col1):
+        k = 0
+        nan = False
+        for i in range(rows.shape[0]):
+            if rows[i]:
+                v = a[i, j]
+                if not np.isfinite(v):
+                    finite = False
+                    nan = nan or np.isnan(v)
+                buf[k] = v
+                k += 1
+        out[j - col0] = np.nan if nan or m == 0 else exact_median(buf)
+    return out, finite
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def out_of_range_rows(a: FloatArray, limit: float) -> BoolArray:
+    """Rows with a non-finite value or one above ``limit`` in magnitude
+    (``~isfinite(a).all(1) | (abs(nan_to_num(a)) > limit).any(1)``)."""
+    n, c = a.shape
+    out = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        for j in range(c):
+            v = a[i, j]
+            if not np.isfinite(v) or abs(v) > limit:
+                out[i] = True
+                break
+    return out
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def seconds_since(t_ns: Any, origin: int) -> FloatArray:
+    """``(t_ns - origin).astype(np.float64) / 1e9``."""
+    out = np.empty(t_ns.shape[0])
+    for i in range(t_ns.shape[0]):
+        out[i] = float(t_ns[i] - origin) / 1e9
+    return out
