@@ -404,6 +404,27 @@ def lag_wald(beta: FloatArray, cov: FloatArray) -> float:
     return float(beta @ np.linalg.pinv(cov) @ beta)
 
 
+def velocity_batch(task: Task, x: FloatArray, thetas: FloatArray,
+                   modes: NDArray[np.int64]) -> FloatArray:
+    """f(x; Theta_k) (k, N, m) for each row of ``thetas`` (k, p): the forward differences'
+    DS calls in one. The built-in DS broadcast over a leading axis of Theta (one vectorised
+    call per mode, the same numbers as one call per row); any other DS is called per row."""
+    k, (n, m) = thetas.shape[0], x.shape
+    if task.kernel is not None:
+        out = np.empty((k, n, m))
+        one = modes.size > 0 and bool(np.all(modes == modes[0]))
+        for md in (modes[:1] if one else np.unique(modes)):
+            sel = slice(None) if one else modes == md
+            v = np.asarray(task.velocity(x[sel], thetas[:, None, :], int(md)))
+            if v.shape != out[:, sel].shape:
+                break
+            out[:, sel] = v
+        else:
+            return out
+    return np.stack([np.asarray(task.velocity_modes(x, th, modes), dtype=np.float64)
+                     for th in thetas])
+
+
 @dataclass(frozen=True)
 class _Fit:
     z: FloatArray
@@ -476,11 +497,12 @@ def _force_fit(task: Task, x: FloatArray, vsm: FloatArray, xddot: FloatArray, vh
         th = theta_of(z)
         fs = task.velocity_modes(x, th, modes)
         out = np.empty((nk * m, z.size))
+        dz = 1.5e-8 * np.maximum(1.0, np.abs(z[:nc]))
+        moved = np.tile(th, (nc, 1))
+        moved[np.arange(nc), cols] += dz * span
+        f_moved = velocity_batch(task, x, moved, modes)
         for j in range(nc):
-            dz = 1.5e-8 * max(1.0, abs(float(z[j])))
-            th2 = th.copy()
-            th2[cols[j]] += dz * span[j]
-            out[:, j] = (z[nc] * (task.velocity_modes(x, th2, modes) - fs)).ravel() / dz
+            out[:, j] = (z[nc] * (f_moved[j] - fs)).ravel() / dz[j]
         out[:, nc] = (fs - vsm).ravel()
         out[:, nc + 1:] = const
         return out
@@ -545,12 +567,8 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     vsm = acceleration(xdot, dt, accel_window, deriv=0, at=at)
     speed = np.linalg.norm(vsm, axis=1, keepdims=True)
     vhat = np.where(speed > MOVING_SPEED, vsm / np.maximum(speed, 1e-12), 0.0)
-    force = None if wrench is None else np.asarray(wrench, dtype=np.float64)
-    if force is not None:
-        # the force model's velocity: quartic smoothing (the quadratic one shrinks the cycle's
-        # velocity by (omega w)^4 / ..., which K_h (f* - xdot) turns into a bias of a and b)
-        force, vsm = force[::stride], acceleration(xdot, dt, accel_window, deriv=0, order=4,
-                                                   at=at)
+    force = None if wrench is None else np.asarray(wrench, dtype=np.float64)[::stride]
+    xdot_all = xdot
     if stride > 1:
         x, xdot, theta_robot, modes = (x[::stride], xdot[::stride], theta_robot[::stride],
                                        modes[::stride])
@@ -629,11 +647,12 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
             th = theta_of(z)
             f_star = f_star_at(z, th)
             out = np.empty((nk * m, z.size))
+            dz = 1.5e-8 * np.maximum(1.0, np.abs(z[:nc]))
+            moved = np.tile(th, (nc, 1))
+            moved[np.arange(nc), cols] += dz * span[cols]
+            f_moved = velocity_batch(task, xk, moved, mk)
             for j in range(nc):
-                dz = 1.5e-8 * max(1.0, abs(float(z[j])))
-                th2 = th.copy()
-                th2[cols[j]] += dz * span[cols[j]]
-                out[:, j] = (a * (task.velocity_modes(xk, th2, mk) - f_star)).ravel() / dz
+                out[:, j] = (a * (f_moved[j] - f_star)).ravel() / dz[j]
             if fit_alpha:
                 out[:, nc] = (f_star - frk).ravel()
             if lin is not None:
@@ -695,7 +714,10 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     kin = chosen
     frc: _ForceFit | None = None
     if force is not None and (model == "force" or (model == "auto" and kin is lag)):
-        frc = _force_fit(task, x[keep], vsm[keep], xddot[keep], vhat[keep], force[keep],
+        # the force model's velocity: quartic smoothing (the quadratic one shrinks the cycle's
+        # velocity by (omega w)^4 / ..., which K_h (f* - xdot) turns into a bias of a and b)
+        vsm4 = acceleration(xdot_all, dt, accel_window, deriv=0, order=4, at=at)
+        frc = _force_fit(task, x[keep], vsm4[keep], xddot[keep], vhat[keep], force[keep],
                          modes[keep], cols, theta_of, (kin.z[:nc], offset, span[cols],
                                                        params.lower[cols], params.upper[cols]),
                          method)
