@@ -603,19 +603,18 @@ class Log:
             for key, piece in self._source.pieces(sorted(by_key)):
                 for acc in by_key.get(key, []):
                     acc.add(chan_of[key], piece)
-            redo: set[int] = set(getattr(self._source, "unordered", ()))
+            redo = set(getattr(self._source, "unordered", ()))
             if redo:  # sqlite3 rows out of time order: read those topics again, sorted
-                for i, acc in enumerate(accs):
-                    if redo & {c.key for c in acc.channels}:
-                        accs[i] = _Acc(acc.req, acc.kind, acc.msgtype, acc.channels, self._cache)
-                        for ch in acc.channels:
-                            by_key[ch.key] = [accs[i] if a is acc else a for a in by_key[ch.key]]
-                keys = sorted(k for k in by_key if redo & {c.key for a in by_key[k]
-                                                            for c in a.channels})
+                again = [i for i, a in enumerate(accs) if redo & {c.key for c in a.channels}]
+                for i in again:
+                    a = accs[i]
+                    accs[i] = _Acc(a.req, a.kind, a.msgtype, a.channels, self._cache)
+                    a.parts, a.pre = [], None
+                keys = sorted({c.key for i in again for c in accs[i].channels})
                 for key, piece in self._source.sorted_pieces(keys):  # type: ignore[attr-defined]
-                    for acc in by_key.get(key, []):
-                        if acc.channels and redo & {c.key for c in acc.channels}:
-                            acc.add(chan_of[key], piece)
+                    for i in again:
+                        if any(c.key == key for c in accs[i].channels):
+                            accs[i].add(chan_of[key], piece)
         except DsreplayError:
             raise
         except Exception as err:  # safety net: never let a library exception escape

@@ -259,6 +259,7 @@ class Sqlite3Source(SourceState):
         :attr:`unordered`; :meth:`sorted_pieces` then reads it again, sorted."""
         want = set(keys)
         last: dict[int, int] = {}
+        self.unordered = set()
 
         def check(key: int, piece: RawPiece) -> tuple[int, RawPiece]:
             t = piece.log_time
