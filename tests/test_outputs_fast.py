@@ -76,3 +76,147 @@ def test_float32_verdicts_cover_both_answers() -> None:
     """The cases above are not all one answer (the test could not fail otherwise)."""
     verdicts = [reference_as_float32(v) is None for _, v in _cases()]
     assert 5 <= sum(verdicts) <= len(verdicts) - 5
+
+
+# -- min/max envelopes ------------------------------------------------------------------------
+
+def reference_fixed_envelope(t: np.ndarray, values: np.ndarray, k: int
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """The recording's envelope by numpy's argmin/argmax over (bucket, column, sample)."""
+    v = np.asarray(values, dtype=np.float64)
+    v2 = v.reshape(v.shape[0], -1)
+    n, c = v2.shape
+    nb = n // k if k >= 3 else 0
+    if nb == 0:
+        return t, v
+    body = v2[: nb * k].reshape(nb, k, c).transpose(0, 2, 1)
+    nan = np.isnan(body)
+    i_min = np.where(nan, np.inf, body).argmin(axis=2)
+    i_max = np.where(nan, -np.inf, body).argmax(axis=2)
+    first = np.take_along_axis(body, np.minimum(i_min, i_max)[..., None], 2)[..., 0]
+    second = np.take_along_axis(body, np.maximum(i_min, i_max)[..., None], 2)[..., 0]
+    out = np.empty((2 * nb, c))
+    out[0::2], out[1::2] = first, second
+    tb = t[: nb * k].reshape(nb, k)
+    tt = np.empty(2 * nb)
+    tt[0::2], tt[1::2] = tb[:, 0], tb[:, -1]
+    out = np.concatenate([out, v2[nb * k:]])
+    return np.concatenate([tt, t[nb * k:]]), (out if v.ndim == 2 else out[:, 0])
+
+
+def reference_page_envelope(t: np.ndarray, y: np.ndarray, max_points: int
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """The page's envelope by numpy's argmin/argmax over padded buckets (finite values)."""
+    n = t.shape[0]
+    if n <= max_points:
+        return t, y
+    buckets = max(1, max_points // 2)
+    edges = np.linspace(0, n, buckets + 1).astype(np.int64)
+    size = int(np.max(np.diff(edges)))
+    idx = edges[:-1, None] + np.arange(size)[None, :]
+    valid = idx < edges[1:, None]
+    idx = np.minimum(idx, n - 1)
+    vals = y[idx]
+    ok = valid & np.isfinite(vals)
+    imin = idx[np.arange(buckets), np.argmin(np.where(ok, vals, np.inf), axis=1)]
+    imax = idx[np.arange(buckets), np.argmax(np.where(ok, vals, -np.inf), axis=1)]
+    order = np.stack([np.minimum(imin, imax), np.maximum(imin, imax)], axis=1).ravel()
+    return t[order], y[order]
+
+
+def _series() -> list[tuple[str, np.ndarray]]:
+    rng = np.random.default_rng(3)
+    n = 20_003  # a partial last bucket
+    noisy = rng.normal(size=(n, 3))
+    holes = noisy.copy()
+    holes[rng.random((n, 3)) < 0.3] = np.nan
+    holes[100:140] = np.nan  # whole buckets of NaN
+    steps = np.repeat(rng.integers(0, 3, n // 7 + 1), 7)[:n].astype(np.float64)  # ties
+    infs = noisy.copy()
+    infs[::13, 0], infs[5::17, 1] = np.inf, -np.inf
+    infs[200:230, 2] = np.inf
+    return [("noisy", noisy), ("NaN holes", holes), ("ties", np.column_stack([steps] * 2)),
+            ("inf", infs), ("one column", noisy[:, 0]), ("constant", np.ones((n, 2)))]
+
+
+@pytest.mark.parametrize(("name", "v"), _series(), ids=[s[0] for s in _series()])
+@pytest.mark.parametrize("k", [3, 10, 25])
+def test_recording_envelope_is_the_argmin_argmax_one(name: str, v: np.ndarray, k: int) -> None:
+    from dsreplay.outputs.rerun_rec import envelope
+
+    t = np.arange(v.shape[0]) / 500.0
+    tt, out = envelope(t, v, k)
+    want_t, want = reference_fixed_envelope(t, v, k)
+    assert np.array_equal(tt, want_t)
+    assert out.shape == want.shape and np.array_equal(out, want, equal_nan=True), name
+
+
+@pytest.mark.parametrize(("name", "v"), _series(), ids=[s[0] for s in _series()])
+@pytest.mark.parametrize("max_points", [100, 5000, 7001])
+def test_page_envelope_is_the_argmin_argmax_one(name: str, v: np.ndarray,
+                                                max_points: int) -> None:
+    from dsreplay.outputs.html_report import envelope
+
+    y = np.ascontiguousarray(v.reshape(v.shape[0], -1)[:, -1])
+    t = np.arange(y.size) / 500.0
+    tt, out = envelope(t, y, max_points)
+    want_t, want = reference_page_envelope(t, y, max_points)
+    assert np.array_equal(tt, want_t)
+    assert np.array_equal(out, want, equal_nan=True), name
+
+
+# -- the page's numbers -----------------------------------------------------------------------
+
+def test_page_numbers_are_printf_g_with_null() -> None:
+    from dsreplay.outputs.html_report import num_array
+
+    rng = np.random.default_rng(5)
+    v = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-12, 12, 500),
+                        [0.0, -0.0, 1e300, -1e-300, 5e-324, np.nan, np.inf, -np.inf, 123456.5,
+                         1234567.0, -2.5e-7]])
+    for digits in (3, 6, 7):
+        want = [("null" if not np.isfinite(x) else format(float(x), f".{digits}g")) for x in v]
+        assert str(num_array(v, digits)) == "[" + ",".join(want) + "]"
+    assert str(num_array(np.zeros(0))) == "[]"
+    assert str(num_array(np.full(3, np.nan))) == "[null,null,null]"
+
+
+def test_plane_extremes_are_nanmin_nanmax() -> None:
+    import warnings
+
+    from dsreplay.outputs._envelope import nan_extremes
+
+    for name, v in _series():
+        v2 = v.reshape(v.shape[0], -1)
+        lo, hi = nan_extremes(v2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an all-NaN column: nanmin warns
+            want_lo, want_hi = np.nanmin(v2, axis=0), np.nanmax(v2, axis=0)
+        assert np.array_equal(lo, want_lo, equal_nan=True), name
+        assert np.array_equal(hi, want_hi, equal_nan=True), name
+    lo, hi = nan_extremes(np.full((5, 2), np.nan))
+    assert np.isnan(lo).all() and np.isnan(hi).all()
+
+
+@pytest.mark.parametrize("rate", [1.0, 24.9, 25.1, 40.0, 100.0, 333.0, 500.0, 1000.0, 4000.0])
+@pytest.mark.parametrize("jitter", [0.0, 0.3, 0.6])
+def test_bucket_size_is_the_rounded_median_interval(rate: float, jitter: float) -> None:
+    from dsreplay.outputs.rerun_rec import ENVELOPE_S, bucket_size
+
+    rng = np.random.default_rng(int(rate * 10 + jitter * 100))
+    d = (1.0 + jitter * rng.uniform(-1, 1, 30_001)) / rate
+    d[rng.random(d.size) < 0.01] *= 7.0  # dropped messages
+    ts = np.concatenate([[0.0], np.cumsum(d)])
+    assert bucket_size(ts) == round(ENVELOPE_S / float(np.median(np.diff(ts))))
+
+
+def test_bucket_size_near_a_rounding_edge() -> None:
+    """Intervals whose median sits on the edge between two bucket sizes."""
+    from dsreplay.outputs.rerun_rec import ENVELOPE_S, bucket_size
+
+    edge = ENVELOPE_S / 10.5
+    for d in ([edge] * 1001, [edge * (1 - 1e-12)] * 500 + [edge * (1 + 1e-12)] * 501,
+              [edge * 0.9] * 500 + [edge * 1.1] * 500):
+        ts = np.concatenate([[0.0], np.cumsum(d)])
+        assert bucket_size(ts) == round(ENVELOPE_S / float(np.median(np.diff(ts))))
+    assert bucket_size(np.zeros(1)) == 0

@@ -333,11 +333,9 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         = False,
         ) -> None:
     """Replay the adaptation law over LOG: Theta(t), segments, Theta*, convergence, PE."""
-    from dsreplay.outputs.results import finish_results, process_age, write_results
-
-    startup = process_age()  # H7: timing_s
     from dsreplay.fitting import fit as run_fit
     from dsreplay.fitting.fleet import is_fleet
+    from dsreplay.outputs.results import finish_results, process_age, write_results
 
     if not demonstration and is_fleet(logs):  # H7: several logs, a folder or a glob
         _plugins(plugin)
@@ -361,6 +359,8 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
     # create its parent folders
     dest = OutputFolder(out_dir, create_parent=out is None)
     progress = Progress(quiet)
+    # timing_s["startup"]: the interpreter, the command line and its imports until the fit
+    startup = process_age()
     if demonstration or len(logs) > 1:
         from dsreplay.fitting.demonstration import fit_demonstrations
 
@@ -372,8 +372,11 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
     else:
         fr = run_fit(log, config_layers=_layers(config), task=task,
                      sets=_sets(set_, pose_topic, twist_topic, wrench_topic, flags),
-                     command=["dsreplay", *sys.argv[1:]], progress=progress)
+                     command=["dsreplay", *sys.argv[1:]], progress=progress,
+                     warm=True, views=not no_report)  # later imports while the log is read
     t_out = time.perf_counter()
+    if fr.warmup is not None:
+        fr.warmup.join()  # the outputs' imports (pyarrow, rerun) done in the background
     write_results(fr, dest.stage, json_file=False)
     if not no_report:
         _write_views(fr, dest.stage, progress)
@@ -426,24 +429,9 @@ def _fit_fleet(logs: list[Path], out: Path | None, layers: list[dict[str, Any]],
 
 
 def _write_views(fr: Any, out_dir: Path, progress: Progress) -> None:
-    try:
-        from dsreplay.outputs.rerun_rec import write_recording
-    except ImportError:
-        write_recording = None  # type: ignore[assignment]
-    try:
-        from dsreplay.outputs.html_report import write_html_report
-    except ImportError:
-        write_html_report = None  # type: ignore[assignment]
-    from dsreplay.outputs.folder import views_source
+    from dsreplay.outputs.results import write_views
 
-    fr = views_source(fr, out_dir)  # drawn from the tables written: as report DIR draws them
-    args = (fr.task, fr.streams, fr.replay, fr.analysis, fr.results)
-    if write_recording is not None:
-        progress("rerun recording", 0.9)
-        write_recording(*args, out_dir / "recording.rrd")
-    if write_html_report is not None:
-        progress("html report", 0.95)
-        write_html_report(*args, out_dir / "report.html")
+    write_views(fr, out_dir, progress)  # drawn from the tables written: as report DIR does
 
 
 @app.command()
@@ -871,7 +859,40 @@ def schema(check: Annotated[Path | None, typer.Option(
 
 
 def main() -> None:
-    app()
+    """``python -m dsreplay``: the app, then :func:`fast_exit`."""
+    try:
+        app()
+    except SystemExit as exc:
+        fast_exit(exc.code)
+    fast_exit(0)
+
+
+def fast_exit(code: object) -> None:
+    """Exit with ``code`` (a ``SystemExit`` code) without the interpreter's teardown.
+
+    Clearing the ~3000 modules of a fit (numba, scipy, pyarrow, rerun) costs 0.3-0.5 s after
+    the work is done. The exit handlers still run (``atexit``: rerun's flush, logging,
+    pending ``weakref.finalize`` callbacks, multiprocessing's children), then ``os._exit``.
+    With another non-daemon thread alive, the usual exit (which joins it)."""
+    import atexit
+    import os
+    import threading
+
+    if isinstance(code, str):
+        sys.stderr.write(code + "\n")
+        code = 1
+    status = 0 if code is None else code if isinstance(code, int) else 1
+    main_thread = threading.main_thread()
+    if any(t is not main_thread and t.is_alive() and not t.daemon
+           for t in threading.enumerate()):
+        sys.exit(status)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (dsreplay ... | head)
+            status = status or 1
+    os._exit(status)
 
 
 if __name__ == "__main__":

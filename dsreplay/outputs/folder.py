@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,22 @@ def views_source(fr: FitResult, folder: str | Path) -> FitResult:
                      fr.results, fr.load_report, fr.ground_truth, fr.timings)
 
 
+def views_from_tables(fr: FitResult, tables: Mapping[str, Mapping[str, np.ndarray]],
+                      metadata: Mapping[str, str], folder: str | Path = "") -> FitResult:
+    """:func:`views_source` without reading the files back: ``tables`` are the columns of
+    streams.parquet and theta.parquet as they are stored (float32 where they are) and
+    ``metadata`` streams.parquet's schema metadata; the same code then rebuilds the fit, so
+    the views are the ones ``dsreplay report DIR`` draws from the files."""
+    from dsreplay.outputs.results import results_json
+
+    res = json.loads(results_json(fr.results, indent=None))  # the values results.json has
+    meta = {str(k).encode(): str(v).encode() for k, v in metadata.items()}
+    back = _rebuild_from(Path(folder), res, dict(tables["streams"]), meta,
+                         dict(tables["theta"]))
+    return FitResult(back.config, back.task, back.streams, back.replay, back.analysis,
+                     fr.results, fr.load_report, fr.ground_truth, fr.timings)
+
+
 def _f(v: Any) -> float:
     """A results.json number (null: NaN)."""
     return float("nan") if v is None else float(v)
@@ -88,7 +105,9 @@ def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[
     def block(names: list[str]) -> np.ndarray | None:
         if not all(n in cols for n in names):
             return None
-        return np.column_stack([np.asarray(cols[n], dtype=np.float64) for n in names])
+        # float32 columns widened exactly, after the stack (one contiguous conversion)
+        return np.stack([np.asarray(cols[n]) for n in names], axis=1).astype(np.float64,
+                                                                             copy=False)
 
     position = block(["x", "y", "z"])
     wrench = block(["fx", "fy", "fz", "tx", "ty", "tz"])
@@ -221,13 +240,19 @@ def load_folder(folder: str | Path, results: dict[str, Any] | None = None) -> Fi
 
 
 def _rebuild(d: Path, res: dict[str, Any]) -> FitResult:
+    s_cols, s_meta = _read(d / "streams.parquet")
+    t_cols, _ = _read(d / "theta.parquet")
+    return _rebuild_from(d, res, s_cols, s_meta, t_cols)
+
+
+def _rebuild_from(d: Path, res: dict[str, Any], s_cols: dict[str, np.ndarray],
+                  s_meta: dict[bytes, bytes], t_cols: dict[str, np.ndarray]) -> FitResult:
+    """The fit from results.json's dictionary and the two tables' columns."""
     cfg = _config(res)
     axes = tuple(res["task"]["axes"])
     task = build_task(cfg.task_section, axes)
     hyper = Hyperparameters(**res["hyperparameters"])
-    s_cols, s_meta = _read(d / "streams.parquet")
     streams = _streams(s_cols, s_meta, axes, d / "streams.parquet")
-    t_cols, _ = _read(d / "theta.parquet")
     replay = _replay(t_cols, res, task, hyper)
     names = list(res["param_names"])
     pe_series = ({"t": replay.t, **{k: np.asarray(t_cols[f"pe_{k}"], dtype=np.float64) for k in

@@ -89,21 +89,11 @@ def envelope(t: FloatArray, y: FloatArray, max_points: int = MAX_POINTS
     n = int(t.shape[0])
     if n <= max_points:
         return t, y
+    from dsreplay.outputs._envelope import edge_bucket_envelope
+
     buckets = max(1, max_points // 2)
     edges = np.linspace(0, n, buckets + 1).astype(np.int64)
-    size = int(np.max(np.diff(edges)))
-    # pad every bucket to the same size for a vectorised argmin/argmax
-    idx = edges[:-1, None] + np.arange(size)[None, :]
-    valid = idx < edges[1:, None]
-    idx = np.minimum(idx, n - 1)
-    vals = y[idx]
-    lo = np.where(valid & np.isfinite(vals), vals, np.inf)
-    hi = np.where(valid & np.isfinite(vals), vals, -np.inf)
-    imin = idx[np.arange(buckets), np.argmin(lo, axis=1)]
-    imax = idx[np.arange(buckets), np.argmax(hi, axis=1)]
-    first = np.minimum(imin, imax)
-    second = np.maximum(imin, imax)
-    order = np.stack([first, second], axis=1).ravel()
+    order = edge_bucket_envelope(np.asarray(y, dtype=np.float64), edges)
     return t[order], y[order]
 
 
@@ -174,8 +164,9 @@ def _targets(task: Task, theta: FloatArray | None) -> dict[str, FloatArray]:
 
 def plane_bounds(task: Task, streams: Streams, extra: list[FloatArray]) -> FloatArray:
     """[[xmin, xmax], [ymin, ymax]] of the trajectory and ``extra`` points, padded 10%."""
-    x = streams.x[:, :2]
-    pts = [np.nanmin(x, axis=0), np.nanmax(x, axis=0)]
+    from dsreplay.outputs._envelope import nan_extremes
+
+    pts = list(nan_extremes(streams.x[:, :2]))  # nanmin, nanmax over time in one pass
     for e in extra:
         if e.size:
             pts += [np.nanmin(e[..., :2].reshape(-1, 2), axis=0),
@@ -279,12 +270,11 @@ def num_array(a: Any, digits: int = 6) -> Raw:
     arr = np.asarray(a, dtype=np.float64).ravel()
     if arr.size == 0:
         return Raw("[]")
-    txt = np.char.mod(f"%.{digits}g", arr)
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        txt = txt.astype(object)
-        txt[bad] = "null"
-    return Raw("[" + ",".join(txt.tolist()) + "]")
+    # one format string for the whole array: the %-operator's C loop, ~4x np.char.mod
+    txt = (f"%.{digits}g," * arr.size % tuple(arr.tolist()))[:-1]
+    if not bool(np.isfinite(arr).all()):  # %g writes nan, inf, -inf: nothing else has n
+        txt = ",".join("null" if "n" in x else x for x in txt.split(","))
+    return Raw("[" + txt + "]")
 
 
 def to_json(obj: Any) -> str:
@@ -403,7 +393,7 @@ def _fig(figs: list[dict[str, Any]], fid: str, spec: dict[str, Any], cls: str = 
 
 
 def _time_figures(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
-                  figs: list[dict[str, Any]]) -> str:
+                  figs: list[dict[str, Any]], xdot_d: FloatArray | None = None) -> str:
     ts = sample_times(streams)
     bands = _bands(analysis)
     tu = result.t
@@ -426,7 +416,7 @@ def _time_figures(task: Task, streams: Streams, result: ReplayResult, analysis: 
             "bands": bands, "series": [trace("J", tu, result.cost, "#9467bd")]}))
     out.append('<h2>Desired and real velocity <span class="help">(Fig. 4b / 5b; desired: '
                'f(x_r; Theta(t)) of the active DS)</span></h2>')
-    xd = desired_velocity(task, streams, result)
+    xd = desired_velocity(task, streams, result) if xdot_d is None else xdot_d
     v = streams.xdot
     raw_all = streams.extras.get("velocity_raw")
     raw = (np.asarray(raw_all, dtype=np.float64)[:, streams.axis_index]
@@ -692,7 +682,7 @@ def _provenance(results: dict[str, Any]) -> str:
 
 
 def build_report_html(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
-                      results: dict[str, Any]) -> str:
+                      results: dict[str, Any], *, xdot_d: FloatArray | None = None) -> str:
     """The report page as a string (see :func:`write_html_report`)."""
     figs: list[dict[str, Any]] = []
     inp = results.get("input") or {}
@@ -710,7 +700,7 @@ def build_report_html(task: Task, streams: Streams, result: ReplayResult, analys
             f"(at most {MAX_POINTS} points per trace).</p>")
     body = "\n".join([
         head,
-        _time_figures(task, streams, result, analysis, figs),
+        _time_figures(task, streams, result, analysis, figs, xdot_d),
         _param_figures(task, result, analysis, results, figs),
         _ds_figures(task, streams, result, analysis, results, figs),
         _segment_tables(task, analysis, results),
@@ -721,11 +711,13 @@ def build_report_html(task: Task, streams: Streams, result: ReplayResult, analys
 
 
 def write_html_report(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
-                      results: dict[str, Any], path: str | Path) -> Path:
+                      results: dict[str, Any], path: str | Path, *,
+                      xdot_d: FloatArray | None = None) -> Path:
     """Write the self-contained HTML report of a fit to ``path`` (an ``.html`` file, or a
-    folder: then ``path/report.html``), atomically. Returns the file's path."""
+    folder: then ``path/report.html``), atomically. Returns the file's path. ``xdot_d``: the
+    :func:`desired_velocity` if it is computed already (the recording draws it too)."""
     target = Path(path)
     if target.suffix.lower() not in (".html", ".htm"):
         target = target / "report.html"
     return write_text_atomic(target, build_report_html(task, streams, result, analysis,
-                                                       results))
+                                                       results, xdot_d=xdot_d))

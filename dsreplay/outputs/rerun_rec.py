@@ -39,6 +39,8 @@ own (``Streams.t0``), not the time of the fit.
 
 from __future__ import annotations
 
+import math
+import threading
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -50,7 +52,7 @@ from numpy.typing import NDArray
 from dsreplay.adaptation.replay import ReplayResult
 from dsreplay.analysis.analyze import Analysis
 from dsreplay.ds.base import Task
-from dsreplay.outputs.atomic import atomic_path
+from dsreplay.outputs.atomic import write_atomic
 from dsreplay.outputs.html_report import (
     DSSnapshot,
     desired_velocity,
@@ -84,35 +86,45 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 ENVELOPE_S = 0.02
 
 
+def bucket_size(ts: FloatArray) -> int:
+    """Samples per :data:`ENVELOPE_S` bucket: ``round(ENVELOPE_S / median(diff(ts)))``.
+
+    The median matters only through that rounding, so it is bracketed by counting (a regular
+    subsample's median gives the candidate, two comparisons over all intervals confirm it)
+    and computed in full only when that does not settle it."""
+    if ts.size <= 1:
+        return 0
+    d = np.diff(ts)
+    s = d.size
+    k = round(ENVELOPE_S / float(np.median(d[:: max(1, s // 10_000)])))
+    if k >= 1:
+        lo = ENVELOPE_S / (k + 0.5) * (1 + 1e-9)  # median in (lo, hi): rounds to k
+        hi = ENVELOPE_S / (k - 0.5) * (1 - 1e-9)
+        if (int(np.count_nonzero(d <= lo)) <= (s - 1) // 2
+                and int(np.count_nonzero(d >= hi)) <= s - 1 - s // 2):
+            return k
+    dt = float(np.median(d))
+    return round(ENVELOPE_S / dt) if dt > 0 else 0
+
+
 def envelope(t: FloatArray, values: FloatArray, k: int) -> tuple[FloatArray, FloatArray]:
     """Min/max envelope of ``values`` (N, c) over buckets of ``k`` samples: per bucket two
     rows, at its first and last sample time, holding per column the bucket's extreme that
     comes first and the one that comes last (so every min and max survives, in order). The
     last, partial bucket is kept as it is."""
+    from dsreplay.outputs._envelope import fixed_bucket_envelope
+
     v = np.asarray(values, dtype=np.float64)
     v2 = v.reshape(v.shape[0], -1)
-    n, c = v2.shape
+    n = v2.shape[0]
     nb = n // k if k >= 3 else 0
     if nb == 0:
         return t, v
-    body = np.ascontiguousarray(v2[: nb * k].reshape(nb, k, c).transpose(0, 2, 1))  # (nb, c, k)
-    nan = np.isnan(body)
-    has_nan = bool(nan.any())
-    i_min = (np.where(nan, np.inf, body) if has_nan else body).argmin(axis=2)
-    i_max = (np.where(nan, -np.inf, body) if has_nan else body).argmax(axis=2)
-    del nan
-    lo = np.take_along_axis(body, i_min[..., None], 2)[..., 0]
-    hi = np.take_along_axis(body, i_max[..., None], 2)[..., 0]
-    min_first = i_min <= i_max
-    first = np.where(min_first, lo, hi)
-    second = np.where(min_first, hi, lo)
-    out = np.empty((2 * nb, c))
-    out[0::2], out[1::2] = first, second
+    out = np.concatenate([fixed_bucket_envelope(v2, k), v2[nb * k:]])
     tb = t[: nb * k].reshape(nb, k)
     tt = np.empty(2 * nb)
     tt[0::2], tt[1::2] = tb[:, 0], tb[:, -1]
     tt = np.concatenate([tt, t[nb * k:]])
-    out = np.concatenate([out, v2[nb * k:]])
     return tt, (out if v.ndim == 2 else out[:, 0])
 
 
@@ -276,9 +288,58 @@ def _send_snapshots(rec: Any, task: Task, snaps: list[DSSnapshot], bounds: Float
 
 
 def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
-                    results: dict[str, Any], path: str | Path) -> Path:
+                    results: dict[str, Any], path: str | Path, *,
+                    xdot_d: FloatArray | None = None) -> Path:
     """Write the rerun recording of a fit to ``path`` (a ``.rrd`` file, or a folder: then
-    ``path/recording.rrd``), atomically. Returns the file's path."""
+    ``path/recording.rrd``), atomically. Returns the file's path. ``xdot_d``: the
+    :func:`~dsreplay.outputs.html_report.desired_velocity` if it is computed already."""
+    return start_recording(task, streams, result, analysis, results, path,
+                           xdot_d=xdot_d).result()
+
+
+class PendingRecording:
+    """A recording whose rows are all sent: rerun encodes them (without the GIL) and the file
+    is written, in a thread, while the caller goes on; :meth:`result` waits for it."""
+
+    def __init__(self, target: Path, rec: Any, stream: Any) -> None:
+        self.target = target
+        self._rec: Any = rec
+        self._stream: Any = stream
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._finish, name="dsreplay-rrd", daemon=True)
+        self._thread.start()
+
+    def _finish(self) -> None:
+        try:
+            self._rec.flush()
+            data = self._stream.read(flush=True) or b""
+            # encoded in memory and written by Python (H8): a full disk is an OSError, not
+            # a dying Rust file-writer thread that logs to stderr
+            write_atomic(self.target, lambda tmp: tmp.write_bytes(data))
+        except BaseException as err:  # handed to result()
+            self._error = err
+
+    def result(self) -> Path:
+        """The file's path once it is written (the thread's error, if any, raised here)."""
+        self._thread.join()
+        if self._rec is not None:
+            self._rec.disconnect()
+            # rerun keeps a disconnected recording's batching and sink threads alive until
+            # it is swept as an orphan: drop ours and sweep (each call left 4 threads
+            # behind; the 2 of the blueprint stream that rerun 0.41's send_blueprint makes
+            # itself still stay)
+            self._rec = self._stream = None
+            _sweep_recordings()
+        if self._error is not None:
+            raise self._error
+        return self.target
+
+
+def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
+                    results: dict[str, Any], path: str | Path, *,
+                    xdot_d: FloatArray | None = None) -> PendingRecording:
+    """:func:`write_recording` up to the encoding: every row sent, the encoding and the atomic
+    write under way in a thread (:class:`PendingRecording`)."""
     import rerun as rr
 
     target = Path(path)
@@ -292,7 +353,7 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
     m = task.dim
     x = streams.x
     v = streams.xdot
-    xd = desired_velocity(task, streams, result)
+    xd = desired_velocity(task, streams, result) if xdot_d is None else xdot_d
     raw_all = streams.extras.get("velocity_raw")
     raw = (np.asarray(raw_all, dtype=np.float64)[:, streams.axis_index]
            if raw_all is not None and np.shape(raw_all) == (streams.n, 3) else None)
@@ -306,10 +367,8 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
     has_pe = bool(analysis.pe_series) and np.size(analysis.pe_series.get("t", [])) > 0
 
     rec = rr.RecordingStream("dsreplay", recording_id=rec_id)
-    with atomic_path(target) as tmp:
-        # encoded in memory and written by Python (H8): a full disk is an OSError, not a
-        # dying Rust file-writer thread that logs to stderr
-        stream = rr.binary_stream(recording=rec)
+    stream = rr.binary_stream(recording=rec)
+    try:
         rec.send_blueprint(_blueprint(task, has_pe), make_active=False, make_default=True)
         start = float(streams.t0) + (float(streams.t[0]) if streams.n else 0.0)
         if np.isfinite(start) and start >= 0:  # the log's own start, not the fit's (H8)
@@ -318,8 +377,7 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                                            media_type=rr.MediaType.MARKDOWN), static=True)
         # ---- per-sample time series
         _series_style(rec, "signals/position", [f"x_r.{a}" for a in axes])
-        dt = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
-        k = round(ENVELOPE_S / dt) if dt > 0 else 0
+        k = bucket_size(ts)
         _send(rec, "signals/position", ts, x, bucket=k)
         for j, a in enumerate(axes):
             cols = [v[:, j], xd[:, j]]
@@ -337,7 +395,9 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
             _series_style(rec, ent, names, colors)
             _send(rec, ent, ts, np.stack(cols, axis=1), bucket=k)
         f = np.empty((streams.n, 4))
-        f[:, 1:] = np.nan_to_num(streams.wrench[:, :3])
+        f[:, 1:] = streams.wrench[:, :3]
+        if not math.isfinite(float(f[:, 1:].sum())):  # NaN/inf somewhere (or a huge sum)
+            f[:, 1:] = np.nan_to_num(streams.wrench[:, :3])
         f[:, 0] = np.sqrt(np.einsum("ij,ij->i", f[:, 1:], f[:, 1:]))
         _series_style(rec, "signals/force", ["|F_ext|", "F_x", "F_y", "F_z"],
                       [COLORS["force"], PALETTE[0], PALETTE[2], PALETTE[4]])
@@ -400,17 +460,12 @@ def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                              duration=ts[robot])], columns=rr.Points3D.columns(
                              positions=x[robot]))
         _send_snapshots(rec, task, snaps, bounds)
-        rec.flush()
-        data = stream.read(flush=True) or b""
+    except BaseException:
         rec.disconnect()
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-    # rerun keeps a disconnected recording's batching and sink threads alive until it is
-    # swept as an orphan: drop ours and sweep (each call left 4 threads behind; the 2 of the
-    # blueprint stream that rerun 0.41's send_blueprint makes itself still stay)
-    del stream, rec
-    _sweep_recordings()
-    return target
+        del stream, rec
+        _sweep_recordings()
+        raise
+    return PendingRecording(target, rec, stream)
 
 
 def _sweep_recordings() -> None:

@@ -7,7 +7,8 @@ import json
 import math
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -127,27 +128,38 @@ def _as_float32_nonfinite(v: np.ndarray, f32: np.ndarray) -> np.ndarray | None:
     return f32 if noise > 0.0 and top <= 0.01 * noise else None
 
 
+def stored_columns(frame: pd.DataFrame | Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """A table's columns as :func:`write_parquet` stores them: float64 columns that are
+    float32-precise as float32 (:func:`float32_precise`), the others as they are."""
+    names = [str(c) for c in (frame.columns if hasattr(frame, "columns") else frame)]
+    out: dict[str, np.ndarray] = {}
+    for name in names:
+        v = np.asarray(frame[name])
+        if v.dtype == np.float64:
+            f32 = _as_float32(v)
+            v = f32 if f32 is not None else v
+        out[name] = v
+    return out
+
+
 def write_parquet(frame: pd.DataFrame | Mapping[str, Any], path: str | Path,
                   metadata: Mapping[str, str] | None = None) -> None:
     """A table as compressed Parquet: zstd, floats byte-stream-split (no dictionary, which
     noisy floats defeat at a high cost), other columns dictionary-encoded; float64 columns
     that are float32-precise are stored as float32 (:func:`float32_precise`).
     ``metadata``: key/value pairs of the file's schema (units, time origin)."""
+    write_stored(stored_columns(frame), path, metadata)
+
+
+def write_stored(columns: Mapping[str, np.ndarray], path: str | Path,
+                 metadata: Mapping[str, str] | None = None) -> None:
+    """:func:`write_parquet` of columns already as stored (:func:`stored_columns`)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    names = [str(c) for c in (frame.columns if hasattr(frame, "columns") else frame)]
-    arrays = []
-    floats: list[str] = []
-    for name in names:
-        v = np.asarray(frame[name])
-        if v.dtype == np.float64:
-            f32 = _as_float32(v)
-            v = f32 if f32 is not None else v
-        if v.dtype.kind == "f":
-            floats.append(name)
-        arrays.append(pa.array(v))
-    table = pa.table(arrays, names=names)
+    names = list(columns)
+    floats = [n for n in names if columns[n].dtype.kind == "f"]
+    table = pa.table([pa.array(columns[n]) for n in names], names=names)
     if metadata:
         table = table.replace_schema_metadata(dict(metadata))
     pq.write_table(table, str(path), compression="zstd",
@@ -155,12 +167,13 @@ def write_parquet(frame: pd.DataFrame | Mapping[str, Any], path: str | Path,
                    column_encoding=dict.fromkeys(floats, "BYTE_STREAM_SPLIT"))
 
 
-def results_json(results: dict[str, Any]) -> str:
-    """results.json's text: ``schema_version`` first (:mod:`dsreplay.outputs.contract`)."""
+def results_json(results: dict[str, Any], *, indent: int | None = 2) -> str:
+    """results.json's text: ``schema_version`` first (:mod:`dsreplay.outputs.contract`);
+    ``indent=None``: the same values on one line (json's C encoder: for a read-back)."""
     from dsreplay.outputs.contract import SCHEMA_VERSION
 
     stamped = {"schema_version": SCHEMA_VERSION, **results}
-    return json.dumps(_clean(stamped), indent=2, sort_keys=False, allow_nan=False) + "\n"
+    return json.dumps(_clean(stamped), indent=indent, sort_keys=False, allow_nan=False) + "\n"
 
 
 def streams_frame(fr: FitResult) -> pd.DataFrame:
@@ -256,27 +269,70 @@ def theta_columns(fr: FitResult) -> dict[str, Any]:
     return cols
 
 
+def stored_tables(fr: FitResult) -> dict[str, tuple[dict[str, np.ndarray], dict[str, str]]]:
+    """streams.parquet's and theta.parquet's columns as stored, with their schema metadata."""
+    out = {}
+    for name, cols in (("streams", streams_columns(fr)), ("theta", theta_columns(fr))):
+        out[name] = (stored_columns(cols), parquet_metadata(fr, cols))
+    return out
+
+
+#: Tables written by :func:`write_results` and not yet drawn by :func:`write_views`, by
+#: folder: the views draw them from memory, as stored, instead of reading the files back.
+_STAGED: dict[str, tuple[FitResult, dict[str, tuple[dict[str, np.ndarray], dict[str, str]]]]] \
+    = {}
+#: Files of a folder still being written in a thread (:func:`wait_written`).
+_PENDING: dict[str, list[Future[Path]]] = {}
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def _key(out_dir: str | Path) -> str:
+    return str(Path(out_dir).resolve())
+
+
+def _submit(out_dir: str | Path, write: Callable[[], Path]) -> None:
+    """``write`` in a thread of the outputs' pool (pyarrow's writer runs without the GIL, so
+    it overlaps with the views being drawn)."""
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=2, thread_name_prefix="dsreplay-out"))
+    _PENDING.setdefault(_key(out_dir), []).append(_POOL[0].submit(write))
+
+
+def wait_written(out_dir: str | Path) -> None:
+    """Wait for the files of ``out_dir`` still being written in threads; the first error
+    among them is raised (after all have ended)."""
+    futures = _PENDING.pop(_key(out_dir), [])
+    errors = [f.exception() for f in futures]
+    for err in errors:
+        if err is not None:
+            raise err
+
+
 def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
                   ) -> dict[str, Path]:
     """results.json, streams.parquet and theta.parquet in ``out_dir``.
 
     ``json_file=False`` leaves results.json to :func:`finish_results` (written last, with
-    the time the outputs took)."""
+    the time the outputs took) and the Parquet files may still be being written when this
+    returns: :func:`write_views` and :func:`finish_results` wait for them
+    (:func:`wait_written`), and meanwhile the views draw the tables from memory."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tables = {"streams": streams_columns(fr), "theta": theta_columns(fr)}
+    tables = stored_tables(fr)
     paths = {}
-    for name, cols in tables.items():
-        meta = parquet_metadata(fr, cols)
-        paths[name] = write_atomic(out / f"{name}.parquet",
-                                   functools.partial(_write_table, cols, meta))
+    for name, (cols, meta) in tables.items():
+        paths[name] = out / f"{name}.parquet"
+        _submit(out, functools.partial(write_atomic, paths[name],
+                                       functools.partial(_write_table, cols, meta)))
+    _STAGED[_key(out)] = (fr, tables)
     if json_file:
+        wait_written(out)
         paths["results"] = write_text_atomic(out / "results.json", results_json(fr.results))
     return paths
 
 
-def _write_table(cols: Mapping[str, Any], meta: Mapping[str, str], path: Path) -> None:
-    write_parquet(cols, path, meta)
+def _write_table(cols: Mapping[str, np.ndarray], meta: Mapping[str, str], path: Path) -> None:
+    write_stored(cols, path, meta)
 
 
 def process_age() -> float | None:
@@ -293,7 +349,9 @@ def finish_results(fr: FitResult, out_dir: str | Path, outputs_start: float,
                    startup: float | None = None) -> Path:
     """``timing_s`` completed (``outputs`` since ``outputs_start``, a ``time.perf_counter``
     value; ``startup``, the process's age when the command began; ``total``, its age now),
-    then results.json written."""
+    then results.json written (after the files still being written, :func:`wait_written`)."""
+    wait_written(out_dir)
+    _STAGED.pop(_key(out_dir), None)
     tm = fr.results.setdefault("timing_s", {})
     tm["outputs"] = time.perf_counter() - outputs_start
     if startup is not None:
@@ -312,26 +370,56 @@ def load_results(path: str | Path) -> dict[str, Any]:
     return json.loads(p.read_text(encoding="utf-8"))  # type: ignore[no-any-return]
 
 
-def write_views(fr: FitResult, out_dir: str | Path) -> None:
-    """recording.rrd and report.html of a fit (each skipped if its library is missing),
-    drawn from the tables just written to ``out_dir`` (:func:`~dsreplay.outputs.folder.
-    views_source`: the same page as ``dsreplay report DIR`` gives later)."""
-    from dsreplay.outputs.folder import views_source
+def views_source(fr: FitResult, out_dir: str | Path) -> FitResult:
+    """What the views of ``fr`` are drawn from: its tables as :func:`write_results` stored
+    them in ``out_dir`` (from memory if it wrote them in this process, else read back), the
+    same numbers ``dsreplay report DIR`` draws later; ``fr`` itself if there are none."""
+    from dsreplay.outputs.folder import views_from_tables
+    from dsreplay.outputs.folder import views_source as read_back
 
-    fr = views_source(fr, out_dir)
-    args = (fr.task, fr.streams, fr.replay, fr.analysis, fr.results)
+    staged = _STAGED.pop(_key(out_dir), None)
+    if staged is not None and staged[0] is fr:
+        tables = staged[1]
+        return views_from_tables(fr, {k: cols for k, (cols, _) in tables.items()},
+                                 tables["streams"][1], out_dir)
+    wait_written(out_dir)
+    return read_back(fr, out_dir)
+
+
+def write_views(fr: FitResult, out_dir: str | Path,
+                progress: Callable[[str, float], None] | None = None) -> None:
+    """recording.rrd and report.html of a fit (each skipped if its library is missing),
+    drawn from the tables written to ``out_dir`` (:func:`views_source`: the same page as
+    ``dsreplay report DIR`` gives later). ``progress(stage, fraction)``: told as each begins.
+
+    The desired velocity is computed once for both; rerun encodes the recording and writes
+    it in a thread while the page is built; returns when every file of ``out_dir`` is
+    written (:func:`wait_written`)."""
     try:
-        from dsreplay.outputs.rerun_rec import write_recording
+        from dsreplay.outputs.rerun_rec import start_recording
     except ImportError:
-        pass
-    else:
-        write_recording(*args, Path(out_dir) / "recording.rrd")
+        start_recording = None  # type: ignore[assignment]
+    from dsreplay.outputs.html_report import desired_velocity, write_html_report
+
+    out = Path(out_dir)
     try:
-        from dsreplay.outputs.html_report import write_html_report
-    except ImportError:
-        pass
-    else:
-        write_html_report(*args, Path(out_dir) / "report.html")
+        src = views_source(fr, out)
+        args = (src.task, src.streams, src.replay, src.analysis, src.results)
+        xd = desired_velocity(src.task, src.streams, src.replay)
+        pending = None
+        if start_recording is not None:
+            if progress is not None:
+                progress("rerun recording", 0.9)
+            pending = start_recording(*args, out / "recording.rrd", xdot_d=xd)
+        try:
+            if progress is not None:
+                progress("html report", 0.95)
+            write_html_report(*args, out / "report.html", xdot_d=xd)
+        finally:
+            if pending is not None:
+                pending.result()
+    finally:
+        wait_written(out)
 
 
 def fleet_job(log: str, out_dir: str, options: Any) -> dict[str, Any]:

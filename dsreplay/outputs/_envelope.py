@@ -1,0 +1,93 @@
+"""Min/max envelopes of long series in one pass, compiled with numba.
+
+Both views reduce a series to, per bucket, its extremes in their order of time: the rerun
+recording over fixed buckets of ``k`` samples, several columns at once
+(:func:`dsreplay.outputs.rerun_rec.envelope`), and the HTML page over at most a few thousand
+buckets of one series (:func:`dsreplay.outputs.html_report.envelope`). Where several samples
+are equal extremes the first one counts, as with ``argmin``. ``tests/test_outputs_fast.py``
+checks them against numpy's ``argmin``/``argmax`` over the buckets.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+def fixed_bucket_envelope(v: Any, k: int) -> Any:
+    """Per bucket of ``k`` rows of ``v`` (n, c) and per column, its minimum and its maximum
+    in their order of time (NaN ignored; an all-NaN bucket gives its first row): rows 2b and
+    2b + 1 of the (2 (n // k), c) result. The last, partial bucket is left out."""
+    n, c = v.shape
+    nb = n // k
+    out = np.empty((2 * nb, c))
+    for b in range(nb):
+        base = b * k
+        for j in range(c):
+            lo = np.inf
+            hi = -np.inf
+            a_lo = 0
+            a_hi = 0
+            for r in range(k):
+                x = v[base + r, j]
+                if x < lo:  # False for NaN: ignored
+                    lo = x
+                    a_lo = r
+                if x > hi:
+                    hi = x
+                    a_hi = r
+            out[2 * b, j] = v[base + min(a_lo, a_hi), j]
+            out[2 * b + 1, j] = v[base + max(a_lo, a_hi), j]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+def edge_bucket_envelope(y: Any, edges: Any) -> Any:
+    """Per bucket ``edges[b]:edges[b + 1]`` of ``y`` (n,), the indices of its minimum and of
+    its maximum over the finite values (none: the bucket's first index twice), in their order:
+    elements 2b and 2b + 1 of the result."""
+    nb = edges.shape[0] - 1
+    order = np.empty(2 * nb, dtype=np.int64)
+    for b in range(nb):
+        a = edges[b]
+        lo = np.inf
+        hi = -np.inf
+        a_lo = a
+        a_hi = a
+        for i in range(a, edges[b + 1]):
+            x = y[i]
+            if np.isfinite(x):
+                if x < lo:
+                    lo = x
+                    a_lo = i
+                if x > hi:
+                    hi = x
+                    a_hi = i
+        order[2 * b] = min(a_lo, a_hi)
+        order[2 * b + 1] = max(a_lo, a_hi)
+    return order
+
+
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+def nan_extremes(v: Any) -> tuple[Any, Any]:
+    """Per column of ``v`` (n, c): its minimum and maximum ignoring NaN (``np.nanmin`` and
+    ``np.nanmax`` over axis 0, in one pass; a column of NaN only: NaN)."""
+    n, c = v.shape
+    lo = np.full(c, np.inf)
+    hi = np.full(c, -np.inf)
+    seen = np.zeros(c, dtype=np.bool_)
+    for i in range(n):
+        for j in range(c):
+            x = v[i, j]
+            if not np.isnan(x):
+                seen[j] = True
+                lo[j] = min(lo[j], x)
+                hi[j] = max(hi[j], x)
+    for j in range(c):
+        if not seen[j]:
+            lo[j] = np.nan
+            hi[j] = np.nan
+    return lo, hi
