@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
@@ -44,6 +46,9 @@ class FitResult:
     load_report: Any = None
     ground_truth: dict[str, Any] | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    warmup: Any = None
+    """The background start-up (:class:`~dsreplay.fitting.warmup.Warmup`) of ``fit(...,
+    warm=True)``: join it before the outputs (pyarrow, rerun) are written."""
 
 
 def _record_json(metadata: Mapping[str, Mapping[str, str]], name: str) -> dict[str, Any] | None:
@@ -59,6 +64,11 @@ def _record_json(metadata: Mapping[str, Mapping[str, str]], name: str) -> dict[s
 
 
 def package_versions() -> dict[str, str]:
+    return dict(_package_versions())
+
+
+@lru_cache(maxsize=1)
+def _package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for name in ("numpy", "scipy", "numba", "filterpy", "pandas", "pyarrow", "mcap",
                  "mcap-ros2-support", "rosbags", "rerun-sdk", "robosuite", "mujoco"):
@@ -209,15 +219,23 @@ def _truth_ok(truth: Any, p: int) -> bool:
 def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any] | None = None,
                 truth: dict[str, Any] | None = None, command: list[str] | None = None,
                 progress: Progress | None = None, load_report: Any = None,
-                embedded: Mapping[str, Any] | None = None) -> FitResult:
+                embedded: Mapping[str, Any] | None = None, warmup: Any = None) -> FitResult:
     """Velocity, replay and analysis over streams already loaded.
 
-    ``embedded``: the config the log embeds, to warn about hyper-parameters far from it."""
+    ``embedded``: the config the log embeds, to warn about hyper-parameters far from it.
+    ``warmup``: a :class:`~dsreplay.fitting.warmup.Warmup` preparing the stages' imports;
+    each stage waits for its own. ``timings`` (results' ``timing_s``): ``prepare`` (the
+    streams validated), ``velocity``, ``replay``, ``analysis`` (with the diagnostics and the
+    results dictionary), each with the imports it waited for."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     streams, truth = _guard_inputs(streams, config, load_info, truth)  # H6
+    timings["prepare"] = time.perf_counter() - t0
     if progress:
         progress("velocity", 0.0)
+    t0 = time.perf_counter()
+    if warmup is not None:
+        warmup.ready("velocity")
     streams = fill_velocity(streams, config.velocity)
     filtered = streams.extras.get("velocity_filtered")
     if filtered is not None and streams.info.get("velocity_estimation", {}).get(
@@ -234,13 +252,16 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
     if progress:
         progress("replay", 0.3)
     t0 = time.perf_counter()
+    if warmup is not None:
+        warmup.ready("replay")
     result = replay(task, streams, config.hyper, task.parameters)
     timings["replay"] = time.perf_counter() - t0
     if progress:
         progress("analysis", 0.6)
     t0 = time.perf_counter()
+    if warmup is not None:
+        warmup.ready("analysis")
     analysis = analyze(task, streams, result, config.analysis)
-    timings["analysis"] = time.perf_counter() - t0
     results = build_results(config, task, streams, result, analysis, load_info or {}, truth,
                             command)
     results["timing_s"] = timings
@@ -248,10 +269,11 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
     results["warnings"] = [*loaded, *diagnose(
         task, streams, analysis, config.hyper, embedded=embedded, existing=loaded,
         bias_key="streams.wrench_bias" if hasattr(config.streams, "wrench_bias") else None)]
+    timings["analysis"] = time.perf_counter() - t0
     if progress:
         progress("done", 1.0)
     return FitResult(config, task, streams, result, analysis, results, load_report, truth,
-                     timings)
+                     timings, warmup)
 
 
 @dataclass
@@ -284,10 +306,17 @@ def _open_once(path: str | Path) -> _Opened:
 
 def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
         task: str | None = None, sets: Mapping[str, Any] | None = None,
-        command: list[str] | None = None, progress: Progress | None = None) -> FitResult:
-    """Load the log at ``path``, resolve the configuration, replay and analyse."""
+        command: list[str] | None = None, progress: Progress | None = None,
+        warm: bool = False, views: bool = True) -> FitResult:
+    """Load the log at ``path``, resolve the configuration, replay and analyse.
+
+    ``warm``: prepare the later stages' imports in a background thread while the log is read
+    (:mod:`dsreplay.fitting.warmup`; ``views``: rerun's too); the result's ``warmup`` is to be
+    joined before the outputs. ``timings["read"]`` covers opening the log, its embedded
+    configuration resolved and the streams loaded."""
     from dsreplay.streams.load import StreamConfig
 
+    t0 = time.perf_counter()
     opened = _open_once(path)  # H7: one open for the metadata and the streams
     meta = opened.log.metadata
     embedded = _record_json(meta, CONFIG_RECORD) or {}
@@ -304,9 +333,14 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
     if not extras and embedded:
         extras = {"theta": "/dsreplay/theta", "mode": "/dsreplay/mode",
                   "xdot_d": "/dsreplay/xdot_d"}
-    t0 = time.perf_counter()
     if progress:
         progress("reading", 0.0)
+    warmup = None
+    if warm:
+        from dsreplay.fitting.warmup import Warmup
+
+        warmup = Warmup(cfg, functools.partial(cfg.build_task, tuple(s.axes or ("x", "y"))),
+                        views=views)
     stream_cfg = StreamConfig(pose=s.pose, twist=s.twist, wrench=s.wrench,
                               axes=tuple(s.axes or ("x", "y")), time_source=s.time_source,
                               child_frame=s.child_frame, pose_field=s.pose_field,
@@ -315,12 +349,20 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
                               wrench_frame=s.wrench_frame, wrench_bias=s.wrench_bias,
                               tool_mass=s.tool_mass, tool_com=s.tool_com,
                               force_threshold=cfg.hyper.force_threshold)
-    streams, report = opened.load(stream_cfg, limits=cfg.streams.limits)
-    read_s = time.perf_counter() - t0
-    load_info = report.to_dict()
-    load_info.pop("metadata", None)  # config and truth are reported on their own
-    fr = fit_streams(streams, cfg, load_info=load_info, truth=truth, command=command,
-                     progress=progress, load_report=report, embedded=embedded)
-    fr.timings["read"] = read_s
+    try:
+        streams, report = opened.load(stream_cfg, limits=cfg.streams.limits)
+        load_info = report.to_dict()
+        load_info.pop("metadata", None)  # config and truth are reported on their own
+        read_s = time.perf_counter() - t0
+        fr = fit_streams(streams, cfg, load_info=load_info, truth=truth, command=command,
+                         progress=progress, load_report=report, embedded=embedded,
+                         warmup=warmup)
+    except BaseException:
+        if warmup is not None:  # no thread left importing while the error is reported
+            warmup.join(timeout=5.0)
+        raise
+    timings = {"read": read_s, **{k: v for k, v in fr.timings.items() if k != "read"}}
+    fr.timings.clear()
+    fr.timings.update(timings)
     fr.results["timing_s"] = fr.timings
     return fr

@@ -1,0 +1,116 @@
+"""Start-up work of ``dsreplay fit`` done in a background thread while the log is read.
+
+A fit needs numba's compiled kernels (velocity, replay; loaded from numba's on-disk cache),
+scipy.linalg (the steady-state Kalman gains), scipy.optimize (the batch estimate), pyarrow and
+rerun (the outputs). Imported on the main thread when each stage first needs it they add up to
+about a second before the first result; here one daemon thread imports them, stage by stage,
+while the main thread reads the log (decompression, file reads and numpy decoding release the
+GIL, and a second core is there). The kernels are loaded by running the real velocity filter
+and replay on a three-second synthetic log, so exactly the signatures the fit uses are loaded
+(nothing compiles unless numba's cache is cold).
+
+The main thread calls :meth:`Warmup.ready` before a stage: it waits until the thread has
+finished that stage's imports, so the two threads never import the same module at the same
+time (no import-lock races), and a stage's time includes whatever it still had to wait for.
+Everything here is best effort: a failure is recorded and the stage imports what it needs
+itself.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+STEPS = ("velocity", "replay", "analysis", "outputs")
+"""The stages in the order the thread prepares them."""
+
+#: The synthetic log the kernels are loaded on: samples and their rate [Hz].
+SAMPLES, RATE = 1500, 500.0
+
+
+def synthetic_streams(axes: tuple[str, ...]) -> Any:
+    """Three seconds of a slow circle with a push in the middle (for loading the kernels)."""
+    from dsreplay.streams.series import Streams
+
+    t = np.arange(SAMPLES) / RATE
+    position = np.zeros((SAMPLES, 3))
+    position[:, 0] = -0.5 + 0.1 * np.cos(t)
+    position[:, 1] = 0.1 * np.sin(t)
+    position[:, 2] = 0.3
+    wrench = np.zeros((SAMPLES, 6))
+    wrench[SAMPLES // 3: 2 * SAMPLES // 3, 0] = 20.0
+    return Streams(t=t, position=position, wrench=wrench, axes=axes)
+
+
+class Warmup:
+    """The background thread; ``build_task`` and ``config`` are the fit's own.
+
+    Attributes:
+        seconds: time the thread spent on each step [s].
+        errors: the exception of a step that failed, by step (the stage then does the work).
+    """
+
+    def __init__(self, config: Any, build_task: Callable[[], Any], *, views: bool) -> None:
+        self.config = config
+        self.build_task = build_task
+        self.views = views
+        self.seconds: dict[str, float] = {}
+        self.errors: dict[str, BaseException] = {}
+        self._done = {s: threading.Event() for s in STEPS}
+        self._streams: Any = None
+        self._thread = threading.Thread(target=self._run, name="dsreplay-warmup", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        for step in STEPS:
+            t0 = time.perf_counter()
+            try:
+                getattr(self, f"_{step}")()
+            except Exception as exc:  # best effort: the stage itself imports what it needs
+                self.errors[step] = exc
+            finally:
+                self.seconds[step] = time.perf_counter() - t0
+                self._done[step].set()
+
+    def _velocity(self) -> None:
+        import scipy.linalg  # noqa: F401  (the DARE of the steady-state gains)
+
+        from dsreplay.velocity.api import fill_velocity
+
+        task = self.build_task()
+        self._streams = fill_velocity(synthetic_streams(tuple(task.axes)), self.config.velocity)
+
+    def _replay(self) -> None:
+        from dsreplay.adaptation.replay import replay
+
+        task = self.build_task()
+        if self._streams is not None:
+            replay(task, self._streams, self.config.hyper, task.parameters)
+
+    def _analysis(self) -> None:
+        import scipy.optimize  # noqa: F401  (the batch estimate)
+
+    def _outputs(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet
+
+        pa.array(np.zeros(1))  # pyarrow's own lazy imports (its pandas shim)
+        from dsreplay.fitting.pipeline import package_versions
+
+        package_versions()
+        if self.views:
+            import rerun  # noqa: F401
+
+    def ready(self, step: str) -> float:
+        """Wait until ``step``'s imports are done; the seconds waited."""
+        t0 = time.perf_counter()
+        self._done[step].wait()
+        return time.perf_counter() - t0
+
+    def join(self, timeout: float | None = None) -> None:
+        """Wait for the thread to end (all steps)."""
+        self._thread.join(timeout)
