@@ -1,0 +1,109 @@
+"""The views ``dsreplay fit`` draws are the ones ``dsreplay report DIR`` draws later (issue 10
+item 3): fit draws them from its tables in memory, rounded as stored (float32 where they are
+float32-precise), instead of reading the Parquet files back; ``report DIR`` reads the files.
+The real writers and readers on both sides: pyarrow's Parquet, rerun's RRD reader."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from dsreplay.adaptation import Hyperparameters
+from dsreplay.fitting.config import resolve
+from dsreplay.fitting.pipeline import FitResult, fit_streams
+from dsreplay.outputs.folder import load_folder, views_from_tables
+from dsreplay.outputs.results import finish_results, stored_tables, write_results, write_views
+from dsreplay.sim.kinematic import KinematicLog
+
+rr = pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+CASES = {"polishing": (Hyperparameters(epsilon=1.0), "polishing"),
+         "pickplace": (Hyperparameters(epsilon=5.0, samples=1, window=0.0), "pickplace")}
+
+
+def _fit(log: KinematicLog, hyper: Hyperparameters, task: str) -> FitResult:
+    cfg = resolve([{"task": {"kind": task}, "adaptation": hyper.as_dict()}])
+    info = {"path": "sim.mcap", "format": "mcap", "sha256": "cd" * 32}
+    return fit_streams(log.streams, cfg, load_info=info, truth=log.truth,
+                       command=["dsreplay", "fit", "sim.mcap"])
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def fitted(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+           ) -> tuple[FitResult, Path]:
+    """A fit and its folder, written as ``dsreplay fit`` writes it."""
+    log = request.getfixturevalue(f"{request.param}_log")
+    fr = _fit(log, *CASES[request.param])
+    out = tmp_path_factory.mktemp(request.param)
+    t0 = time.perf_counter()
+    write_results(fr, out, json_file=False)
+    write_views(fr, out)
+    finish_results(fr, out, t0)
+    return fr, out
+
+
+def _arrays(fr: FitResult) -> dict[str, Any]:
+    s, r = fr.streams, fr.replay
+    out = {"t": s.t, "t0": s.t0, "position": s.position, "velocity": s.velocity,
+           "wrench": s.wrench, "x": s.x, "xdot": s.xdot, "force_norm": s.force_norm,
+           "replay.t": r.t, "theta": r.theta, "theta0": r.theta0, "error": r.error,
+           "cost": r.cost, "gate": r.gate, "mode": r.mode}
+    out.update({f"extras.{k}": v for k, v in s.extras.items()})
+    out.update({f"pe.{k}": v for k, v in fr.analysis.pe_series.items()})
+    return out
+
+
+def test_memory_gives_the_arrays_the_files_give(fitted: tuple[FitResult, Path]) -> None:
+    fr, out = fitted
+    tables = stored_tables(fr)
+    mem = views_from_tables(fr, {k: c for k, (c, _) in tables.items()}, tables["streams"][1])
+    disk = load_folder(out)
+    a, b = _arrays(mem), _arrays(disk)
+    assert a.keys() == b.keys()
+    assert "extras.velocity_raw" in a  # the raw velocity is drawn too
+    for k in a:
+        assert np.array_equal(np.asarray(a[k]), np.asarray(b[k]), equal_nan=True), k
+    # float32 storage did round something (else this test could not tell memory from disk)
+    assert not np.array_equal(mem.streams.position, fr.streams.position)
+    assert [s.as_dict() for s in mem.analysis.segments] == \
+        [s.as_dict() for s in disk.analysis.segments]
+
+
+def _content(path: Path) -> dict[str, list[Any]]:
+    """Per entity, its chunks' columns without what rerun stamps at writing: row ids, the
+    ``log_time``/``log_tick`` of ``rec.log`` and the start time where the log has none."""
+    out: dict[str, list[Any]] = {}
+    for ch in RrdReader(path).stream():
+        batch = ch.to_record_batch()
+        keep = [n for n in batch.schema.names if "RowId" not in n and "row_id" not in n
+                and n not in ("RecordingInfo:start_time", "log_time", "log_tick")]
+        out.setdefault(ch.entity_path, []).append(_nan_free(batch.select(keep).to_pydict()))
+    return out
+
+
+def _nan_free(v: Any) -> Any:
+    """``v`` with NaN as a string (NaN != NaN would fail any comparison)."""
+    if isinstance(v, dict):
+        return {k: _nan_free(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_nan_free(x) for x in v]
+    return "NaN" if isinstance(v, float) and math.isnan(v) else v
+
+
+def test_report_dir_draws_the_same_page_and_recording(fitted: tuple[FitResult, Path],
+                                                      tmp_path: Path) -> None:
+    _, out = fitted
+    again = tmp_path / "again"
+    again.mkdir()
+    write_views(load_folder(out), again)  # what report DIR does: the views of the folder
+    assert (again / "report.html").read_bytes() == (out / "report.html").read_bytes()
+    a, b = _content(out / "recording.rrd"), _content(again / "recording.rrd")
+    assert a.keys() == b.keys() and len(a) > 10
+    for ent in a:
+        assert a[ent] == b[ent], ent
