@@ -1,0 +1,80 @@
+"""Start-up in proportion to the job (issue 10, item 4) and a complete ``timing_s`` (item 7).
+
+What a command imports is read from ``python -X importtime`` of the real command (a
+subprocess); no timing is asserted here (the figures are benchmarks/bench_fit.py's).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLE = ROOT / "datasets" / "polishing.mcap"
+
+#: Libraries a command must not import unless it uses them.
+HEAVY = ("scipy", "numba", "llvmlite", "rerun", "pandas", "pyarrow", "filterpy", "robosuite",
+         "mujoco", "matplotlib")
+
+STAGES = ("startup", "read", "prepare", "velocity", "replay", "analysis", "outputs")
+
+
+def imported(*args: str, code: str | None = None) -> set[str]:
+    """Top-level packages imported by ``python -m dsreplay ARGS`` (or ``python -c CODE``)."""
+    cmd = [sys.executable, "-X", "importtime",
+           *(["-c", code] if code is not None else ["-m", "dsreplay", *args])]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "NO_COLOR": "1"}, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    names = set()
+    for line in proc.stderr.splitlines():
+        if line.startswith("import time:") and "|" in line:
+            name = line.rsplit("|", 1)[1].strip()
+            if name and name != "package":
+                names.add(name.split(".")[0])
+    return names
+
+
+@pytest.mark.parametrize("args", [("--help",), ("fit", "--help"), ("--version",)])
+def test_help_imports_nothing_heavy(args: tuple[str, ...]) -> None:
+    assert not imported(*args) & set(HEAVY)
+
+
+def test_config_and_model_layers_import_nothing_heavy() -> None:
+    """The DS, adaptation and velocity packages (what the configuration is built from) import
+    numba, scipy and filterpy only when the velocity filter or the replay runs."""
+    got = imported(code="import dsreplay.ds, dsreplay.adaptation, dsreplay.velocity; "
+                        "from dsreplay.adaptation import Hyperparameters; "
+                        "from dsreplay.ds import make_task; make_task('polishing')")
+    assert not got & set(HEAVY)
+
+
+def test_fit_timing_adds_up_and_nothing_compiles_twice(tmp_path: Path) -> None:
+    """A fit's timing_s stages add up to its total (the process's age at the end); the second
+    fit loads every numba kernel from numba's on-disk cache (none compiled and saved)."""
+    env = {**os.environ, "NUMBA_DEBUG_CACHE": "1"}
+    runs = []
+    for name in ("first", "second"):
+        proc = subprocess.run([sys.executable, "-m", "dsreplay", "fit", str(SAMPLE), "--out",
+                               str(tmp_path / name), "-q"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=300, env=env, check=False)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs.append(proc)
+        for f in ("results.json", "streams.parquet", "theta.parquet", "recording.rrd",
+                  "report.html"):
+            assert (tmp_path / name / f).stat().st_size > 0
+    saved = [ln for ln in runs[1].stdout.splitlines() + runs[1].stderr.splitlines()
+             if "[cache] data saved" in ln]
+    assert not saved, saved
+    tm = json.loads((tmp_path / "second" / "results.json").read_text())["timing_s"]
+    assert set(STAGES) <= set(tm)
+    assert all(tm[k] >= 0.0 for k in STAGES)
+    gap = tm["total"] - sum(tm[k] for k in STAGES)
+    # /proc's clock ticks are 10 ms; what is left out (the output folder made, the stage
+    # calls themselves) is a few ms
+    assert -0.05 <= gap <= 0.05 + 0.02 * tm["total"], tm
