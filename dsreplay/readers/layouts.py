@@ -156,6 +156,13 @@ def record_dtype(ft: FixedType, encoding: str, frame_len: int) -> np.dtype[Any]:
         width = frame_len + (1 if cdr else 0)
         if width:
             add("frame", ("u1", (width,)), 16)
+        # bytes 12 .. 16 + width (strlen, frame_id, NUL) as few whole words: a topic's
+        # messages must agree on all of them, compared a word at a time
+        at, end = 12, 16 + width
+        while at < end:
+            w = next(k for k in (8, 4, 2, 1) if k <= end - at)
+            add(f"k{at}", f"<u{w}", at)
+            at += w
     add("f", ("<f8", (ft.nfloat,)), lay.floats)
     return np.dtype({"names": names, "formats": formats, "offsets": offsets,
                      "itemsize": lay.size})
@@ -218,13 +225,15 @@ def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str, *,
     stamp: I64Array | None = None
     frame_id = ""
     if ft.stamped:
-        if not bool((rec["strlen"] == n0).all()):
+        for name in rec.dtype.names:
+            if name[0] == "k":
+                col = rec[name]
+                if not bool((col == col[0]).all()):
+                    return None
+        if int(rec["strlen"][0]) != n0:
             return None
         if frame_len or cdr:
-            fr = rec["frame"]
-            if not bool((fr == fr[0]).all()):
-                return None
-            raw = fr[0].tobytes()
+            raw = rec["frame"][0].tobytes()
             if cdr and raw[-1:] != b"\x00":
                 return None
             try:

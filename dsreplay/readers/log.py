@@ -294,7 +294,8 @@ class _Acc:
         text = [c for p in self.parts for c in (p.text or [])] if self.kind == "string" else None
         if self.finish_fn is not None:
             values = self.finish_fn(values)
-        keep = np.ones(log.shape[0], dtype=bool)
+        n_all = int(log.shape[0])
+        keep: Any = None  # None: every sample (no mask is built in the common case)
         if self.tf and child is not None:
             keep = self._select_child(child)
         time_source: TimeSource = self.req.time_source
@@ -307,30 +308,35 @@ class _Acc:
                 t_ns = log
             else:
                 t_ns = _join([p.stamp for p in self.parts if p.stamp is not None])
-                stamped = keep & (t_ns != _NO_STAMP)
-                zero = stamped & (t_ns <= 0)
-                if stamped.any() and zero[stamped].all():
-                    time_source = "log"
-                    t_ns = log
-                    notes.append("header stamps are all zero: used log (receive) time")
-                elif zero.any():
-                    notes.append(f"dropped {int(zero.sum())} samples with a zero header stamp")
-                    keep &= ~zero
-                keep &= t_ns != _NO_STAMP
+                if keep is not None or int(t_ns.min()) <= 0:  # else: every stamp is set
+                    keep = np.ones(n_all, dtype=bool) if keep is None else keep
+                    stamped = keep & (t_ns != _NO_STAMP)
+                    zero = stamped & (t_ns <= 0)
+                    if stamped.any() and zero[stamped].all():
+                        time_source = "log"
+                        t_ns = log
+                        notes.append("header stamps are all zero: used log (receive) time")
+                    elif zero.any():
+                        notes.append(f"dropped {int(zero.sum())} samples with a zero header "
+                                     "stamp")
+                        keep &= ~zero
+                    keep &= t_ns != _NO_STAMP
         else:
             t_ns = log
-        n_sel = int(keep.sum())
+        n_sel = n_all if keep is None else int(keep.sum())
         nonfinite = 0
         if width and not bool(np.isfinite(values).all()):  # one pass in the common case
             finite = np.isfinite(values).all(axis=1)
+            keep = np.ones(n_all, dtype=bool) if keep is None else keep
             nonfinite = int((keep & ~finite).sum())
             keep &= finite
-        whole = n_sel == keep.shape[0] and nonfinite == 0
-        idx = np.flatnonzero(keep) if not whole else np.arange(keep.shape[0])
+        whole = n_sel == n_all and nonfinite == 0
+        idx = np.flatnonzero(keep) if not whole else np.arange(n_all)
         t_sel = t_ns if whole else t_ns[idx]
         unsorted = 0
         steps = np.diff(t_sel)
-        if t_sel.shape[0] > 1 and bool((steps < 0).any()):
+        smin = int(steps.min()) if steps.shape[0] else 1
+        if smin < 0:
             unsorted = int((steps < 0).sum())
             order = np.argsort(t_sel, kind="stable")
             idx = idx[order]
@@ -338,7 +344,7 @@ class _Acc:
             notes.append(f"{unsorted} samples were out of time order: sorted")
             whole = False
         dup = 0
-        if t_sel.shape[0] > 1 and (unsorted or not bool(steps.all())):
+        if t_sel.shape[0] > 1 and (unsorted or smin == 0):
             first = np.concatenate(([True], np.diff(t_sel) != 0))
             dup = int((~first).sum())
             if dup:
