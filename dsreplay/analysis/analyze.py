@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from numbers import Integral, Real
 from typing import Any
@@ -19,6 +19,7 @@ from dsreplay.analysis.pe import (
     gram,
     pe_report,
     sliding_pe,
+    update_period,
     worst_window,
 )
 from dsreplay.analysis.segments import Segment, interaction_segments
@@ -153,16 +154,28 @@ class Analysis:
 def robot_theta_samples(streams: Streams, result: ReplayResult,
                         source: str) -> tuple[FloatArray, str]:
     """Theta_r(t) at every sample: logged, replayed or fixed."""
+    at, used = _robot_theta(streams, result, source)
+    return at(slice(None)), used
+
+
+def _robot_theta(streams: Streams, result: ReplayResult, source: str
+                 ) -> tuple[Callable[[slice | NDArray[np.bool_]], FloatArray], str]:
+    """Theta_r(t) at the samples ``sel`` of the log (a function of ``sel``: the analysis asks
+    for its segments' samples only, not for a (N, p) array over the whole log), and its source:
+    logged, replayed or fixed."""
     logged = streams.extras.get("theta")
     p = result.theta0.size
     if source in ("auto", "logged") and logged is not None and np.shape(logged) == (
             streams.n, p):
-        return np.asarray(logged, dtype=np.float64), "logged"
+        theta = np.asarray(logged, dtype=np.float64)
+        return (lambda sel: theta[sel]), "logged"
     if source == "logged":
         raise ConfigError("analysis.robot_theta", "the log carries no Theta(t) stream")
     if source == "fixed":
-        return np.tile(result.theta0, (streams.n, 1)), "fixed"
-    return result.theta_at(streams.t - streams.t[0]), "replay"
+        rows = np.arange(streams.n)
+        return (lambda sel: np.tile(result.theta0, (rows[sel].size, 1))), "fixed"
+    ts = streams.t - streams.t[0]
+    return (lambda sel: result.theta_at(ts[sel])), "replay"
 
 
 def nearest_ellipse(est: BatchEstimate, theta: FloatArray, params: Parameters
@@ -277,21 +290,20 @@ def _estimate_all(task: Task, params: Parameters, jobs: dict[int, dict[str, Any]
     return out
 
 
-def _noise_floor(task: Task, streams: Streams, sel: slice | NDArray[np.bool_],
-                 modes: NDArray[np.int64], theta_star: FloatArray, theta_r: FloatArray,
-                 alpha: float) -> float | None:
+def _noise_floor(task: Task, x: FloatArray, xdot: FloatArray, modes: NDArray[np.int64],
+                 theta_star: FloatArray, theta_r: FloatArray, alpha: float) -> float | None:
     """J's noise floor: 1/2 mean ||eta||^2 over the segment's last fifth, with eta the
     residual of Eq. 8, xdot - (1 - alpha) f(x; Theta_r) - alpha f(x; Theta*) (the per-sample
-    cost the law would have there at Theta_r = Theta*)."""
-    idx = (np.arange(sel.start, max(sel.start, sel.stop)) if isinstance(sel, slice)
-           else np.flatnonzero(sel))
-    if idx.size < 5:
+    cost the law would have there at Theta_r = Theta*). x, xdot, modes, theta_r: the
+    segment's samples."""
+    n = x.shape[0]
+    if n < 5:
         return None
-    idx = idx[-max(5, idx.size // 5):]
-    th = np.broadcast_to(theta_star, (idx.size, theta_star.size))
-    x, md = streams.x[idx], modes[idx]
-    e = ((1.0 - alpha) * task.velocity_modes(x, theta_r[idx], md)
-         + alpha * task.velocity_modes(x, th, md) - streams.xdot[idx])
+    tail = slice(n - max(5, n // 5), n)
+    th = np.broadcast_to(theta_star, (tail.stop - tail.start, theta_star.size))
+    x, md = x[tail], modes[tail]
+    e = ((1.0 - alpha) * task.velocity_modes(x, theta_r[tail], md)
+         + alpha * task.velocity_modes(x, th, md) - xdot[tail])
     v = float(0.5 * np.nanmean(np.sum(e * e, axis=1)))
     return v if np.isfinite(v) else None
 
@@ -334,7 +346,7 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
     segs = (list(segments) if segments is not None else
             interaction_segments(ts, streams.force_norm, hyper.force_threshold,
                                  cfg.merge_gap, cfg.min_duration))
-    theta_r, source = robot_theta_samples(streams, result, cfg.robot_theta)
+    theta_r_at, source = _robot_theta(streams, result, cfg.robot_theta)
     logged_mode = streams.extras.get("mode")
     modes_s = (np.asarray(logged_mode, dtype=np.int64) if logged_mode is not None
                and np.shape(logged_mode) == (streams.n,) else result.mode_at(ts))
@@ -346,6 +358,7 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
     # per segment
     ordered_u = bool(np.all(np.diff(result.t) >= 0))
     ordered_s = bool(np.all(np.diff(ts) >= 0))
+    dtau = update_period(result.t)
     preludes = []
     jobs: dict[int, dict[str, Any]] = {}
     for k, seg in enumerate(segs):
@@ -359,14 +372,25 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
         else:
             theta_end = result.theta_at(np.array([seg.t_end]))[0]
         sel_s = _within(ts, seg, ordered_s)
-        preludes.append((seg, sel_u, cols, theta_u, theta_end, sel_s))
+        theta_r = theta_r_at(sel_s)
+        preludes.append((seg, sel_u, cols, theta_u, theta_end, sel_s, theta_r))
         if cfg.estimate and _count(sel_s) >= 10 and cols:
             jobs[k] = {"x": streams.x[sel_s], "xdot": streams.xdot[sel_s],
-                       "theta_robot": theta_r[sel_s], "modes": modes_s[sel_s],
+                       "theta_robot": theta_r, "modes": modes_s[sel_s],
                        "theta_guess": theta_end, "alpha": cfg.alpha, "t": ts[sel_s],
                        "wrench": streams.wrench[sel_s][:, streams.axis_index]}
     estimates = _estimate_all(task, params, jobs, cfg.workers)
-    for k, (seg, sel_u, cols, theta_u, theta_end, sel_s) in enumerate(preludes):
+    # the PE series over the whole log in a thread beside the segments' verdicts (numpy's
+    # cumulative sums and eigenvalues release the GIL); after the estimates' fork, not before
+    series_job = None
+    if info is not None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(1)
+        series_job = pool.submit(sliding_pe, result.t, info, np.flatnonzero(params.adapt), pe_T,
+                                 cfg.pe_rel_tol)
+        pool.shutdown(wait=False)
+    for k, (seg, sel_u, cols, theta_u, theta_end, sel_s, theta_r) in enumerate(preludes):
         ccols = np.array(cols, dtype=np.int64)
         tu = result.t[sel_u]
         scaled = hyper.normalize or params.bounded
@@ -388,7 +412,7 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
                 est = nearest_ellipse(est, theta_end, params)
         at_bound = _at_bound(est, params, cfg.at_bound_tolerance, theta_end)
         if info is not None and ccols.size:
-            G, T = gram(result.t, info, seg.t_start, seg.t_end)
+            G, T = gram(result.t, info, seg.t_start, seg.t_end, dt=dtau, ordered=ordered_u)
             Gavg = G[np.ix_(ccols, ccols)] / max(T, 1e-12)
         else:
             Gavg = np.zeros((ccols.size, ccols.size))
@@ -396,8 +420,8 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
         pe_avg = pe_report(Gavg, seg_names, delta=cfg.pe_delta, rel_tol=cfg.pe_rel_tol,
                            epsilon=hyper.rate, alpha=alpha)
         # Eq. 13: the worst window [t, t + T], against the same delta as the average
-        ww = (worst_window(result.t, info, ccols, seg.t_start, seg.t_end, pe_T)
-              if info is not None else None)
+        ww = (worst_window(result.t, info, ccols, seg.t_start, seg.t_end, pe_T, dt=dtau,
+                           ordered=ordered_u) if info is not None else None)
         pe = (pe_report(ww.gram, seg_names, delta=pe_avg.delta, epsilon=hyper.rate,
                         alpha=alpha) if ww is not None else pe_avg)
         gate = result.gate[sel_u]
@@ -426,8 +450,8 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
                 missing = ""
             else:
                 missing = "no reference Theta* overlaps the segment"
-        noise = (_noise_floor(task, streams, sel_s, modes_s, star_full, theta_r,
-                              alpha if est is not None else 1.0)
+        noise = (_noise_floor(task, streams.x[sel_s], streams.xdot[sel_s], modes_s[sel_s],
+                              star_full, theta_r, alpha if est is not None else 1.0)
                  if star_full is not None else None)
         conv = judge_convergence(
             tu, u, result.cost[sel_u], seg_names, span, u_star=u_star, u_ci=u_ci,
@@ -440,8 +464,5 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
             seg, theta_end, seg_names, conv, pe, est, pe_avg,
             (ww.t_start, ww.t_end, ww.window) if ww is not None else None, rates, at_bound,
             tuple(names)))
-    series: dict[str, FloatArray] = {}
-    if info is not None:
-        cols_all = np.flatnonzero(params.adapt)
-        series = sliding_pe(result.t, info, cols_all, pe_T, cfg.pe_rel_tol)
+    series: dict[str, FloatArray] = series_job.result() if series_job is not None else {}
     return Analysis(reports, series, source)

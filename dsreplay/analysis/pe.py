@@ -57,14 +57,31 @@ class PEReport:
         }
 
 
-def gram(t: FloatArray, info: FloatArray, t0: float, t1: float) -> tuple[FloatArray, float]:
-    """Eq. 13: (int_{t0}^{t1} S^T S dtau, T) as a sum over the update times in [t0, t1]."""
-    sel = (t >= t0) & (t <= t1)
-    if sel.sum() == 0:
+def update_period(t: FloatArray) -> float:
+    """The updates' period dtau of Eq. 13's sums: the median step of ``t`` (1 if one update)."""
+    return float(np.median(np.diff(t))) if t.size > 1 else 1.0
+
+
+def _between(t: FloatArray, t0: float, t1: float, ordered: bool) -> slice | NDArray[np.bool_]:
+    """The updates in [t0, t1]: a slice where ``t`` is non-decreasing, else a mask."""
+    if ordered:
+        return slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
+    return (t >= t0) & (t <= t1)
+
+
+def gram(t: FloatArray, info: FloatArray, t0: float, t1: float, *, dt: float | None = None,
+         ordered: bool = False) -> tuple[FloatArray, float]:
+    """Eq. 13: (int_{t0}^{t1} S^T S dtau, T) as a sum over the update times in [t0, t1].
+
+    ``dt``: :func:`update_period` of ``t`` if already known; ``ordered``: ``t`` is known to be
+    non-decreasing (the updates in [t0, t1] found by bisection)."""
+    sel = _between(t, t0, t1, ordered)
+    count = max(0, sel.stop - sel.start) if isinstance(sel, slice) else int(sel.sum())
+    if count == 0:
         p = info.shape[-1]
         return np.zeros((p, p)), 0.0
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    return np.asarray(info[sel].sum(axis=0) * dt, dtype=np.float64), float(sel.sum() * dt)
+    dt = update_period(t) if dt is None else dt
+    return np.asarray(info[sel].sum(axis=0) * dt, dtype=np.float64), float(count * dt)
 
 
 def direction_label(vec: FloatArray, names: list[str], keep: float = 0.3) -> str:
@@ -149,15 +166,19 @@ class WorstWindow:
 
 
 def worst_window(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], t0: float,
-                 t1: float, window: float) -> WorstWindow | None:
+                 t1: float, window: float, *, dt: float | None = None,
+                 ordered: bool = False) -> WorstWindow | None:
     """Eq. 13's worst window: min over t in [t0, t1 - T] of lambda_min((1/T) int_t^{t+T}
-    S^T S dtau), over the parameters ``cols``, from cumulative sums (vectorised)."""
-    idx = np.flatnonzero((t >= t0) & (t <= t1))
+    S^T S dtau), over the parameters ``cols``, from cumulative sums (vectorised). ``dt``,
+    ``ordered``: as for :func:`gram`."""
+    sel = _between(t, t0, t1, ordered)
+    idx = np.arange(sel.start, max(sel.start, sel.stop)) if isinstance(sel, slice) else (
+        np.flatnonzero(sel))
     if idx.size == 0 or cols.size == 0:
         return None
-    sub = info[idx][:, cols][:, :, cols]
+    sub = (info[sel] if isinstance(sel, slice) else info[idx])[:, cols][:, :, cols]
     c = np.concatenate([np.zeros((1, cols.size, cols.size)), np.cumsum(sub, axis=0)])
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    dt = update_period(t) if dt is None else dt
     n = idx.size
     lag = int(min(n, max(1, round(window / dt))))
     lo = np.arange(0, n - lag + 1)
