@@ -64,6 +64,15 @@ def pose_flags(pos: FloatArray, limit: float) -> tuple[BoolArray, BoolArray]:
     n, c = pos.shape
     nonfinite = np.zeros(n, dtype=np.bool_)
     far = np.zeros(n, dtype=np.bool_)
+    if c == 3:  # x, y, z: unrolled, the finite test on the sum first
+        for i in range(n):
+            x, y, z = pos[i, 0], pos[i, 1], pos[i, 2]
+            if not np.isfinite(x + y + z) and not (
+                    np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+                nonfinite[i] = True
+            elif np.sqrt(x * x + y * y + z * z) > limit:
+                far[i] = True
+        return nonfinite, far
     for i in range(n):
         s = 0.0
         bad = False
@@ -73,9 +82,45 @@ def pose_flags(pos: FloatArray, limit: float) -> tuple[BoolArray, BoolArray]:
                 bad = True
                 v = 0.0
             s += v * v
-        nonfinite[i] = bad
-        far[i] = (not bad) and np.sqrt(s) > limit
+        if bad:
+            nonfinite[i] = True
+        elif np.sqrt(s) > limit:
+            far[i] = True
     return nonfinite, far
+
+
+@njit(cache=True, error_model="numpy", inline="always")  # type: ignore[misc]
+def _to_num(v: float) -> float:
+    """``np.nan_to_num`` of one value."""
+    if np.isfinite(v):
+        return v
+    if np.isnan(v):
+        return 0.0
+    return _BIG if v > 0 else -_BIG
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def wrench_flags(a: FloatArray, limit_f: float, limit_t: float
+                 ) -> tuple[BoolArray, BoolArray, BoolArray]:
+    """:func:`magnitude_flags` of an (N, 6) wrench with forces 0..2 and torques 3..5,
+    unrolled, the finite test on the sum first."""
+    n = a.shape[0]
+    nonfinite = np.zeros(n, dtype=np.bool_)
+    over_f = np.zeros(n, dtype=np.bool_)
+    over_t = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        f0, f1, f2, t0, t1, t2 = a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4], a[i, 5]
+        if not np.isfinite(f0 + f1 + f2 + t0 + t1 + t2) and not (
+                np.isfinite(f0) and np.isfinite(f1) and np.isfinite(f2)
+                and np.isfinite(t0) and np.isfinite(t1) and np.isfinite(t2)):
+            nonfinite[i] = True
+            f0, f1, f2 = _to_num(f0), _to_num(f1), _to_num(f2)
+            t0, t1, t2 = _to_num(t0), _to_num(t1), _to_num(t2)
+        if np.sqrt(f0 * f0 + f1 * f1 + f2 * f2) > limit_f:
+            over_f[i] = True
+        if np.sqrt(t0 * t0 + t1 * t1 + t2 * t2) > limit_t:
+            over_t[i] = True
+    return nonfinite, over_f, over_t
 
 
 @njit(cache=True, error_model="numpy")  # type: ignore[misc]
@@ -170,18 +215,24 @@ def spikes(t: FloatArray, x: FloatArray, jump: float, speed: float) -> BoolArray
 
 
 @njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def unit_quaternions(a: FloatArray, c0: int) -> FloatArray:
-    """``q / np.linalg.norm(q, axis=1, keepdims=True)`` with ``q = a[:, c0:c0 + 4]``."""
+def split_pose(a: FloatArray, p_cols: Any, c0: int) -> tuple[FloatArray, FloatArray]:
+    """``a[:, p_cols]`` and ``q / np.linalg.norm(q, axis=1, keepdims=True)`` with
+    ``q = a[:, c0:c0 + 4]`` (no orientation, an empty (0, 4), when ``c0 < 0``), one pass."""
     n = a.shape[0]
-    out = np.empty((n, 4))
+    pos = np.empty((n, len(p_cols)))
+    quat = np.empty((n if c0 >= 0 else 0, 4))
     for i in range(n):
+        for j in range(len(p_cols)):
+            pos[i, j] = a[i, p_cols[j]]
+        if c0 < 0:
+            continue
         q0, q1, q2, q3 = a[i, c0], a[i, c0 + 1], a[i, c0 + 2], a[i, c0 + 3]
         r = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        out[i, 0] = q0 / r
-        out[i, 1] = q1 / r
-        out[i, 2] = q2 / r
-        out[i, 3] = q3 / r
-    return out
+        quat[i, 0] = q0 / r
+        quat[i, 1] = q1 / r
+        quat[i, 2] = q2 / r
+        quat[i, 3] = q3 / r
+    return pos, quat
 
 
 @njit(cache=True, error_model="numpy")  # type: ignore[misc]
@@ -199,24 +250,19 @@ def nonfinite_rows(a: FloatArray) -> tuple[BoolArray, bool]:
     return out, found
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def exact_median(buf: FloatArray) -> float:
-    """``np.median`` of a 1-D ``buf`` without NaN (``buf`` is left as it is)."""
-    n = buf.shape[0]
-    h = n // 2
-    p = np.partition(buf, h)
-    if n % 2:
-        return float(p[h])
-    lo = p[0]
-    for i in range(1, h):
-        lo = max(lo, p[i])
-    return float((lo + p[h]) / 2.0)
+def middle(part: FloatArray, h: int, even: bool) -> FloatArray:
+    """The median along the last axis of ``part``, partitioned at ``h`` (= n // 2): as
+    ``np.median``, the mean of the two middle values when ``even``."""
+    if not even:
+        return np.asarray(part[..., h], dtype=np.float64)
+    return np.asarray((part[..., :h].max(axis=-1) + part[..., h]) / 2.0, dtype=np.float64)
 
 
 @njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def block_spread(f: FloatArray, k: int, w: int) -> FloatArray:
+def block_spread(f: FloatArray, k: int, w: int) -> tuple[FloatArray, bool]:
     """``sqrt(sum(var(f[:k*w].reshape(k, w, c), axis=1), axis=1))``, the spread of each
-    block of ``w`` rows (finite ``f``)."""
+    block of ``w`` rows, and whether those rows are all finite (if not, the spread is not
+    numpy's nan-aware one: use that instead)."""
     c = f.shape[1]
     out = np.empty(k)
     for b in range(k):
@@ -224,6 +270,8 @@ def block_spread(f: FloatArray, k: int, w: int) -> FloatArray:
         for j in range(c):
             s = 0.0
             for i in range(b * w, (b + 1) * w):
+                if not np.isfinite(f[i, j]):
+                    return out, False
                 s += f[i, j]
             mean = s / w
             s2 = 0.0
@@ -232,62 +280,87 @@ def block_spread(f: FloatArray, k: int, w: int) -> FloatArray:
                 s2 += d * d
             tot += s2 / w
         out[b] = np.sqrt(tot)
-    return out
+    return out, True
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def block_medians(f: FloatArray, blocks: Any, w: int) -> FloatArray:
+def block_medians(f: FloatArray, blocks: NDArray[np.intp], w: int) -> FloatArray:
     """``np.median(f[b*w:(b+1)*w], axis=0)`` for each block index in ``blocks`` (finite)."""
-    c = f.shape[1]
-    out = np.empty((len(blocks), c))
-    buf = np.empty(w)
-    for r in range(len(blocks)):
-        b = blocks[r]
-        for j in range(c):
-            for i in range(w):
-                buf[i] = f[b * w + i, j]
-            out[r, j] = exact_median(buf)
-    return out
+    k = f.shape[0] // w
+    part = np.ascontiguousarray(f[: k * w].reshape(k, w, -1)[blocks].transpose(0, 2, 1))
+    part.partition(w // 2, axis=-1)
+    return middle(part, w // 2, w % 2 == 0)
 
 
 @njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def near_rows(f: FloatArray, centre: FloatArray, radius: float) -> BoolArray:
-    """``np.linalg.norm(f - centre, axis=1) < radius``."""
+def near_rows(f: FloatArray, centre: FloatArray, radius: float, cols: FloatArray
+              ) -> tuple[BoolArray, int]:
+    """``np.linalg.norm(f - centre, axis=1) < radius``, how many rows that is, and those
+    rows of ``f`` copied column by column into ``cols`` (its first count columns)."""
     n, c = f.shape
     out = np.zeros(n, dtype=np.bool_)
+    k = 0
     for i in range(n):
         s = 0.0
         for j in range(c):
             d = f[i, j] - centre[j]
             s += d * d
-        out[i] = np.sqrt(s) < radius
+        if np.sqrt(s) < radius:
+            out[i] = True
+            for j in range(c):
+                cols[j, k] = f[i, j]
+            k += 1
+    return out, k
+
+
+def medians_of(cols: FloatArray) -> FloatArray:
+    """``np.median(cols, axis=1)`` of finite rows (``cols`` is reordered)."""
+    m = cols.shape[1]
+    out = np.empty(cols.shape[0])
+    for j in range(cols.shape[0]):
+        cols[j].partition(m // 2)  # one kth: numpy's introselect, then the max below it
+        out[j] = middle(cols[j], m // 2, m % 2 == 0)
     return out
 
 
 @njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def masked_medians(a: FloatArray, rows: BoolArray, col0: int, col1: int
-                   ) -> tuple[FloatArray, bool]:
-    """``np.median(a[rows, col0:col1], axis=0)`` (NaN for a column holding a NaN) and
-    whether every value there is finite."""
+def _gather(a: FloatArray, rows: BoolArray, col0: int, col1: int
+            ) -> tuple[FloatArray, BoolArray, bool]:
+    """``a[rows, col0:col1].T`` (contiguous), which columns hold a NaN, whether all is
+    finite."""
     m = 0
     for i in range(rows.shape[0]):
         if rows[i]:
             m += 1
-    out = np.empty(col1 - col0)
-    buf = np.empty(m)
+    out = np.empty((col1 - col0, m))
+    nan = np.zeros(col1 - col0, dtype=np.bool_)
     finite = True
-    for j in range(col0, col1):
-        k = 0
-        nan = False
-        for i in range(rows.shape[0]):
-            if rows[i]:
+    k = 0
+    for i in range(rows.shape[0]):
+        if rows[i]:
+            for j in range(col0, col1):
                 v = a[i, j]
                 if not np.isfinite(v):
                     finite = False
-                    nan = nan or np.isnan(v)
-                buf[k] = v
-                k += 1
-        out[j - col0] = np.nan if nan or m == 0 else exact_median(buf)
+                    if np.isnan(v):
+                        nan[j - col0] = True
+                out[j - col0, k] = v
+            k += 1
+    return out, nan, finite
+
+
+def masked_medians(a: FloatArray, rows: BoolArray, col0: int, col1: int
+                   ) -> tuple[FloatArray, bool]:
+    """``np.median(a[rows, col0:col1], axis=0)`` (NaN for a column holding a NaN) and
+    whether every value there is finite."""
+    cols, nan, finite = _gather(a, rows, col0, col1)
+    m = cols.shape[1]
+    out = np.full(col1 - col0, np.nan)
+    if m == 0:
+        return out, finite
+    for j in range(col1 - col0):
+        if not nan[j]:
+            cols[j].partition(m // 2)  # one kth: numpy's introselect, then the max below it
+            out[j] = middle(cols[j], m // 2, m % 2 == 0)
     return out, finite
 
 

@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 
 from dsreplay.errors import DataError
 from dsreplay.readers import Series
-from dsreplay.streams._kernels import clock_order, count_steps_over, seconds_since, unit_quaternions
-from dsreplay.streams.series import Streams
+from dsreplay.streams._kernels import clock_order, count_steps_over, seconds_since, split_pose
+from dsreplay.streams.series import Streams, take_columns
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -114,7 +114,7 @@ def interp_quaternion(src_ns: IntArray, q: FloatArray, dst_ns: IntArray) -> Floa
 
 def _cols(s: Series, names: tuple[str, ...]) -> FloatArray:
     idx = [s.columns.index(n) for n in names if n in s.columns]
-    return np.ascontiguousarray(s.values[:, idx])
+    return take_columns(s.values, idx)
 
 
 def _extra(s: Series, clock: IntArray, origin: int) -> tuple[NDArray[Any], list[str]]:
@@ -173,14 +173,17 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
     origin = int(clock[0])
     n = clock.shape[0]
     pose_v = pose.values[keep]
-    position = np.ascontiguousarray(pose_v[:, [pose.columns.index(c) for c in ("x", "y", "z")]])
-    orientation = None
+    p_idx = np.array([pose.columns.index(c) for c in ("x", "y", "z")])
+    src = np.asarray(pose_v, dtype=np.float64)
+    c0 = -1
     if pose.has("qx", "qy", "qz", "qw"):
         q_idx = [pose.columns.index(c) for c in ("qx", "qy", "qz", "qw")]
-        q_src = np.asarray(pose_v, dtype=np.float64)
-        if q_idx != list(range(q_idx[0], q_idx[0] + 4)):
-            q_src, q_idx = np.ascontiguousarray(q_src[:, q_idx]), [0]
-        orientation = unit_quaternions(q_src, q_idx[0])
+        c0 = q_idx[0]
+        if q_idx != list(range(c0, c0 + 4)):  # an unusual column order: gather it first
+            src = np.hstack([take_columns(src, list(p_idx)), take_columns(src, q_idx)])
+            p_idx, c0 = np.arange(3), 3
+    position, quat = split_pose(src, p_idx, c0)  # one pass: x, y, z and the unit quaternion
+    orientation = quat if c0 >= 0 else None
     names = ("fx", "fy", "fz", "tx", "ty", "tz")
     have = [c for c in names if c in wrench.columns]
     same = _same_clock(wrench.t_ns, clock)

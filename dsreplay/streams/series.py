@@ -16,6 +16,14 @@ AXIS_NAMES = ("x", "y", "z")
 FloatArray = NDArray[np.float64]
 
 
+def take_columns(a: NDArray[Any], idx: list[int]) -> NDArray[Any]:
+    """``np.ascontiguousarray(a[:, idx])`` in one copy (a run of columns is sliced: numpy's
+    fancy indexing gives a strided array that ascontiguousarray then copies again)."""
+    if idx and idx == list(range(idx[0], idx[0] + len(idx))):
+        return np.array(a[:, idx[0]:idx[0] + len(idx)], order="C")
+    return np.ascontiguousarray(a[:, idx])
+
+
 def _frozen(a: FloatArray) -> FloatArray:
     a.setflags(write=False)
     return a
@@ -84,22 +92,24 @@ class Streams:
     @cached_property
     def x(self) -> FloatArray:
         """(N, m) x_r on the DS axes."""
-        return _frozen(np.ascontiguousarray(self.position[:, self.axis_index]))
+        return _frozen(take_columns(self.position, self.axis_index))
 
     @cached_property
     def xdot(self) -> FloatArray:
         """(N, m) xdot_r on the DS axes; raises if no velocity is available."""
         if self.velocity is None:
             raise DataError("streams carry no velocity: estimate it first (dsreplay.velocity)")
-        return _frozen(np.ascontiguousarray(self.velocity[:, self.axis_index]))
+        return _frozen(take_columns(self.velocity, self.axis_index))
 
     @cached_property
     def force_norm(self) -> FloatArray:
         """(N,) ||F_ext|| of the force part, the quantity the adaptation gate thresholds."""
-        f = np.array(self.wrench[:, :3], dtype=np.float64, order="C")
-        if not np.isfinite(f).all():  # np.nan_to_num's copy, in one pass when all is finite
-            np.nan_to_num(f, copy=False)
-        return _frozen(np.asarray(np.sqrt(np.einsum("ij,ij->i", f, f)), dtype=np.float64))
+        f = self.wrench[:, :3]  # no copy: ||F|| of rows without NaN is that of nan_to_num(F)
+        sq = np.einsum("ij,ij->i", f, f)
+        if np.isnan(sq).any():  # a NaN force counts as 0
+            f = np.nan_to_num(f)
+            sq = np.einsum("ij,ij->i", f, f)
+        return _frozen(np.asarray(np.sqrt(sq), dtype=np.float64))
 
     @property
     def duration(self) -> float:

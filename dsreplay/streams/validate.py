@@ -44,6 +44,7 @@ from dsreplay.streams._kernels import (
     out_of_range_rows,
     pose_flags,
     spikes,
+    wrench_flags,
 )
 from dsreplay.streams.series import Streams
 from dsreplay.validation import Interval, Table, check, check_keys
@@ -239,8 +240,11 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
     present = [j for j in range(6) if finite_cols[j]]
     fcols = np.array([j for j in present if j < 3], dtype=np.int64)
     tcols = np.array([j for j in present if j >= 3], dtype=np.int64)
-    w_nonfinite, w_force, w_torque = magnitude_flags(_f64(wrench), fcols, lim.force, tcols,
-                                                     lim.torque)
+    if present == list(range(6)):
+        w_nonfinite, w_force, w_torque = wrench_flags(_f64(wrench), lim.force, lim.torque)
+    else:
+        w_nonfinite, w_force, w_torque = magnitude_flags(_f64(wrench), fcols, lim.force,
+                                                         tcols, lim.torque)
     w_bad = (w_nonfinite | w_force | w_torque) & keep
     velocity = None if streams.velocity is None else np.asarray(streams.velocity,
                                                                 dtype=np.float64)

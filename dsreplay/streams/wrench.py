@@ -30,11 +30,18 @@ from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
 from dsreplay.readers import Series
-from dsreplay.streams._kernels import block_medians, block_spread, masked_medians, near_rows
+from dsreplay.streams._kernels import (
+    block_medians,
+    block_spread,
+    masked_medians,
+    medians_of,
+    near_rows,
+)
 from dsreplay.streams.tf import TfTree
 from dsreplay.validation import Interval, NoneValue, Options, Table, Vector, check
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 """Gravity in the base frame [m/s^2] (z up)."""
@@ -86,9 +93,10 @@ def check_options(frame: Any = "auto", bias: Any = "none", tool_mass: Any = None
     return frame, b, m, com
 
 
-def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArray, int]:
+def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float, *, torque: bool = True
+               ) -> tuple[FloatArray, int]:
     """Bias (6,) estimated from the quiet periods of ``wrench`` (N, 6) and how many samples
-    it rests on (torque NaN where the wrench has none)."""
+    it rests on (torque NaN where the wrench has none, or with ``torque=False``)."""
     n = wrench.shape[0]
     f = wrench[:, :3]
     if n < 4:
@@ -97,10 +105,8 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArr
     w = int(np.clip(round(QUIET_BLOCK_S * (n - 1) / span) if span > 0 else 5, 3, n // 2))
     k = n // w
     blocks = f[: k * w].reshape(k, w, 3)
-    finite = bool(np.isfinite(blocks).all())
-    if finite:  # compiled, the same values as numpy's (medians of the calm blocks only)
-        spread = block_spread(f, k, w)
-    else:
+    spread, finite = block_spread(f, k, w)  # compiled: numpy's values, calm medians only
+    if not finite:
         spread = np.sqrt(np.nansum(np.nanvar(blocks, axis=1), axis=1))
     calm = np.flatnonzero(spread <= np.nanmedian(spread))
     if calm.shape[0] > 1500:  # pairwise distances below: bound the work (18 MB)
@@ -123,17 +129,24 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float) -> tuple[FloatArr
     best = int(cand[np.argmin(np.linalg.norm(centres[cand], axis=1))])
     b = centres[best]
     quiet = np.ones(n, dtype=bool)
+    before: BoolArray | None = None
+    cols = np.empty((3, n))
     for _ in range(5):
-        quiet = near_rows(f, b, 0.5 * gate)
-        if quiet.sum() < 4:
+        quiet, nq = near_rows(f, b, 0.5 * gate, cols)
+        if nq < 4:
             break
-        nb, _finite = masked_medians(wrench, quiet, 0, 3)
+        if before is not None and np.array_equal(quiet, before):
+            break  # b is the median of these very samples: the next one would equal it
+        nb = medians_of(cols[:, :nq])  # rows within half the gate of b: finite
         if np.allclose(nb, b, atol=1e-9):
             break
-        b = nb
+        b, before = nb, quiet
+    del cols
     q = quiet if quiet.sum() >= 4 else np.ones(n, dtype=bool)
-    tq, t_finite = masked_medians(wrench, q, 3, wrench.shape[1])
-    tb = tq if t_finite else np.full(3, np.nan)
+    tb = np.full(3, np.nan)
+    if torque:
+        tq, t_finite = masked_medians(wrench, q, 3, wrench.shape[1])
+        tb = tq if t_finite else tb
     return np.concatenate([b, tb]), int(q.sum())
 
 
@@ -192,7 +205,7 @@ def prepare_wrench(series: Series, tree: TfTree | None, base: str | None,
         info.update(bias=[float(x) for x in b], bias_source="config")
         notes.append(f"wrench {topic}: bias {_fmt(b[:3])} N (streams.wrench_bias) removed")
     else:
-        b, nq = quiet_bias(w, series.t, opts.gate)
+        b, nq = quiet_bias(w, series.t, opts.gate, torque=False)  # only |F| is reported
         fb = float(np.linalg.norm(b[:3]))
         if fb > BIAS_WARN_FRACTION * opts.gate:
             opened = (" -- above the gate, which then stays open whenever nobody touches "
