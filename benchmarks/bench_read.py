@@ -1,15 +1,18 @@
-"""Read speed: an hour of 500 Hz pose + wrench (3.6M messages) through dsreplay's readers.
+"""Read speed: ``open_log`` + ``Log.read_many`` of pose and wrench of the 1 h, 500 Hz logs
+(3.6M messages) that ``bench_fit`` fits, in every format, against issue 10's 0.8 s target.
 
-    .venv/bin/python benchmarks/bench_read.py                 # mcap (zstd) and ros2-mcap
-    .venv/bin/python benchmarks/bench_read.py --format mcap-lz4 --format ros1
-    .venv/bin/python benchmarks/bench_read.py --format mcap --hours 0.25 --repeat 5
+    .venv/bin/python benchmarks/bench_read.py                        # all four formats
+    .venv/bin/python benchmarks/bench_read.py --format mcap --format ros2-sqlite3 --repeat 5
+    .venv/bin/python benchmarks/bench_read.py --format mcap-lz4      # an lz4 MCAP (own cache)
 
-Writes the logs once with :func:`dsreplay.writers.write_log` into ``--cache`` (reused on
-later runs), then times ``open_log`` + ``Log.read_many`` of both topics (bulk numpy decoding).
-The reference is the per-message path, timed on a 60 s log of the same layout: dsreplay's
-``decoder="reference"`` (rosbags deserialization + field extraction) and a bare rosbags
-``AnyReader`` loop (deserialize + read 7/6 floats). Prints wall and CPU seconds, messages
-per second and the speed-up; the target is well under 2 s for the hour.
+The logs are ``--cache``/fit_hour_500Hz_<format> (bench_fit's; written once if absent, never
+rewritten). Each run is a fresh subprocess (so its peak RSS is the read's own); the figures
+are the best of ``--repeat`` runs: wall and CPU seconds (the process's user + system time,
+which a loaded machine disturbs far less than wall time; the readers use up to two threads,
+so CPU may exceed wall), peak RSS, and the ratio to the baseline below (CPU seconds, measured
+before the bulk sqlite3 and preallocated decoders). The per-message reference (dsreplay's
+``decoder="reference"`` on rosbags' containers, 60 s of the same layout) gives the speed-up.
+Prints the load average: on 2 shared cores compare runs made in the same minute.
 """
 
 from __future__ import annotations
@@ -17,127 +20,164 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-
-from dsreplay.readers import ReadRequest, open_log  # noqa: E402
-from dsreplay.writers import TopicData, write_log  # noqa: E402
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
+FORMATS = ("mcap", "ros2-mcap", "ros1", "ros2-sqlite3")
+TARGET_S = 0.8
+BASELINE_CPU_S = {"mcap": 1.95, "ros2-mcap": 0.86, "ros1": 0.91, "ros2-sqlite3": 7.26}
+"""CPU seconds of the same read before this benchmark's targets (2026-12-15, this machine)."""
 
 
-def topics(seconds: float, rate: float) -> list[TopicData]:
-    """Pose and wrench at ``rate`` for ``seconds`` (a slow random walk, noisy forces)."""
-    n = round(seconds * rate)
-    rng = np.random.default_rng(0)
-    t = 1_700_000_000.0 + np.arange(n) / rate
-    pos = np.cumsum(rng.normal(scale=1e-4, size=(n, 3)), axis=0)
-    quat = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
-    return [
-        TopicData(POSE, "geometry_msgs/msg/PoseStamped", t,
-                  {"position": pos, "orientation": quat}, "lwr_base"),
-        TopicData(WRENCH, "geometry_msgs/msg/WrenchStamped", t + 1e-4,
-                  {"force": rng.normal(size=(n, 3)), "torque": rng.normal(size=(n, 3))},
-                  "ft_sensor"),
-    ]
+def log_path(cache: Path, fmt: str) -> Path:
+    if fmt == "mcap-lz4":
+        return cache / "read_hour_500Hz_mcap-lz4.mcap"
+    from bench_fit import log_path as fit_path
+
+    return Path(fit_path(cache, fmt))
 
 
-def ensure(path: Path, fmt: str, seconds: float, rate: float) -> float | None:
-    """Write the log unless cached; returns the write time (None if cached)."""
+def ensure(cache: Path, fmt: str) -> Path:
+    """The hour log of ``fmt`` (bench_fit's; an lz4 MCAP of the same streams for mcap-lz4)."""
+    path = log_path(cache, fmt)
     if path.exists():
-        return None
-    t0 = time.perf_counter()
-    comp = "lz4" if fmt == "mcap-lz4" else "zstd"
-    write_log(path, topics(seconds, rate), format="mcap" if fmt == "mcap-lz4" else fmt,  # type: ignore[arg-type]
-              mcap_compression=comp)
-    return time.perf_counter() - t0
+        return path
+    from bench_fit import ensure_log
+
+    if fmt != "mcap-lz4":
+        return Path(ensure_log(cache, fmt))
+    from bench_replay import hour_log
+
+    from dsreplay.writers import TopicData, write_log
+
+    s = hour_log()
+    t = 1_700_000_000.0 + s.t
+    write_log(path, [
+        TopicData(POSE, "geometry_msgs/msg/PoseStamped", t, {"position": s.position},
+                  "lwr_base"),
+        TopicData(WRENCH, "geometry_msgs/msg/WrenchStamped", t,
+                  {"force": s.wrench[:, :3], "torque": s.wrench[:, 3:]}, "lwr_base"),
+    ], format="mcap", mcap_compression="lz4")
+    return path
 
 
-def size_of(path: Path) -> int:
-    return sum(p.stat().st_size for p in path.rglob("*")) if path.is_dir() else path.stat().st_size
+def reference_log(cache: Path, fmt: str) -> Path:
+    """60 s of the same layout for the per-message reference (written once)."""
+    base = "mcap" if fmt == "mcap-lz4" else fmt
+    path = cache / f"ref_60s_500Hz_{base}{ {'mcap': '.mcap', 'ros1': '.bag'}.get(base, '')}"
+    if path.exists():
+        return path
+    import numpy as np
+
+    from dsreplay.writers import TopicData, write_log
+
+    n = 30_000
+    rng = np.random.default_rng(0)
+    t = 1_700_000_000.0 + np.arange(n) / 500.0
+    write_log(path, [
+        TopicData(POSE, "geometry_msgs/msg/PoseStamped", t,
+                  {"position": np.cumsum(rng.normal(scale=1e-4, size=(n, 3)), axis=0)},
+                  "lwr_base"),
+        TopicData(WRENCH, "geometry_msgs/msg/WrenchStamped", t,
+                  {"force": rng.normal(size=(n, 3)), "torque": rng.normal(size=(n, 3))},
+                  "lwr_base"),
+    ], format=base)  # type: ignore[arg-type]
+    return path
 
 
-def time_read(path: Path, decoder: str = "auto") -> tuple[float, float, int]:
-    """(wall, cpu, messages) of open_log + read_many(pose, wrench)."""
+def one(path: Path, decoder: str, container: str) -> dict[str, Any]:
+    """Read both topics in this process: wall, CPU, messages, decoder used."""
+    from dsreplay.readers import ReadRequest, open_log
+
     w0, c0 = time.perf_counter(), time.process_time()
-    with open_log(path) as log:
+    with open_log(path, container=container) as log:  # type: ignore[arg-type]
+        w1 = time.perf_counter()
         out = log.read_many([ReadRequest(POSE, decoder=decoder),  # type: ignore[arg-type]
                              ReadRequest(WRENCH, decoder=decoder)])  # type: ignore[arg-type]
-    return time.perf_counter() - w0, time.process_time() - c0, sum(s.n for s in out)
+        source = type(log._source).__name__
+    return {"wall_s": time.perf_counter() - w0, "open_s": w1 - w0,
+            "cpu_s": time.process_time() - c0, "messages": sum(s.n for s in out),
+            "decoders": sorted({s.stats.decoder for s in out}), "source": source}
 
 
-def time_rosbags(path: Path) -> tuple[float, int]:
-    """Bare rosbags: AnyReader, deserialize each message, take its floats."""
-    from rosbags.highlevel import AnyReader
-
-    w0 = time.perf_counter()
-    n = 0
-    acc = 0.0
-    with AnyReader([path]) as reader:
-        conns = [c for c in reader.connections if c.topic in (POSE, WRENCH)]
-        for conn, _t, raw in reader.messages(connections=conns):
-            msg: Any = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == POSE:
-                p = msg.pose.position
-                acc += p.x + p.y + p.z + msg.pose.orientation.w
-            else:
-                acc += msg.wrench.force.x + msg.wrench.torque.z
-            n += 1
-    return time.perf_counter() - w0, n
+def run(path: Path, decoder: str = "auto", container: str = "bulk") -> dict[str, Any]:
+    """:func:`one` in a subprocess, with its peak RSS [MB]."""
+    cmd = [sys.executable, __file__, "--one", str(path), "--decoder", decoder,
+           "--container", container]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _pid, status, usage = os.wait4(proc.pid, 0)
+    out = proc.stdout.read().decode() if proc.stdout else ""
+    if os.waitstatus_to_exitcode(status):
+        err = proc.stderr.read().decode() if proc.stderr else ""
+        raise SystemExit(f"{path}: the read failed:\n{err[-2000:]}")
+    r: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
+    r["peak_mb"] = usage.ru_maxrss / 1024
+    return r
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--rate", type=float, default=500.0)
-    ap.add_argument("--format", action="append", choices=["mcap", "mcap-lz4", "ros2-mcap",
-                                                          "ros1", "ros2-sqlite3"])
+    ap.add_argument("--format", action="append",
+                    choices=[*FORMATS, "mcap-lz4"])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cache", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp"))
                     / "dsreplay-bench")
+    ap.add_argument("--no-reference", action="store_true",
+                    help="skip the per-message reference on 60 s")
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument("--one", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--decoder", default="auto", help=argparse.SUPPRESS)
+    ap.add_argument("--container", default="bulk", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    formats = args.format or ["mcap", "ros2-mcap"]
+    if args.one:
+        print(json.dumps(one(args.one, args.decoder, args.container)))
+        return
+    formats = args.format or list(FORMATS)
     args.cache.mkdir(parents=True, exist_ok=True)
-    results: dict[str, Any] = {"hours": args.hours, "rate": args.rate,
-                               "cpus": os.cpu_count(), "load": os.getloadavg()[0]}
+    results: dict[str, Any] = {"cpus": os.cpu_count(), "target_s": TARGET_S}
+    print(f"read pose + wrench of 1 h at 500 Hz (3.6M messages); target {TARGET_S} s wall")
     for fmt in formats:
-        suffix = {"mcap": ".mcap", "mcap-lz4": ".mcap", "ros1": ".bag"}.get(fmt, "")
-        big = args.cache / f"hour_{args.hours:g}h_{args.rate:g}Hz_{fmt}{suffix}"
-        small = args.cache / f"ref_60s_{args.rate:g}Hz_{fmt}{suffix}"
-        wrote = ensure(big, fmt, args.hours * 3600, args.rate)
-        ensure(small, fmt, 60.0, args.rate)
-        runs = [time_read(big) for _ in range(args.repeat)]
-        wall = min(r[0] for r in runs)
-        cpu = min(r[1] for r in runs)
-        n = runs[0][2]
-        ref_wall, _ref_cpu, ref_n = min(time_read(small, "reference") for _ in range(2))
-        rb_wall, rb_n = time_rosbags(small) if fmt != "ros2-sqlite3" else (float("nan"), 0)
-        bulk_rate = n / wall
-        ref_rate = ref_n / ref_wall
-        rb_rate = rb_n / rb_wall if rb_n else float("nan")
-        r = {
-            "file_mb": size_of(big) / 1e6, "messages": n,
-            "write_s": wrote, "write_msgs_per_s": n / wrote if wrote else None,
-            "read_wall_s": wall, "read_cpu_s": cpu, "read_msgs_per_s": bulk_rate,
-            "reference_msgs_per_s": ref_rate, "rosbags_loop_msgs_per_s": rb_rate,
-            "speedup_vs_reference": bulk_rate / ref_rate,
-            "speedup_vs_rosbags_loop": bulk_rate / rb_rate if rb_n else None,
+        path = ensure(args.cache, fmt)
+        load0 = os.getloadavg()[0]
+        runs = [run(path) for _ in range(max(1, args.repeat))]
+        best = min(runs, key=lambda r: r["wall_s"])
+        cpu = min(r["cpu_s"] for r in runs)
+        r: dict[str, Any] = {
+            "path": str(path), "messages": best["messages"], "wall_s": best["wall_s"],
+            "open_s": best["open_s"], "cpu_s": cpu, "peak_mb": max(x["peak_mb"] for x in runs),
+            "source": best["source"], "decoders": best["decoders"], "load": load0,
         }
+        base = BASELINE_CPU_S.get(fmt)
+        verdict = "OK" if best["wall_s"] <= TARGET_S else "over"
+        line = (f"{fmt:>12}: {best['wall_s']:.2f} s wall ({verdict} vs {TARGET_S}), "
+                f"{cpu:.2f} s CPU, open {best['open_s']:.2f} s, peak "
+                f"{r['peak_mb']:.0f} MB, {best['messages'] / best['wall_s'] / 1e6:.1f} M msg/s"
+                f" [{best['source']}]")
+        if base:
+            r["cpu_ratio_vs_baseline"] = base / cpu
+            line += f" | x{base / cpu:.1f} CPU vs baseline {base:.2f} s"
+        if not args.no_reference:
+            small = reference_log(args.cache, fmt)
+            ref = run(small, "reference", "reference")
+            r["reference_msgs_per_s"] = ref["messages"] / ref["wall_s"]
+            r["speedup_vs_reference"] = (best["messages"] / best["wall_s"]) / (
+                ref["messages"] / ref["wall_s"])
+            line += (f" | reference {r['reference_msgs_per_s'] / 1e3:.0f} k msg/s, "
+                     f"x{r['speedup_vs_reference']:.0f}")
         results[fmt] = r
-        print(f"{fmt:>12}: {n:,} msgs, {r['file_mb']:.0f} MB -- read {wall:.2f} s wall "
-              f"({cpu:.2f} s CPU), {bulk_rate / 1e6:.2f} M msg/s | reference "
-              f"{ref_rate / 1e3:.0f} k msg/s, rosbags loop {rb_rate / 1e3:.0f} k msg/s | "
-              f"x{bulk_rate / ref_rate:.0f} vs reference"
-              + (f" | written in {wrote:.1f} s" if wrote else ""))
-    print(f"(load average {results['load']:.1f} on {results['cpus']} CPUs)")
+        print(line + f" (load {load0:.1f})", flush=True)
+    print(f"(load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
+          f"this process peak {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} "
+          "MB)")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
 

@@ -280,7 +280,7 @@ class Sqlite3Source(SourceState):
                         got = list(self._batch_pieces(pages, batch, ids))
                         for key, piece in got:
                             yield check(key, piece)
-                        after = batch.last_rowid
+                        after = pages.last_rowid
                     continue
                 except (PagesUnusableError, IndexError, ValueError, OSError):
                     pass  # the rest through SQL, which names the damage if there is any

@@ -20,9 +20,12 @@ larger than a page (overflow chains) are followed one cell at a time.
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,6 +62,7 @@ class Batch:
     """The cells of a run of leaf pages: rowids, topic ids, timestamps, payload places."""
 
     buf: U8
+    first_rowid: int | None  # of its first cell (None: no cells)
     last_rowid: int  # of its last cell
     topic: I64
     t: I64
@@ -129,10 +133,37 @@ class Pages:
         right = int.from_bytes(p[8:12].tobytes(), "big")
         return np.concatenate([child, [right]]).astype(np.int64)
 
-    def batches(self, from_page: int = 0) -> Iterator[Batch]:
-        """The leaves from ``from_page`` (an index into :attr:`leaves`), in batches."""
-        for a in range(from_page, self.leaves.shape[0], BATCH_PAGES):
-            yield self._batch(self.leaves[a : a + BATCH_PAGES])
+    def batches(self) -> Iterator[Batch]:
+        """The leaves in batches, in order, each read and parsed in a worker thread while
+        the caller handles the one before (preadv and most numpy loops release the GIL)."""
+        runs = [self.leaves[a : a + BATCH_PAGES]
+                for a in range(0, self.leaves.shape[0], BATCH_PAGES)]
+        if len(runs) < 2:
+            for pages in runs:
+                yield self._check(self._batch(pages))
+            return
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            todo = iter(runs)
+            ahead: deque[Future[Batch]] = deque(pool.submit(self._batch, r)
+                                                for r in itertools.islice(todo, 2))
+            try:
+                while ahead:
+                    got = ahead.popleft().result()
+                    nxt = next(todo, None)
+                    if nxt is not None:
+                        ahead.append(pool.submit(self._batch, nxt))
+                    yield self._check(got)
+            finally:
+                for f in ahead:
+                    f.cancel()
+
+    def _check(self, batch: Batch) -> Batch:
+        """Rowids must grow from one batch to the next (within one: see :meth:`_batch`)."""
+        if batch.first_rowid is not None:
+            if batch.first_rowid <= self.last_rowid:
+                raise PagesUnusableError("rowids out of order across the leaves")
+            self.last_rowid = batch.last_rowid
+        return batch
 
     def _read(self, pages: I64) -> U8:
         ps = self.page_size
@@ -205,13 +236,11 @@ class Pages:
         rowid_edge, _ln = varint(buf, pos[edge])
         k = ends.shape[0]
         lo, hi = rowid_edge[:k], rowid_edge[k:]
-        if k and not (bool((lo <= hi).all()) and bool((lo[1:] > hi[:-1]).all())
-                      and int(lo[0]) > self.last_rowid):
+        if k and not (bool((lo <= hi).all()) and bool((lo[1:] > hi[:-1]).all())):
             raise PagesUnusableError("rowids out of order across the leaves")
-        if k:
-            self.last_rowid = int(hi[-1])
-        return Batch(buf, self.last_rowid, topic, t, start,
-                     np.where(over, local_end - start, size), size, over, firstpage)
+        return Batch(buf, int(lo[0]) if k else None, int(hi[-1]) if k else -(1 << 63),
+                     topic, t, start, np.where(over, local_end - start, size), size, over,
+                     firstpage)
 
     def payload(self, batch: Batch, i: int) -> bytes:
         """The whole payload of cell ``i`` (following its overflow pages)."""
