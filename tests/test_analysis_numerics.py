@@ -1,0 +1,110 @@
+"""The analysis' numerical building blocks against truths of their own: the Savitzky-Golay
+filter against the calculus of polynomials (a least-squares polynomial of degree >= d through
+a polynomial of degree d is that polynomial, at the edges too) and against scipy.signal; the
+batched DS calls against one call per Theta; the chi^2 and t quantiles against printed tables;
+and the import of dsreplay.analysis without scipy's heavy subpackages.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dsreplay.analysis.estimate import _Fit, acceleration, chi2_quantile, velocity_batch
+from dsreplay.ds.base import DynamicalSystem, single_mode_task
+from dsreplay.ds.params import Parameters
+from dsreplay.ds.registry import make_task
+
+
+@pytest.mark.parametrize("order", [2, 4])
+def test_savgol_is_exact_on_polynomials(order: int) -> None:
+    """xdot a polynomial of degree ``order`` in t: the smoothing returns it and the derivative
+    its derivative at every sample, the first and last half window included."""
+    dt, n = 0.002, 1200
+    t = np.arange(n) * dt
+    c = np.array([[0.3, -1.0, 2.0, 0.5, -0.7], [-0.1, 0.4, -3.0, 1.2, 0.2]])[:, :order + 1]
+    xdot = np.stack([np.polynomial.polynomial.polyval(t, ci) for ci in c], axis=1)
+    dxdot = np.stack([np.polynomial.polynomial.polyval(
+        t, np.polynomial.polynomial.polyder(ci)) for ci in c], axis=1)
+    smooth = acceleration(xdot, dt, 0.3, deriv=0, order=order)
+    np.testing.assert_allclose(smooth, xdot, rtol=0, atol=1e-12 * np.abs(xdot).max())
+    if order == 2:
+        acc = acceleration(xdot, dt, 0.3, deriv=1, order=order)
+        np.testing.assert_allclose(acc, dxdot, rtol=0, atol=1e-9 * np.abs(dxdot).max())
+
+
+def test_savgol_matches_scipy_and_at_selects_samples() -> None:
+    """Quadratic smoothing and derivative as scipy.signal.savgol_filter (mode "interp") on
+    noise; ``at`` gives the full result's samples, each from its own window."""
+    from scipy.signal import savgol_filter
+
+    rng = np.random.default_rng(3)
+    dt = 0.002
+    for n in (9, 151, 152, 3001):
+        xdot = np.cumsum(rng.normal(size=(n, 2)), axis=0)
+        w = min(151, n if n % 2 else n - 1)
+        for deriv in (0, 1):
+            ref = savgol_filter(xdot, w, 2, deriv=deriv, delta=dt, axis=0)
+            got = acceleration(xdot, dt, 0.3, deriv=deriv)
+            np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+            at = np.arange(0, n, 7)
+            np.testing.assert_array_equal(acceleration(xdot, dt, 0.3, deriv=deriv, at=at),
+                                          got[at])
+
+
+def test_velocity_batch_equals_one_call_per_theta() -> None:
+    """The forward differences' DS calls in one: bitwise the per-Theta calls, for the polishing
+    DS, a multi-mode pick-and-place task and a user DS (called per row)."""
+    rng = np.random.default_rng(5)
+    polish = make_task("polishing", {}, ("x", "y"))
+    pick = make_task("pickplace", {}, ("x", "y", "z"))
+
+    class Swirl(DynamicalSystem):  # a user DS that does not broadcast over Theta's rows
+        name = "swirl"
+        param_names = ("k",)
+        dim = 2
+
+        def __call__(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
+            k = float(np.asarray(theta).reshape(-1)[0])
+            return np.stack((-k * x[..., 1], k * x[..., 0]), axis=-1)
+
+    params = Parameters(("k",), np.array([1.0]), np.array([0.1]), np.array([5.0]),
+                        np.array([True]))
+    swirl = single_mode_task("swirl", Swirl(), params, ("x", "y"))
+    for task, modes in ((polish, np.zeros(400, dtype=np.int64)),
+                        (pick, rng.integers(0, len(pick.modes), 400)),
+                        (swirl, np.zeros(400, dtype=np.int64))):
+        p = task.parameters
+        lo = np.where(np.isfinite(p.lower), p.lower, -1.0)
+        hi = np.where(np.isfinite(p.upper), p.upper, 1.0)
+        thetas = lo + (hi - lo) * rng.uniform(0.2, 0.8, (4, p.p))
+        x = rng.normal(-0.4, 0.1, (400, task.dim))
+        got = velocity_batch(task, x, thetas, modes)
+        ref = np.stack([task.velocity_modes(x, th, modes) for th in thetas])
+        assert got.shape == ref.shape
+        np.testing.assert_array_equal(got, ref)
+
+
+def test_quantiles_match_the_tables() -> None:
+    """chi^2 (0.95) and Student t (0.975) quantiles as printed in the statistical tables."""
+    table = {1: 3.841459, 2: 5.991465, 4: 9.487729, 8: 15.507313}
+    for df, q in table.items():
+        assert chi2_quantile(0.95, df) == pytest.approx(q, abs=1e-6)
+    fit = _Fit(np.zeros(1), np.zeros(12), np.zeros((12, 1)), True, "", np.eye(1) * 4.0,
+               np.eye(1) * 4.0, 0, False, False, 1.0, 1)
+    # n = 12 residuals, m = 1, var ratio 1: 11 degrees of freedom, t_0.975(11) = 2.200985
+    assert fit.half()[0] == pytest.approx(2.0 * 2.200985, abs=1e-5)
+
+
+def test_importing_the_analysis_leaves_scipy_heavy_parts_out() -> None:
+    """scipy.optimize (0.3 s), scipy.stats (0.7 s) and scipy.signal (0.6 s) are not imported
+    with dsreplay.analysis: a fit imports scipy.optimize when it runs."""
+    code = ("import sys, dsreplay.analysis; "
+            "print(sorted(m for m in ('scipy.optimize', 'scipy.stats', 'scipy.signal') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]", f"importing dsreplay.analysis imported {out}"
