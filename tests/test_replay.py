@@ -213,6 +213,37 @@ def test_window_kernel_matches_np_interp(polishing_log: KinematicLog) -> None:
             assert np.allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-12), name
 
 
+def test_window_kernel_on_gaps_bursts_and_nonfinite_forces() -> None:
+    """The kernel's interval search (a guess from the mean rate, galloping, bisection) on a
+    clock with long gaps and bursts finds the interval np.interp uses; a NaN/inf force is
+    np.nan_to_num'd as before."""
+    from dsreplay.adaptation import make_windows
+    from dsreplay.adaptation.replay import make_windows_reference
+
+    rng = np.random.default_rng(3)
+    dt = np.concatenate([np.full(3000, 0.002), [7.5], np.full(200, 1e-4), [3.0],
+                         rng.uniform(1e-4, 0.05, 4000), [0.9], np.full(3000, 0.002)])
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    n = t.size
+    pos = np.stack([np.sin(t), np.cos(0.7 * t), 0.3 + 0.0 * t], axis=1)
+    vel = np.stack([np.cos(t), -0.7 * np.sin(0.7 * t), 0.0 * t], axis=1)
+    wrench = np.zeros((n, 6))
+    wrench[:, 0] = 12.0 * (np.sin(0.3 * t) > 0)
+    wrench[100, 1], wrench[5000, 2], wrench[9000, 0] = np.nan, np.inf, -np.inf
+    s = Streams(t, pos, wrench, vel, ("x", "y"))
+    for hyper in (Hyperparameters(), Hyperparameters(window=0.3, samples=7, dt=0.013)):
+        a = make_windows(s, hyper)
+        b = make_windows_reference(s, hyper)
+        for name in ("t", "x", "v"):
+            assert np.allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-12), name
+        with np.errstate(over="ignore", invalid="ignore"):
+            norm = np.linalg.norm(np.nan_to_num(wrench[:, :3]), axis=1)
+            want = np.interp(a.t, t, norm)
+        assert np.array_equal(np.isfinite(a.force), np.isfinite(want))
+        fin = np.isfinite(want)
+        assert np.allclose(a.force[fin], want[fin], rtol=1e-12, atol=1e-12)
+
+
 def test_divergence_is_a_clear_error(polishing_log: KinematicLog) -> None:
     from dsreplay.errors import DivergenceError
 

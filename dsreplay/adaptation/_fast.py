@@ -206,15 +206,64 @@ def kernel_constants(kind: int, constants: dict[str, float]) -> np.ndarray[Any, 
     return np.array([constants[k] for k in keys], dtype=np.float64)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
+def _nan_to_num(v: float) -> float:
+    """``np.nan_to_num`` of one value: NaN -> 0, +-inf -> +-the largest float."""
+    if math.isnan(v):
+        return 0.0
+    if v == math.inf:
+        return 1.7976931348623157e308
+    if v == -math.inf:
+        return -1.7976931348623157e308
+    return v
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _advance(t: Any, j: int, q: float, inv_dt: float) -> int:
+    """The largest i >= j with t[i] <= q, for t[j] <= q < t[-1] (t increasing): what
+    ``while t[j + 1] <= q: j += 1`` gives, by a guess from the mean rate ``inv_dt`` [1/s],
+    then galloping and bisection (O(log) steps however far q is)."""
+    N = t.shape[0]
+    if t[j + 1] > q:
+        return j
+    lo = j + 1  # t[lo] <= q
+    hi = -1  # t[hi] > q once known
+    g = j + int((q - t[j]) * inv_dt)
+    if lo < g < N - 1:
+        if t[g] <= q:
+            lo = g
+        else:
+            hi = g
+    if hi < 0:
+        step = 1
+        hi = lo + step
+        while hi < N - 1 and t[hi] <= q:
+            lo = hi
+            step *= 2
+            hi = lo + step
+        hi = min(hi, N - 1)  # t[N - 1] > q
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if t[mid] <= q:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
 def windows_kernel(t: Any, P: Any, V: Any, W: Any, axes: Any, tu: Any, offsets: Any,
                    Xw: Any, Vw: Any, fnow: Any) -> None:
     """Linear interpolation of x_r, xdot_r at t_u + offsets[k] (clamped at both ends, as
-    ``np.interp``) and of ||F|| at t_u, walking one pointer per offset (O(N K + U K))."""
+    ``np.interp``) and of ||F|| (W's first three columns, ``np.nan_to_num``'d) at t_u.
+
+    One pointer per offset, moved from one update to the next to the last sample at or before
+    q (:func:`_advance`): the interval a sample-by-sample walk finds, in O(log) steps."""
     N = t.shape[0]
     U = tu.shape[0]
     K = offsets.shape[0]
     m = axes.shape[0]
+    inv_dt = (N - 1) / (t[N - 1] - t[0]) if N > 1 and t[N - 1] > t[0] else 0.0
     for k in range(K + 1):
         j = 0
         for u in range(U):
@@ -224,8 +273,7 @@ def windows_kernel(t: Any, P: Any, V: Any, W: Any, axes: Any, tu: Any, offsets: 
             elif q >= t[N - 1]:
                 lo, hi, w = N - 1, N - 1, 0.0
             else:
-                while j < N - 2 and t[j + 1] <= q:
-                    j += 1
+                j = _advance(t, j, q, inv_dt)
                 lo, hi = j, j + 1
                 w = (q - t[lo]) / (t[hi] - t[lo])
             if k < K:
@@ -234,6 +282,8 @@ def windows_kernel(t: Any, P: Any, V: Any, W: Any, axes: Any, tu: Any, offsets: 
                     Xw[u, k, i] = P[lo, a] * (1.0 - w) + P[hi, a] * w
                     Vw[u, k, i] = V[lo, a] * (1.0 - w) + V[hi, a] * w
             else:
-                f_lo = math.sqrt(W[lo, 0] ** 2 + W[lo, 1] ** 2 + W[lo, 2] ** 2)
-                f_hi = math.sqrt(W[hi, 0] ** 2 + W[hi, 1] ** 2 + W[hi, 2] ** 2)
+                f_lo = math.sqrt(_nan_to_num(W[lo, 0]) ** 2 + _nan_to_num(W[lo, 1]) ** 2
+                                 + _nan_to_num(W[lo, 2]) ** 2)
+                f_hi = math.sqrt(_nan_to_num(W[hi, 0]) ** 2 + _nan_to_num(W[hi, 1]) ** 2
+                                 + _nan_to_num(W[hi, 2]) ** 2)
                 fnow[u] = f_lo * (1.0 - w) + f_hi * w

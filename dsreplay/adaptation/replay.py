@@ -74,11 +74,10 @@ def make_windows(streams: Streams, hyper: Hyperparameters) -> Windows:
         raise DataError("streams carry no velocity; estimate it first (dsreplay.velocity)")
     U, K, m = tu.size, hyper.samples, len(streams.axes)
     x, v, force = np.empty((U, K, m)), np.empty((U, K, m)), np.empty(U)
-    wrench = np.nan_to_num(streams.wrench[:, :3])
     from dsreplay.adaptation._fast import windows_kernel  # numba, on first use
 
     windows_kernel(t, np.ascontiguousarray(streams.position), np.ascontiguousarray(
-        streams.velocity), np.ascontiguousarray(wrench), np.array(streams.axis_index,
+        streams.velocity), np.ascontiguousarray(streams.wrench), np.array(streams.axis_index,
         dtype=np.int64), tu, sample_offsets(hyper), x, v, force)
     return Windows(tu, x, v, force)
 

@@ -26,7 +26,7 @@ import numpy as np
 _FACT = np.array([1.0, 1.0, 2.0, 6.0, 24.0, 120.0, 720.0, 5040.0])
 
 
-@numba.njit(cache=True)  # type: ignore[misc]
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
 def _fill_fq(F: Any, Q: Any, n: int, dt: float, q: float) -> None:
     for i in range(n):
         for j in range(n):
@@ -35,7 +35,7 @@ def _fill_fq(F: Any, Q: Any, n: int, dt: float, q: float) -> None:
             Q[i, j] = q * dt**p / (_FACT[n - 1 - i] * _FACT[n - 1 - j] * p)
 
 
-@numba.njit(cache=True)  # type: ignore[misc]
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
 def _solve_into(A: Any, B: Any, X: Any, n: int) -> None:
     """X = A^-1 B (n x n), Gaussian elimination with partial pivoting on copies."""
     M = A.copy()
@@ -63,7 +63,7 @@ def _solve_into(A: Any, B: Any, X: Any, n: int) -> None:
             X[c, j] = s / M[c, c]
 
 
-@numba.njit(cache=True)  # type: ignore[misc]
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
 def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,
                want_gain: bool) -> Any:
     """Time-varying Kalman filter over z (N,), predict -> update at every sample.
@@ -141,7 +141,7 @@ def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,
     return xf, G, loglik, P
 
 
-@numba.njit(cache=True)  # type: ignore[misc]
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
 def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,
                  stop: int) -> Any:
     """RTS backward pass ``xs_k = xf_k + G_k (xs_{k+1} - F(dt[k+1]) xf_k)``.
@@ -170,7 +170,7 @@ def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,
     return xs
 
 
-@numba.njit(cache=True)  # type: ignore[misc]
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
 def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,
                    P_ss: Any, tol: float, max_steps: int) -> int:
     """Steps of the (data-free) covariance recursion until the prior equals the DARE solution.

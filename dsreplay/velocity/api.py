@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -24,6 +26,9 @@ MIN_EXTRA_SAMPLES = 2
 MIN_SAMPLES_NOISE = 32
 #: Key of the provenance dict :func:`fill_velocity` stores in ``Streams.info``.
 INFO_KEY = "velocity_estimation"
+#: Samples from which the axes are filtered in parallel threads (the compiled loops and
+#: numpy's array passes release the GIL; below this the threads cost more than they save).
+PARALLEL_SAMPLES = 200_000
 
 
 @dataclass(frozen=True)
@@ -124,8 +129,11 @@ def _check_inputs(t: ArrayLike, values: ArrayLike, what: str,
 
 
 def _run(t: FloatArray, z: FloatArray, *, sampling: Sampling, n: int, sigma_m: float,
-         sigma_w: float, config: VelocityConfig, derivative_offset: int
+         sigma_w: float, config: VelocityConfig, derivative_offset: int,
+         into: tuple[FloatArray, int] | None = None
          ) -> tuple[list[AxisRun], FloatArray, FloatArray, bool]:
+    """Every axis filtered; ``into = (out, state)``: each axis's ``state`` also written to
+    its column of ``out`` (N, d) as soon as it is done (beside the other axis' work)."""
     d = z.shape[1]
     if config.estimate_noise:
         if len(t) < MIN_SAMPLES_NOISE:
@@ -137,18 +145,29 @@ def _run(t: FloatArray, z: FloatArray, *, sampling: Sampling, n: int, sigma_m: f
     else:
         sm, sw = np.full(d, sigma_m), np.full(d, sigma_w)
     smooth = config.method == "smoother"
-    runs = []
-    for j in range(d):
+
+    def one(j: int) -> AxisRun:
         r = run_axis(t, z[:, j], n=n, sigma_m=float(sm[j]), sigma_w=float(sw[j]),
                      sampling=sampling, smooth=smooth, fast=config.fast,
                      regular_tol=config.regular_tol, derivative_offset=derivative_offset)
         if smooth and r.smoothed is not None:  # the filtered states are not used: free them
             r = replace(r, filtered=r.smoothed)
-        runs.append(r)
+        if into is not None:
+            into[0][:, j] = r.filtered[into[1]]
+        return r
+
+    workers = min(d, os.cpu_count() or 1, 2)
+    if workers < 2 or not config.fast or len(t) < PARALLEL_SAMPLES:
+        return [one(j) for j in range(d)], sm, sw, config.estimate_noise
+    from dsreplay.velocity import _loops  # noqa: F401  (imported once, before the threads)
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="dsreplay-velocity") as pool:
+        runs = list(pool.map(one, range(d)))  # each axis on its own; the same numbers
     return runs, sm, sw, config.estimate_noise
 
 
 def _assemble(runs: list[AxisRun], state: int, smooth: bool) -> FloatArray:
+    """One state of every axis as the columns of an (N, d) array."""
     out = np.empty((runs[0].filtered.shape[1], len(runs)))
     for j, r in enumerate(runs):
         out[:, j] = (r.smoothed if smooth and r.smoothed is not None else r.filtered)[state]
@@ -158,15 +177,18 @@ def _assemble(runs: list[AxisRun], state: int, smooth: bool) -> FloatArray:
 def _estimate(runs: list[AxisRun], *, sm: FloatArray, sw: FloatArray, estimated: bool,
               estimator: str,
               sampling: Sampling, model: str, method: str, n: int, velocity_state: int,
-              source: str) -> VelocityEstimate:
+              source: str, full: bool = True,
+              velocity: FloatArray | None = None) -> VelocityEstimate:
+    """``full=False``: the velocity only (``acceleration`` and ``position`` None);
+    ``velocity``: already assembled (:func:`_run`'s ``into``)."""
     smooth = method == "smoother"
     paths = tuple(r.path for r in runs)
     vstd = np.array([(r.std_smoother if smooth else r.std_filter)[velocity_state] for r in runs])
     return VelocityEstimate(
-        velocity=_assemble(runs, velocity_state, smooth),
-        acceleration=_assemble(runs, velocity_state + 1, smooth) if velocity_state + 1 < n
-        else None,
-        position=_assemble(runs, 0, smooth) if velocity_state == 1 else None,
+        velocity=_assemble(runs, velocity_state, smooth) if velocity is None else velocity,
+        acceleration=_assemble(runs, velocity_state + 1, smooth)
+        if full and velocity_state + 1 < n else None,
+        position=_assemble(runs, 0, smooth) if full and velocity_state == 1 else None,
         measurement_std=np.asarray(sm, dtype=np.float64),
         process_std=np.asarray(sw, dtype=np.float64),
         velocity_std=vstd,
@@ -197,14 +219,21 @@ def estimate_velocity(t: ArrayLike, position: ArrayLike,
             non-increasing t, infinite values.
         ConfigError: ``config`` is not a VelocityConfig.
     """
+    return _from_position(t, position, config, full=True)
+
+
+def _from_position(t: ArrayLike, position: ArrayLike, config: VelocityConfig | None, *,
+                   full: bool) -> VelocityEstimate:
     cfg = _check_config(VelocityConfig() if config is None else config)
     n = _N_STATES[cfg.model]
     tt, zz, sampling = _check_inputs(t, position, "position", n + MIN_EXTRA_SAMPLES)
+    velocity = np.empty(zz.shape)
     runs, sm, sw, est = _run(tt, zz, sampling=sampling, n=n, sigma_m=cfg.measurement_std,
-                             sigma_w=cfg.process_std_value, config=cfg, derivative_offset=0)
+                             sigma_w=cfg.process_std_value, config=cfg, derivative_offset=0,
+                             into=(velocity, 1))
     return _estimate(runs, sm=sm, sw=sw, estimated=est, estimator=cfg.noise_estimator_value,
                      sampling=sampling, model=cfg.model, method=cfg.method, n=n,
-                     velocity_state=1, source="position")
+                     velocity_state=1, source="position", full=full, velocity=velocity)
 
 
 def filter_velocity(t: ArrayLike, velocity: ArrayLike, config: VelocityConfig | None = None, *,
@@ -275,9 +304,13 @@ def fill_velocity(streams: Streams, config: VelocityConfig | None = None) -> Str
         usable = [j for j in range(pos.shape[1]) if np.isfinite(pos[:, j]).any()]
         if not usable:
             raise DataError("no position axis has a finite sample: cannot estimate a velocity")
-        est = estimate_velocity(streams.t, pos[:, usable], cfg)
-        velocity = np.full(pos.shape, np.nan)
-        velocity[:, usable] = est.velocity
+        est = _from_position(streams.t, pos[:, usable] if len(usable) < pos.shape[1] else pos,
+                             cfg, full=False)  # the velocity is all the streams keep
+        if len(usable) == pos.shape[1]:
+            velocity = est.velocity
+        else:
+            velocity = np.full(pos.shape, np.nan)
+            velocity[:, usable] = est.velocity
         info.update(est.info())
         info["axes_estimated"] = usable
         info["replaced_measured"] = measured is not None
