@@ -1,0 +1,55 @@
+"""The diagnostics' segment selections (slices of the clock) against the whole-log masks they
+replace: a wrench with a 6 N bias outside the segments and a segment whose Eq. 8 residual is
+made large give the same sentences, with the same figures, as the mask-based reference below.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from dsreplay.analysis.diagnostics import POOR_FIT, poor_fit, wrench_bias
+from dsreplay.fitting.pipeline import fit
+
+SAMPLE = Path(__file__).resolve().parent.parent / "datasets" / "polishing.mcap"
+
+
+def _masks_reference(analysis, streams, threshold):  # type: ignore[no-untyped-def]
+    """rms velocity per fitted segment and the quiet-period median force, from masks."""
+    ts = streams.t - streams.t[0]
+    rms = []
+    quiet = streams.force_norm <= threshold
+    for rep in analysis.segments:
+        inside = (ts >= rep.segment.t_start) & (ts <= rep.segment.t_end)
+        rms.append(float(np.sqrt(np.nanmean(streams.xdot[inside] ** 2))))
+        quiet &= ~inside
+    f = streams.wrench[quiet, :3]
+    return rms, np.median(f[np.all(np.isfinite(f), axis=1)], axis=0)
+
+
+def test_slices_select_what_the_masks_did() -> None:
+    fr = fit(SAMPLE)
+    streams, analysis = fr.streams, fr.analysis
+    threshold = fr.config.hyper.force_threshold
+    assert analysis.segments
+    # a bias of 6 N on x wherever nobody pushes (under the gate)
+    biased = streams.wrench.copy()
+    biased[streams.force_norm <= threshold, 0] += 6.0
+    streams = replace(streams, wrench=biased)
+    analysis = replace(analysis, segments=[
+        replace(rep, estimate=replace(rep.estimate, rms_residual=10.0))
+        if k == 0 and rep.estimate is not None else rep
+        for k, rep in enumerate(analysis.segments)])
+    rms, med = _masks_reference(analysis, streams, threshold)
+    bias = wrench_bias(analysis, streams, threshold, "streams.wrench_bias")
+    assert len(bias) == 1
+    assert f"median [{med[0]:.2f}, {med[1]:.2f}, {med[2]:.2f}] N" in bias[0]
+    poor = poor_fit(analysis, streams)
+    assert poor and poor[0].startswith("segment [0]")
+    assert f"rms velocity {rms[0]:.3g} m/s" in poor[0]
+    flagged = {int(w.split("[")[1].split("]")[0]) for w in poor}
+    expect = {k for k, rep in enumerate(analysis.segments) if rep.estimate is not None
+              and rep.estimate.rms_residual > POOR_FIT * rms[k]}
+    assert flagged == expect
