@@ -225,7 +225,7 @@ def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str, *,
     stamp: I64Array | None = None
     frame_id = ""
     if ft.stamped:
-        for name in rec.dtype.names:
+        for name in rec.dtype.names or ():
             if name[0] == "k":
                 col = rec[name]
                 if not bool((col == col[0]).all()):

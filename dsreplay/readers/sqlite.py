@@ -47,8 +47,10 @@ ROWS_PER_QUERY = 1 << 17
 """Rowids per slice query (a topic holding half the rows: 65k messages, ~6 MB a slice)."""
 
 WALK_BUDGET = 2000
-"""Progress-handler calls (1000 VM steps each) an index walk for a topic's first or last
-time may take before a scan of the table answers instead."""
+"""Progress-handler calls (:data:`WALK_STEP` VM steps each) an index walk for a topic's first
+or last time may take before a scan of the table answers instead."""
+
+WALK_STEP = 1000
 
 _DEFS = {"ros2msg": "ros2msg", "ros2idl": "ros2idl"}
 
@@ -200,13 +202,13 @@ class Sqlite3Source(SourceState):
                     per_id[int(tid)] = [int(n), int(t0), int(t1)]
             if declared is not None:
                 self._ranges(st, per_id)
-            for tid, (n, t0, t1) in per_id.items():
-                key = st.ids.get(tid)
-                if key is None or n == 0:
+            for tid, (count, first, last) in per_id.items():
+                ck = st.ids.get(tid)
+                if ck is None or count == 0:
                     continue
-                a = acc.setdefault(key, [0, t0, t1])
-                a[0] += n
-                a[1], a[2] = min(a[1], t0), max(a[2], t1)
+                a = acc.setdefault(ck, [0, first, last])
+                a[0] += count
+                a[1], a[2] = min(a[1], first), max(a[2], last)
         for ch in self.channels:
             if ch.key in acc:
                 ch.count, ch.t_start_ns, ch.t_end_ns = acc[ch.key]
@@ -224,7 +226,7 @@ class Sqlite3Source(SourceState):
 
         slow: list[int] = []
         q = "SELECT timestamp FROM messages WHERE topic_id = ? ORDER BY timestamp "
-        st.db.set_progress_handler(budget, 1000)
+        st.db.set_progress_handler(budget, WALK_STEP)
         try:
             for tid, row in per_id.items():
                 if row[0] == 0:
@@ -277,8 +279,8 @@ class Sqlite3Source(SourceState):
                 try:
                     pages = Pages(st.fd, st.root)
                     for batch in pages.batches():
-                        got = list(self._batch_pieces(pages, batch, ids))
-                        for key, piece in got:
+                        out = list(self._batch_pieces(pages, batch, ids))
+                        for key, piece in out:
                             yield check(key, piece)
                         after = pages.last_rowid
                     continue

@@ -234,11 +234,11 @@ class Pages:
         ends = np.flatnonzero(ncell)
         edge = np.concatenate([first[ends], first[ends] + ncell[ends] - 1])
         rowid_edge, _ln = varint(buf, pos[edge])
-        k = ends.shape[0]
-        lo, hi = rowid_edge[:k], rowid_edge[k:]
-        if k and not (bool((lo <= hi).all()) and bool((lo[1:] > hi[:-1]).all())):
+        nk = ends.shape[0]
+        lo, hi = rowid_edge[:nk], rowid_edge[nk:]
+        if nk and not (bool((lo <= hi).all()) and bool((lo[1:] > hi[:-1]).all())):
             raise PagesUnusableError("rowids out of order across the leaves")
-        return Batch(buf, int(lo[0]) if k else None, int(hi[-1]) if k else -(1 << 63),
+        return Batch(buf, int(lo[0]) if nk else None, int(hi[-1]) if nk else -(1 << 63),
                      topic, t, start, np.where(over, local_end - start, size), size, over,
                      firstpage)
 
