@@ -242,6 +242,8 @@ def nonfinite_rows(a: FloatArray) -> tuple[BoolArray, bool]:
     out = np.zeros(n, dtype=np.bool_)
     found = False
     for i in range(n):
+        if c == 4 and np.isfinite(a[i, 0] + a[i, 1] + a[i, 2] + a[i, 3]):
+            continue  # a finite sum: every value is finite (one NaN or inf would show)
         for j in range(c):
             if not np.isfinite(a[i, j]):
                 out[i] = True
@@ -310,6 +312,22 @@ def near_rows(f: FloatArray, centre: FloatArray, radius: float, cols: FloatArray
                 cols[j, k] = f[i, j]
             k += 1
     return out, k
+
+
+@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+def same_near_rows(f: FloatArray, centre: FloatArray, radius: float, rows: BoolArray
+                   ) -> bool:
+    """Whether :func:`near_rows` of ``centre`` would give ``rows`` again (stops at the first
+    row that differs)."""
+    n, c = f.shape
+    for i in range(n):
+        s = 0.0
+        for j in range(c):
+            d = f[i, j] - centre[j]
+            s += d * d
+        if (np.sqrt(s) < radius) != rows[i]:
+            return False
+    return True
 
 
 def medians_of(cols: FloatArray) -> FloatArray:

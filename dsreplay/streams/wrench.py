@@ -36,6 +36,7 @@ from dsreplay.streams._kernels import (
     masked_medians,
     medians_of,
     near_rows,
+    same_near_rows,
 )
 from dsreplay.streams.tf import TfTree
 from dsreplay.validation import Interval, NoneValue, Options, Table, Vector, check
@@ -132,11 +133,12 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float, *, torque: bool =
     before: BoolArray | None = None
     cols = np.empty((3, n))
     for _ in range(5):
+        if before is not None and same_near_rows(f, b, 0.5 * gate, before):
+            quiet = before  # b is the median of these very samples: the next would equal it
+            break
         quiet, nq = near_rows(f, b, 0.5 * gate, cols)
         if nq < 4:
             break
-        if before is not None and np.array_equal(quiet, before):
-            break  # b is the median of these very samples: the next one would equal it
         nb = medians_of(cols[:, :nq])  # rows within half the gate of b: finite
         if np.allclose(nb, b, atol=1e-9):
             break
