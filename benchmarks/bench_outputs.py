@@ -1,13 +1,26 @@
-"""Outputs speed: the rerun recording and the HTML report of a 1-hour 500 Hz log, a sweep.
+"""Outputs speed: every output of ``dsreplay fit`` on the cached 1-hour 500 Hz log; the rerun
+recording and the HTML report of a synthetic hour alone; a sweep.
 
-Targets (issue 5): recording.rrd of a 1-hour 500 Hz log in <= 3 s; report.html of a few MB;
-a 100-configuration sweep of a 10-minute log in <= 60 s.
+Targets: all outputs of the 1 h fit (results.json, streams.parquet, theta.parquet,
+recording.rrd, report.html: what ``write_results``, ``write_views`` and ``finish_results``
+do for ``dsreplay fit``) <= 1.0 s wall (issue 10 item 3; 5.1 s before it, quiet machine), the
+recording <= 100 MB per hour; recording.rrd of a synthetic hour <= 3 s and report.html a few
+MB (issue 5); a 100-configuration sweep of a 10-minute log <= 60 s.
 
-    .venv/bin/python benchmarks/bench_outputs.py [recording] [html] [sweep]
+``outputs`` fits the cached log of ``bench_fit.py`` (/tmp/dsreplay-bench/fit_hour_500Hz_mcap
+.mcap, written there if missing; ``--set adaptation.epsilon=0.1`` as bench_fit runs it) once,
+untimed, then writes its outputs three times, each into a fresh folder, as the CLI does; it
+prints the best and median wall time, the CPU time of the process (``time.process_time``: all
+threads) and the load average beside them (the outputs use threads: on a loaded 2-core machine
+the wall time is the CPU time the others leave), then each step alone, one after another.
+
+    .venv/bin/python benchmarks/bench_outputs.py [outputs] [recording] [html] [sweep]
+        [--cache /tmp/dsreplay-bench]
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 import time
@@ -20,6 +33,14 @@ from dsreplay.adaptation import Hyperparameters, replay
 from dsreplay.analysis import analyze
 from dsreplay.ds import make_task
 from dsreplay.streams import Streams
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+#: Issue 10 item 3: all outputs of the 1 h fit, wall [s]; and what they took before it.
+OUTPUTS_TARGET_S = 1.0
+OUTPUTS_BEFORE_S = 5.12
+#: Recording size per hour of log [MB].
+RECORDING_MB_PER_HOUR = 100.0
 
 
 def synthetic_log(seconds: float, rate: float = 500.0, seed: int = 0) -> Streams:
@@ -109,8 +130,101 @@ def bench_sweep() -> None:
           f"(target <= 60 s: {'OK' if dt <= 60.0 else 'MISSED'})")
 
 
+def _timed(fn: Any) -> tuple[float, float, Any]:
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - w, time.process_time() - c, out
+
+
+def bench_fit_outputs(cache: Path) -> None:
+    from bench_fit import ensure_log
+
+    from dsreplay.fitting import fit
+    from dsreplay.outputs import results as res
+    from dsreplay.outputs.html_report import desired_velocity, write_html_report
+    from dsreplay.outputs.rerun_rec import start_recording
+
+    log = ensure_log(cache, "mcap")
+    t0 = time.perf_counter()
+    fr = fit(log, sets={"adaptation": {"epsilon": 0.1}})
+    print(f"fitted {log} ({fr.streams.n:,} samples, {fr.replay.t.size:,} updates, "
+          f"{len(fr.analysis.segments)} segments) in {time.perf_counter() - t0:.1f} s, "
+          "untimed")
+    import pyarrow.parquet  # noqa: F401  (imported while the log is read in the CLI)
+    import rerun  # noqa: F401
+
+    hours = fr.streams.duration / 3600.0
+    walls, cpus, loads = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(3):
+            out = Path(tmp) / f"run{i}"
+            out.mkdir()
+            loads.append(os.getloadavg()[0])
+
+            def all_outputs(out: Path = out) -> None:
+                start = time.perf_counter()
+                res.write_results(fr, out, json_file=False)
+                res.write_views(fr, out)
+                res.finish_results(fr, out, start)
+
+            wall, cpu, _ = _timed(all_outputs)
+            walls.append(wall)
+            cpus.append(cpu)
+        sizes = {p.name: p.stat().st_size / 1e6 for p in out.iterdir()}
+        # each step alone, in one thread after another (what the threads overlap)
+        step = Path(tmp) / "steps"
+        step.mkdir()
+        steps: list[tuple[str, float, float]] = []
+
+        def add(name: str, fn: Any) -> Any:
+            wall, cpu, res = _timed(fn)
+            steps.append((name, wall, cpu))
+            return res
+
+        tables = add("float32 check (stored tables)", lambda: res.stored_tables(fr))
+        for name, (cols, meta) in tables.items():
+            add(f"{name}.parquet write", lambda c=cols, m=meta, n=name:
+                res.write_stored(c, step / f"{n}.parquet", m))
+        from dsreplay.outputs.folder import views_from_tables
+
+        src = add("views' source (rounded as stored)", lambda: views_from_tables(
+            fr, {k: c for k, (c, _) in tables.items()}, tables["streams"][1]))
+        args = (src.task, src.streams, src.replay, src.analysis, src.results)
+        xd = add("desired velocity", lambda: desired_velocity(src.task, src.streams,
+                                                              src.replay))
+        pending = add("recording: rows sent", lambda: start_recording(
+            *args, step / "recording.rrd", xdot_d=xd))
+        add("recording: rerun encodes, file written", pending.result)
+        add("report.html", lambda: write_html_report(*args, step / "report.html", xdot_d=xd))
+        add("results.json", lambda: res.write_text_atomic(step / "results.json",
+                                                        res.results_json(fr.results)))
+    best, med = min(walls), float(np.median(walls))
+    ok = "OK" if best <= OUTPUTS_TARGET_S else "MISSED"
+    rec_mb = sizes.get("recording.rrd", 0.0)
+    print(f"all outputs of the 1 h fit: best {best:.2f} s wall, median {med:.2f} s "
+          f"(runs {', '.join(f'{w:.2f}' for w in walls)}; CPU {', '.join(f'{c:.2f}' for c in cpus)}"
+          f" s; load average {', '.join(f'{x:.1f}' for x in loads)} on {os.cpu_count()} cores)")
+    print(f"  target <= {OUTPUTS_TARGET_S:.1f} s: {ok} (ratio {best / OUTPUTS_TARGET_S:.2f}); "
+          f"{OUTPUTS_BEFORE_S / best:.1f}x faster than before issue 10 ({OUTPUTS_BEFORE_S} s)")
+    size_ok = "OK" if rec_mb / hours <= RECORDING_MB_PER_HOUR else "MISSED"
+    print("  files: " + ", ".join(f"{k} {v:.1f} MB" for k, v in sorted(sizes.items()))
+          + f"; recording {rec_mb / hours:.0f} MB per hour (target <= "
+          f"{RECORDING_MB_PER_HOUR:.0f}: {size_ok})")
+    print("  each step alone (wall / CPU [s]):")
+    for name, wall, cpu in steps:
+        print(f"    {name:<40} {wall:5.2f} / {cpu:5.2f}")
+    print(f"    {'sum':<40} {sum(s[1] for s in steps):5.2f} / {sum(s[2] for s in steps):5.2f}")
+
+
 def main(argv: list[str]) -> None:
-    which = argv or ["recording", "html", "sweep"]
+    cache = Path("/tmp/dsreplay-bench")
+    if "--cache" in argv:
+        i = argv.index("--cache")
+        cache = Path(argv[i + 1])
+        argv = argv[:i] + argv[i + 2:]
+    which = argv or ["outputs", "recording", "html", "sweep"]
+    if "outputs" in which:
+        bench_fit_outputs(cache)
     if "recording" in which:
         bench_recording()
     if "html" in which:

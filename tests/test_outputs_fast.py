@@ -184,7 +184,7 @@ def test_page_numbers_are_printf_g_with_null() -> None:
 def test_plane_extremes_are_nanmin_nanmax() -> None:
     import warnings
 
-    from dsreplay.outputs._envelope import nan_extremes
+    from dsreplay.outputs._kernels import nan_extremes
 
     for name, v in _series():
         v2 = v.reshape(v.shape[0], -1)
@@ -220,3 +220,49 @@ def test_bucket_size_near_a_rounding_edge() -> None:
         ts = np.concatenate([[0.0], np.cumsum(d)])
         assert bucket_size(ts) == round(ENVELOPE_S / float(np.median(np.diff(ts))))
     assert bucket_size(np.zeros(1)) == 0
+
+
+def test_updates_before_is_searchsorted() -> None:
+    from dsreplay.outputs.html_report import updates_before
+
+    rng = np.random.default_rng(11)
+    ts = np.cumsum(rng.uniform(0.5, 1.5, 20_000)) * 2e-3
+    for tu in (ts[::25] + 1e-3, ts[::7], np.sort(rng.uniform(-1, 50, 900)),  # on samples too
+               np.zeros(0), np.array([ts[-1] + 1]), np.array([-5.0, ts[0], ts[0]])):
+        assert np.array_equal(updates_before(tu, ts), np.searchsorted(tu, ts, side="right"))
+    bad = ts.copy()
+    bad[100] = bad[99]  # not increasing: searched
+    tu = ts[::25]
+    assert np.array_equal(updates_before(tu, bad), np.searchsorted(tu, bad, side="right"))
+
+
+def test_columns_of_one_array_are_checked_as_each_alone() -> None:
+    """stored_columns checks the columns of one 2-D array in one pass: the same verdicts."""
+    from dsreplay.outputs.results import stored_columns
+
+    rng = np.random.default_rng(2)
+    n = 30_000
+    block = np.column_stack([rng.normal(0, 0.3, n), 0.1 * np.sin(np.arange(n) / 500.0),
+                             rng.integers(0, 3, n).astype(np.float64), np.full(n, np.nan),
+                             rng.normal(size=n).astype(np.float32).astype(np.float64)])
+    block[::50, 0] = np.nan
+    wide = np.column_stack([block, block])[:, 3:8]  # a view into a wider array
+    flat = block.ravel().copy().reshape(n, 5)  # its base: a 1-D buffer (as a log's streams)
+    cols = {"a": block[:, 0], "b": block[:, 1], "c": block[:, 2], "d": block[:, 3],
+            "e": block[:, 4], "w0": wide[:, 0], "w4": wide[:, 4], "own": block[:, 1].copy(),
+            "gate": block[:, 0] > 0, "f1": flat[:, 1], "f2": flat[:, 2],  # two in the middle
+            "f4": flat[::-1, 4]}  # the last one, backwards: its own
+    got = stored_columns(cols)
+    for name, v in cols.items():
+        want = reference_as_float32(v) if v.dtype == np.float64 else None
+        if want is None:
+            assert got[name] is v or np.array_equal(got[name], v), name
+        else:
+            assert got[name].dtype == np.float32
+            assert np.array_equal(got[name], want, equal_nan=True), name
+    assert {n for n, v in got.items() if v.dtype == np.float32} == {
+        "a", "c", "d", "e", "w0", "w4", "f2", "f4"}
+    from dsreplay.outputs.results import _blocks
+
+    spans = {tuple(c for c, _ in cols): b.shape for b, cols in _blocks(cols)}
+    assert spans[("f1", "f2")] == (n, 2)  # no wider than the columns it holds

@@ -62,7 +62,7 @@ def desired_velocity(task: Task, streams: Streams, result: ReplayResult) -> Floa
         full = result.theta0[None, :]
         modes = np.zeros(1, dtype=np.int64)
     else:
-        i = np.searchsorted(result.t, ts, side="right")  # 0: theta0, u + 1: after update u
+        i = updates_before(result.t, ts)  # 0: theta0, u + 1: after update u
         full = np.vstack([result.theta0[None, :], result.theta])
         modes = np.concatenate([result.mode[:1], result.mode])
     single = len(task.modes) == 1
@@ -79,6 +79,17 @@ def desired_velocity(task: Task, streams: Streams, result: ReplayResult) -> Floa
     return out
 
 
+def updates_before(tu: FloatArray, ts: FloatArray) -> NDArray[np.int64]:
+    """``np.searchsorted(tu, ts, side="right")`` (the updates at or before each sample time)
+    for ``tu`` sorted; with ``ts`` increasing too (a log's clock) by counting: each update
+    found among the samples, then a running sum (the long array is not searched)."""
+    n = int(ts.shape[0])
+    if n < 2 * tu.shape[0] or not bool(np.all(ts[1:] > ts[:-1])):
+        return np.searchsorted(tu, ts, side="right")
+    first = np.searchsorted(ts, tu, side="left")  # update u counts from sample first[u] on
+    return np.cumsum(np.bincount(first, minlength=n + 1)[:n])
+
+
 def envelope(t: FloatArray, y: FloatArray, max_points: int = MAX_POINTS
              ) -> tuple[FloatArray, FloatArray]:
     """Reduce (t, y) to at most ``max_points`` points keeping each bucket's min and max.
@@ -89,7 +100,7 @@ def envelope(t: FloatArray, y: FloatArray, max_points: int = MAX_POINTS
     n = int(t.shape[0])
     if n <= max_points:
         return t, y
-    from dsreplay.outputs._envelope import edge_bucket_envelope
+    from dsreplay.outputs._kernels import edge_bucket_envelope
 
     buckets = max(1, max_points // 2)
     edges = np.linspace(0, n, buckets + 1).astype(np.int64)
@@ -164,7 +175,7 @@ def _targets(task: Task, theta: FloatArray | None) -> dict[str, FloatArray]:
 
 def plane_bounds(task: Task, streams: Streams, extra: list[FloatArray]) -> FloatArray:
     """[[xmin, xmax], [ymin, ymax]] of the trajectory and ``extra`` points, padded 10%."""
-    from dsreplay.outputs._envelope import nan_extremes
+    from dsreplay.outputs._kernels import nan_extremes
 
     pts = list(nan_extremes(streams.x[:, :2]))  # nanmin, nanmax over time in one pass
     for e in extra:

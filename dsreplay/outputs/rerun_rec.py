@@ -112,7 +112,7 @@ def envelope(t: FloatArray, values: FloatArray, k: int) -> tuple[FloatArray, Flo
     rows, at its first and last sample time, holding per column the bucket's extreme that
     comes first and the one that comes last (so every min and max survives, in order). The
     last, partial bucket is kept as it is."""
-    from dsreplay.outputs._envelope import fixed_bucket_envelope
+    from dsreplay.outputs._kernels import fixed_bucket_envelope
 
     v = np.asarray(values, dtype=np.float64)
     v2 = v.reshape(v.shape[0], -1)
@@ -126,6 +126,42 @@ def envelope(t: FloatArray, values: FloatArray, k: int) -> tuple[FloatArray, Flo
     tt[0::2], tt[1::2] = tb[:, 0], tb[:, -1]
     tt = np.concatenate([tt, t[nb * k:]])
     return tt, (out if v.ndim == 2 else out[:, 0])
+
+
+def envelope_times(t: FloatArray, k: int) -> FloatArray:
+    """The times of :func:`envelope`'s rows: each bucket's first and last, then the rest."""
+    nb = t.shape[0] // k if k >= 3 else 0
+    if nb == 0:
+        return t
+    tb = t[: nb * k].reshape(nb, k)
+    tt = np.empty(2 * nb + t.shape[0] - nb * k)
+    tt[0: 2 * nb: 2], tt[1: 2 * nb: 2] = tb[:, 0], tb[:, -1]
+    tt[2 * nb:] = t[nb * k:]
+    return tt
+
+
+def envelope_columns(columns: Sequence[FloatArray], k: int) -> FloatArray:
+    """:func:`envelope` of the columns of a table given as separate (N,) arrays (no (N, c)
+    copy of them is made): the (rows, c) values."""
+    from dsreplay.outputs._kernels import fixed_bucket_envelope
+
+    n = int(columns[0].shape[0])
+    nb = n // k if k >= 3 else 0
+    if nb == 0:
+        return np.column_stack([np.asarray(c, dtype=np.float64) for c in columns])
+    out = np.empty((2 * nb + n - nb * k, len(columns)))
+    for j, col in enumerate(columns):
+        c = np.asarray(col, dtype=np.float64)
+        out[: 2 * nb, j] = fixed_bucket_envelope(c.reshape(n, 1), k)[:, 0]
+        out[2 * nb:, j] = c[nb * k:]
+    return out
+
+
+def _send_samples(rec: Any, entity: str, ts: FloatArray, tt: FloatArray,
+                  columns: Sequence[FloatArray], k: int) -> None:
+    """Per-sample scalars given as columns: their envelope over buckets of ``k`` samples
+    (``tt``: :func:`envelope_times` of ``ts``), or themselves if ``k`` < 3."""
+    _send(rec, entity, tt if k >= 3 else ts, envelope_columns(columns, k))
 
 
 def _send(rec: Any, entity: str, t: FloatArray, values: FloatArray, *,
@@ -378,7 +414,8 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
         # ---- per-sample time series
         _series_style(rec, "signals/position", [f"x_r.{a}" for a in axes])
         k = bucket_size(ts)
-        _send(rec, "signals/position", ts, x, bucket=k)
+        tt = envelope_times(ts, k)
+        _send_samples(rec, "signals/position", ts, tt, [x[:, j] for j in range(m)], k)
         for j, a in enumerate(axes):
             cols = [v[:, j], xd[:, j]]
             names = [f"real xdot_r.{a}", f"desired xdot_d.{a}"]
@@ -393,15 +430,15 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                 colors.append(COLORS["logged"])
             ent = f"signals/velocity/{a}"
             _series_style(rec, ent, names, colors)
-            _send(rec, ent, ts, np.stack(cols, axis=1), bucket=k)
-        f = np.empty((streams.n, 4))
-        f[:, 1:] = streams.wrench[:, :3]
-        if not math.isfinite(float(f[:, 1:].sum())):  # NaN/inf somewhere (or a huge sum)
-            f[:, 1:] = np.nan_to_num(streams.wrench[:, :3])
-        f[:, 0] = np.sqrt(np.einsum("ij,ij->i", f[:, 1:], f[:, 1:]))
+            _send_samples(rec, ent, ts, tt, cols, k)
+        force = streams.wrench[:, :3]
+        if not math.isfinite(float(force.sum())):  # NaN/inf somewhere (or a huge sum)
+            force = np.nan_to_num(force)
         _series_style(rec, "signals/force", ["|F_ext|", "F_x", "F_y", "F_z"],
                       [COLORS["force"], PALETTE[0], PALETTE[2], PALETTE[4]])
-        _send(rec, "signals/force", ts, f, bucket=k)
+        # ||F_ext|| as the gate thresholds it: that of the NaN-free force (Streams.force_norm)
+        _send_samples(rec, "signals/force", ts, tt, [streams.force_norm, force[:, 0],
+                                                     force[:, 1], force[:, 2]], k)
         # ---- per-update series
         if tu.size:
             _series_style(rec, "adaptation/gate", ["gate (adapting)"], [COLORS["gate"]])

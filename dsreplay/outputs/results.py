@@ -7,7 +7,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -82,10 +82,65 @@ def _as_float32(v: np.ndarray) -> np.ndarray | None:
     """``v`` as float32 if :func:`float32_precise`, else ``None``.
 
     The rounding error is bounded before it is computed: at most |float32(v)| 2^-24, so when
-    that bound is within 1 % of the noise the answer is yes at the cost of the conversion, a
-    min and a max; when a regular subsample already rounds worse than allowed it is no; only
-    what is left (exact data, integers) is compared in full. The verdict is the full
+    that bound is within 1 % of the noise the answer is yes after one pass (the conversion,
+    its min and max, the subsampled second differences: :func:`~dsreplay.outputs._kernels.
+    float32_scan`); when a regular subsample already rounds worse than allowed it is no;
+    only what is left (exact data, integers) is compared in full. The verdict is the full
     comparison's in every case."""
+    if v.dtype != np.float64 or v.ndim != 1 or v.size == 0:
+        return _as_float32_numpy(v)
+    return _as_float32_block(v.reshape(-1, 1), [0])[0]
+
+
+def _as_float32_block(block: np.ndarray, columns: Sequence[int]) -> list[np.ndarray | None]:
+    """:func:`_as_float32` of the columns ``columns`` of ``block`` (n, c) float64, in one
+    row-by-row pass over the block (its columns are strided: one pass per column would read
+    the whole block each time)."""
+    from dsreplay.outputs._kernels import float32_scan
+
+    n = block.shape[0]
+    f32, lo, hi, finite, d2 = float32_scan(block, max(1, (n - 2) // _NOISE_SAMPLES))
+    out: list[np.ndarray | None] = []
+    for j in columns:
+        v = block[:, j]
+        if not finite[j]:
+            out.append(_as_float32_nonfinite(v, f32[j]))
+        else:
+            out.append(_decide(v, f32[j], float(lo[j]), float(hi[j]), d2[j]))
+    return out
+
+
+def _blocks(values: Mapping[str, np.ndarray]) -> list[tuple[np.ndarray, list[tuple[str, int]]]]:
+    """Columns of one row-major 2-D array (x, y, z of the position: float64 views with one
+    row stride into the same memory), as a (n, width) view of that array spanning them and
+    each column's index in it."""
+    groups: dict[tuple[int, int, int], list[tuple[int, str, np.ndarray]]] = {}
+    for name, v in values.items():
+        step = v.strides[0] if v.ndim == 1 else 0
+        if (v.dtype == np.float64 and v.ndim == 1 and isinstance(v.base, np.ndarray)
+                and v.shape[0] >= 2 and step > v.itemsize and step % v.itemsize == 0):
+            at = v.__array_interface__["data"][0]
+            groups.setdefault((id(v.base), step, v.shape[0]), []).append((at, name, v))
+    out = []
+    for (_, step, n), group in groups.items():
+        cols = sorted(group, key=lambda c: c[0])
+        first = cols[0][0]
+        while cols:  # those within one row of the first: one block (the rest: another)
+            row = [c for c in cols if c[0] - first < step]
+            cols = [c for c in cols if c[0] - first >= step]
+            width = (row[-1][0] - first) // row[0][2].itemsize + 1
+            if len(row) > 1 and all((c[0] - first) % c[2].itemsize == 0 for c in row):
+                block = np.lib.stride_tricks.as_strided(
+                    row[0][2], shape=(n, width), strides=(step, row[0][2].itemsize),
+                    writeable=False)  # only the columns' own memory: from the first to the last
+                out.append((block, [(c[1], (c[0] - first) // c[2].itemsize) for c in row]))
+            if cols:
+                first = cols[0][0]
+    return out
+
+
+def _as_float32_numpy(v: np.ndarray) -> np.ndarray | None:
+    """:func:`_as_float32` in numpy (any shape or float dtype)."""
     with np.errstate(over="ignore"):  # an overflow is a no, below
         f32 = v.astype(np.float32)
     if f32.size == 0:
@@ -93,8 +148,14 @@ def _as_float32(v: np.ndarray) -> np.ndarray | None:
     lo, hi = float(f32.min()), float(f32.max())  # NaN or inf: v has them, or overflows
     if not (math.isfinite(lo) and math.isfinite(hi)):
         return _as_float32_nonfinite(v, f32)
+    return _decide(v, f32, lo, hi, _second_differences(v.ravel()))
+
+
+def _decide(v: np.ndarray, f32: np.ndarray, lo: float, hi: float, d2: np.ndarray
+            ) -> np.ndarray | None:
+    """The verdict for finite ``v`` from its float32 ``f32``, their min ``lo`` and max ``hi``
+    and the subsampled |second differences| ``d2``."""
     bound = max(max(-lo, hi) * _F32_EPS, _F32_TINY)  # the largest rounding error at most
-    d2 = _second_differences(v)
     if _median_at_least(d2, 101.0 * bound):  # then 1 % of the noise exceeds the bound
         return f32
     noise = float(np.median(d2)) if d2.size else 0.0
@@ -102,8 +163,8 @@ def _as_float32(v: np.ndarray) -> np.ndarray | None:
     if bound <= limit:
         return f32
     step = max(1, v.size // _NOISE_SAMPLES)
-    sub = v[::step]
-    if float(np.max(np.abs(f32[::step].astype(np.float64) - sub))) > limit:
+    sub = v.ravel()[::step]
+    if float(np.max(np.abs(f32.ravel()[::step].astype(np.float64) - sub))) > limit:
         return None
     err = f32.astype(np.float64)
     np.subtract(err, v, out=err)
@@ -132,13 +193,19 @@ def stored_columns(frame: pd.DataFrame | Mapping[str, Any]) -> dict[str, np.ndar
     """A table's columns as :func:`write_parquet` stores them: float64 columns that are
     float32-precise as float32 (:func:`float32_precise`), the others as they are."""
     names = [str(c) for c in (frame.columns if hasattr(frame, "columns") else frame)]
+    values = {name: np.asarray(frame[name]) for name in names}
+    # columns of one 2-D array (x, y, z of the position, ...) are checked in one pass over it
+    checked: dict[str, np.ndarray | None] = {}
+    for block, cols in _blocks(values):
+        for (name, _), f32 in zip(cols, _as_float32_block(block, [j for _, j in cols]),
+                                  strict=True):
+            checked[name] = f32
     out: dict[str, np.ndarray] = {}
-    for name in names:
-        v = np.asarray(frame[name])
+    for name, v in values.items():
+        f32 = None
         if v.dtype == np.float64:
-            f32 = _as_float32(v)
-            v = f32 if f32 is not None else v
-        out[name] = v
+            f32 = checked[name] if name in checked else _as_float32(v)
+        out[name] = f32 if f32 is not None else v
     return out
 
 

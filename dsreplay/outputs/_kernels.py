@@ -1,4 +1,5 @@
-"""Min/max envelopes of long series in one pass, compiled with numba.
+"""The outputs' passes over long series, compiled with numba: min/max envelopes, the plane's
+bounds, the float32 precision check's scan.
 
 Both views reduce a series to, per bucket, its extremes in their order of time: the rerun
 recording over fixed buckets of ``k`` samples, several columns at once
@@ -91,3 +92,44 @@ def nan_extremes(v: Any) -> tuple[Any, Any]:
             lo[j] = np.nan
             hi[j] = np.nan
     return lo, hi
+
+
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+def float32_scan(v: Any, step: int) -> tuple[Any, Any, Any, Any, Any]:
+    """One pass over ``v`` (n, c), row by row, for :func:`dsreplay.outputs.results.
+    float32_precise` of each column: the columns as float32 (c, n), the min and max of each
+    (over its finite values), whether each is all finite, and the |second differences| of
+    each at every ``step``-th sample (numpy's ``np.abs(np.diff(v[:, j], 2))[::step]``, term
+    by term), (c, count)."""
+    n, c = v.shape
+    f32 = np.empty((c, n), dtype=np.float32)
+    lo = np.full(c, np.inf)
+    hi = np.full(c, -np.inf)
+    finite = np.ones(c, dtype=np.bool_)
+    tile = 2048  # rows: a tile of the block stays in cache while each column is written
+    for a in range(0, n, tile):
+        b = min(n, a + tile)
+        for j in range(c):
+            low = lo[j]
+            high = hi[j]
+            ok = True
+            for i in range(a, b):
+                y = np.float32(v[i, j])
+                f32[j, i] = y
+                if np.isfinite(y):
+                    low = min(low, np.float64(y))
+                    high = max(high, np.float64(y))
+                else:
+                    ok = False
+            lo[j] = low
+            hi[j] = high
+            if not ok:
+                finite[j] = False
+    m = n - 2
+    count = (m + step - 1) // step if m > 0 else 0
+    d2 = np.empty((c, count))
+    for k in range(count):
+        s = k * step
+        for j in range(c):
+            d2[j, k] = abs((v[s + 2, j] - v[s + 1, j]) - (v[s + 1, j] - v[s, j]))
+    return f32, lo, hi, finite, d2
