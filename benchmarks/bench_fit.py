@@ -7,9 +7,12 @@ sqlite3, >= 50x the hand-written pipeline, peak RSS < 1.5 GB, recording <= 100 M
 
 Each fit is a subprocess (``python -m dsreplay fit LOG --out DIR``) timed from outside
 (wall clock, peak RSS of the child from ``wait4``); the stage breakdown comes from the
-``timing_s`` of the results.json it writes (read, velocity, replay, analysis, outputs,
-startup = imports before the command began, total). One warm-up fit on the 1-minute sample
-fills numba's cache first. The hand-written pipeline (rosbags deserialising each message,
+``timing_s`` of the results.json it writes (startup = the interpreter and the command's
+imports until the fit begins, read = the log opened and its streams loaded, prepare = the
+streams validated, velocity, replay, analysis with the diagnostics, outputs; total = the
+process's age when results.json is written; "untimed" is total minus the stages). One warm-up
+fit on the 1-minute sample fills numba's cache first; ``dsreplay --help`` is timed too (best
+of three, issue 10's target 0.3 s). The hand-written pipeline (rosbags deserialising each message,
 filterpy's per-sample Kalman filter + RTS smoother, the law stepped in numpy) is timed on
 slices of the same log in this run and extrapolated to the hour; the ratio compares CPU
 seconds (the child's user + system time against the baseline's), which a loaded machine
@@ -126,6 +129,29 @@ def baseline(path: Path, fmt: str) -> dict[str, float]:
     return {"read": read, "filter": filt, "replay": rep, "total": read + filt + rep}
 
 
+STAGES = ("startup", "read", "prepare", "velocity", "replay", "analysis", "outputs")
+
+
+def stage_line(tm: dict[str, float]) -> str:
+    """The stages of ``timing_s``, their sum's gap to the total, and velocity + replay."""
+    parts = [f"{k} {tm[k]:.2f}" for k in (*STAGES, "total") if k in tm]
+    untimed = tm.get("total", 0.0) - sum(float(tm.get(k, 0.0)) for k in STAGES)
+    vr = float(tm.get("velocity", 0.0)) + float(tm.get("replay", 0.0))
+    return ", ".join(parts) + f" (untimed {untimed:.2f}; velocity + replay {vr:.2f}, <= 0.6: " \
+        f"{_ok(vr <= 0.6)})"
+
+
+def help_wall(repeat: int = 3) -> float:
+    """Best wall time of ``python -m dsreplay --help`` [s]."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "dsreplay", "--help"], cwd=ROOT, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def _ok(flag: bool) -> str:
     return "OK" if flag else "MISSED"
 
@@ -145,13 +171,13 @@ def main() -> None:
         small = run_fit(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "warm")  # numba cache
         small = run_fit(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "small")
         tm = small["timing"]
+        hw = help_wall()
+        print(f"dsreplay --help: {hw:.2f} s wall (target <= 0.3 s: {_ok(hw <= 0.3)})")
         print(f"1-minute sample (datasets/polishing.mcap): {small['wall']:.2f} s wall, "
-              f"{small['cpu']:.2f} s CPU "
-              f"(target <= 1.5 s: {_ok(small['wall'] <= 1.5)}), start-up "
-              f"{tm.get('startup', float('nan')):.2f} s, stages "
-              + ", ".join(f"{k} {tm[k]:.2f}" for k in ("read", "velocity", "replay",
-                                                       "analysis", "outputs") if k in tm))
+              f"{small['cpu']:.2f} s CPU (target <= 1.5 s: {_ok(small['wall'] <= 1.5)}); "
+              + stage_line(tm))
         report["sample"] = small
+        report["help_s"] = hw
         for fmt in formats:
             path = ensure_log(args.cache, fmt)
             r = run_fit(path, Path(tmp) / fmt)
@@ -164,9 +190,7 @@ def main() -> None:
                   f"(target <= {TARGET_S[fmt]:.0f} s: {_ok(r['wall'] <= TARGET_S[fmt])}), peak "
                   f"{r['peak_mb']:.0f} MB (< 1536: {_ok(r['peak_mb'] < 1536)}), "
                   f"{r['segments']} segments")
-            print("              " + ", ".join(
-                f"{k} {tm[k]:.2f}" for k in ("startup", "read", "velocity", "replay",
-                                             "analysis", "outputs", "total") if k in tm)
+            print("              " + stage_line(tm)
                   + f"; recording {rec:.0f} MB (<= 100: {_ok(rec <= 100)}), streams.parquet "
                   f"{r['sizes_mb'].get('streams.parquet', 0):.0f} MB")
             if base is not None:

@@ -240,6 +240,27 @@ def lfilter_iir(b: Any, a: Any, x: Any, zi: Any) -> Any:
     d = zi.copy()
     N = x.shape[0]
     y = np.empty(N)
+    if nb == 3:  # the CV model's filters: the state in registers, the same operations
+        b0, b1, b2, a1, a2 = bb[0], bb[1], bb[2], aa[1], aa[2]
+        d0, d1 = d[0], d[1]
+        for k in range(N):
+            xn = x[k]
+            yn = d0 + b0 * xn
+            d0 = d1 + xn * b1 - yn * a1
+            d1 = xn * b2 - yn * a2
+            y[k] = yn
+        return y
+    if nb == 4:  # the CA model's
+        b0, b1, b2, b3, a1, a2, a3 = bb[0], bb[1], bb[2], bb[3], aa[1], aa[2], aa[3]
+        d0, d1, d2 = d[0], d[1], d[2]
+        for k in range(N):
+            xn = x[k]
+            yn = d0 + b0 * xn
+            d0 = d1 + xn * b1 - yn * a1
+            d1 = d2 + xn * b2 - yn * a2
+            d2 = xn * b3 - yn * a3
+            y[k] = yn
+        return y
     for k in range(N):
         xn = x[k]
         if nb > 1:
@@ -251,3 +272,27 @@ def lfilter_iir(b: Any, a: Any, x: Any, zi: Any) -> Any:
             yn = xn * bb[0]
         y[k] = yn
     return y
+
+
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+def observe_states(z: Any, y: Any, one_minus_k0: float, c: Any, O_inv: Any, xs: Any,
+                   Lm: int) -> None:
+    """States from measurements and innovations (:func:`~dsreplay.velocity.steady.
+    steady_filter`, step 2), one pass: ``m_0 = z_k - (1 - K_0) y_k``, ``m_j = z_(k+j) -
+    y_(k+j) - sum_(i=1)^(j-1) c_(j-i) y_(k+i)``, ``xs[i, k] = O_inv[i, 0] m_0 + sum_j
+    O_inv[i, j] m_j`` (zero terms skipped) for k < Lm: numpy's operations, in its order."""
+    n = xs.shape[0]
+    m = np.empty(n)
+    for k in range(Lm):
+        m[0] = z[k] - one_minus_k0 * y[k]
+        for j in range(1, n):
+            mj = z[j + k] - y[j + k]
+            for i in range(1, j):
+                mj -= c[j - i] * y[i + k]
+            m[j] = mj
+        for i in range(n):
+            r = m[0] * O_inv[i, 0]
+            for j in range(1, n):
+                if O_inv[i, j] != 0.0:
+                    r += O_inv[i, j] * m[j]
+            xs[i, k] = r

@@ -233,18 +233,11 @@ def steady_filter(ss: SteadyState, z: FloatArray, x_prev: FloatArray,
     powers = [np.linalg.matrix_power(ss.F, j) for j in range(n)]
     c = [float(Fj[0] @ ss.K) for Fj in powers]
     O_inv = np.linalg.inv(np.stack([Fj[0] for Fj in powers]))
-    m = [z[:Lm] - (1.0 - ss.K[0]) * y[:Lm]]
-    for j in range(1, n):
-        mj = z[j:j + Lm] - y[j:j + Lm]
-        for i in range(1, j):
-            mj -= c[j - i] * y[i:i + Lm]
-        m.append(mj)
-    for i in range(n):
-        row = xs[i, :Lm]
-        np.multiply(m[0], O_inv[i, 0], out=row)
-        for j in range(1, n):
-            if O_inv[i, j] != 0.0:
-                row += O_inv[i, j] * m[j]
+    from dsreplay.velocity import _loops
+
+    # m[j][k] = z, y combined as above, then x_k = O^-1 m[:, k] (one compiled pass)
+    _loops.observe_states(np.ascontiguousarray(z), y, float(1.0 - ss.K[0]),
+                          np.array(c, dtype=np.float64), np.ascontiguousarray(O_inv), xs, Lm)
     x = xs[:, Lm - 1].copy()
     for k in range(Lm, L):
         x = ss.F @ x + ss.K * y[k]
