@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dsreplay.adaptation.replay import ReplayResult
 from dsreplay.analysis.convergence import Convergence, judge_convergence
-from dsreplay.analysis.estimate import BatchEstimate, estimate_theta_star
+from dsreplay.analysis.estimate import BatchEstimate, estimate_theta_star, one_blas_thread
 from dsreplay.analysis.pe import (
     PEReport,
     direction_rates,
@@ -339,6 +339,13 @@ def analyze(task: Task, streams: Streams, result: ReplayResult,
     batch estimate (``analysis.estimate = false``, e.g. a sweep with a known truth); the one
     overlapping a segment most is used, with the tolerance ``settle_tolerance``.
     """
+    with one_blas_thread():  # small matrices: BLAS' threads cost more than they give
+        return _analyze(task, streams, result, config, segments, references)
+
+
+def _analyze(task: Task, streams: Streams, result: ReplayResult,
+             config: AnalysisConfig | None, segments: list[Segment] | None,
+             references: Sequence[tuple[float, float, ArrayLike]] | None) -> Analysis:
     cfg = config or AnalysisConfig()
     hyper = result.hyper
     params = result.parameters

@@ -27,7 +27,10 @@ Model choice (``model="auto"``): the lag model is used when its lag and friction
 against the chi^2 95 % quantile; otherwise Eq. 8. The Hausman-type statistic
 (Theta*_lag - Theta*_eq8)^T V_lag^-1 (...) is reported beside it (``hausman``): large when
 Eq. 8's Theta* is biased by the lag. The drift is not part of the test (on an attractor it is
-indistinguishable from a shift of the target).
+indistinguishable from a shift of the target). A cheap test comes first: one Gauss-Newton step
+of the lag model from the Eq. 8 fit (its lag terms are linear) gives a one-step Wald
+statistic; where that is below ``LAG_PRETEST`` (a tenth) of the quantile, the lag model is not
+fitted (``lag_wald`` is then the one-step statistic and ``hausman`` null).
 
 The force model (``"force"``, needs ``wrench``: the F/T force on the DS axes). On a
 torque-controlled arm the velocity is the response of the arm to every force on it, and some
@@ -71,6 +74,8 @@ correlation of the Eq. 8 residual with the acceleration (a lag the model misses 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Literal
@@ -99,6 +104,11 @@ DRIFT_MAX = 0.05
 PREWHITEN_MAX = 0.97
 #: Bounds of the human's gain K_h in the force model [N s/m].
 K_H_RANGE = (1.0, 1e5)
+#: The lag model is not fitted where the one-step Wald statistic of its lag terms (from the
+#: Eq. 8 fit) is below this fraction of the chi^2 95 % quantile: on 140 fits of the coverage
+#: logs the one-step statistic was at least 0.2 times the fitted model's, and at least 0.21
+#: times the quantile wherever the fitted model's exceeded it.
+LAG_PRETEST = 0.1
 
 
 @dataclass(frozen=True)
@@ -191,6 +201,28 @@ class BatchEstimate:
         }
         out["residuals"] = self.diagnostics.as_dict() if self.diagnostics is not None else None
         return out
+
+
+_ONE_THREAD = {"on": False}  # inside one_blas_thread already
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """BLAS and LAPACK on one thread in the body (threadpoolctl): the analysis' matrices are
+    small (thousands of rows, tens of columns), where OpenBLAS' threads cost more than they
+    give (an SVD of 3500 x 17 takes 13 ms on two threads of a busy 2-core machine, 1.3 ms on
+    one). Nested uses limit once."""
+    if _ONE_THREAD["on"]:
+        yield
+        return
+    from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+
+    _ONE_THREAD["on"] = True
+    try:
+        with threadpool_limits(1, user_api="blas"):
+            yield
+    finally:
+        _ONE_THREAD["on"] = False
 
 
 # --------------------------------------------------------------------------- covariance
@@ -523,6 +555,26 @@ def _force_fit(task: Task, x: FloatArray, vsm: FloatArray, xddot: FloatArray, vh
     return _ForceFit(fit, k_h, float(fit.half()[nc]), rms_v)
 
 
+def _lag_pretest(base: _Fit, xddot: FloatArray, vhat: FloatArray, aniso: FloatArray,
+                 method: CIMethod) -> float:
+    """The Wald statistic of the lag terms (tau, c, the anisotropy) after one Gauss-Newton
+    step of the lag model from the Eq. 8 fit ``base`` (the lag terms are linear: the step is
+    a least-squares fit of base's residual on their columns beside base's Jacobian), with
+    the HAC covariance there. A cheap stand-in for the lag model's own Wald statistic."""
+    m = base.m
+    nk = xddot.shape[0]
+    lin = np.concatenate(
+        [-xddot[:, :, None], -vhat[:, :, None], np.broadcast_to(np.eye(m), (nk, m, m)),
+         -np.einsum("td,kde->tek", xddot, aniso)], axis=2).reshape(nk * m, -1)
+    jac = np.concatenate((base.jac, lin), axis=1)
+    step, *_ = np.linalg.lstsq(jac, -base.fun, rcond=None)
+    resid = base.fun + jac @ step
+    cov, _, _ = sandwich_cov(jac, resid, m, method)
+    i0 = base.jac.shape[1]
+    idx = np.r_[i0, i0 + 1, np.arange(i0 + 2 + m, jac.shape[1])]
+    return lag_wald(step[idx], cov[np.ix_(idx, idx)])
+
+
 def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
                         theta_robot: FloatArray, modes: NDArray[np.int64],
                         theta_guess: FloatArray, *, alpha: float | str = "fit",
@@ -531,7 +583,8 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
                         model: str = "auto", ci_method: str = "hac",
                         accel_window: float = 0.3, outlier_sigma: float = 6.0,
                         edge: float = 1.0, wrench: FloatArray | None = None) -> BatchEstimate:
-    """Fit Eq. 8 (or Eq. 8 with the impedance lag) to one segment's samples.
+    """Fit Eq. 8 (or Eq. 8 with the impedance lag) to one segment's samples (BLAS on one
+    thread: :func:`one_blas_thread`).
 
     x, xdot (N, m), theta_robot (N, p), modes (N,); t (N,) the sample times (without them the
     sampling period is inferred from x and xdot). ``model``: ``"auto"`` (the lag model when
@@ -539,6 +592,19 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
     ``"hac"`` or ``"iid"``. ``wrench`` (N, m): the measured force on the DS axes (the F/T
     reading in the DS frame), for the force model.
     """
+    with one_blas_thread():
+        return _estimate(task, params, x, xdot, theta_robot, modes, theta_guess, alpha,
+                         max_samples, alpha_max_ci, alpha_fallback, t, model, ci_method,
+                         accel_window, outlier_sigma, edge, wrench)
+
+
+def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
+              theta_robot: FloatArray, modes: NDArray[np.int64], theta_guess: FloatArray,
+              alpha: float | str, max_samples: int, alpha_max_ci: float,
+              alpha_fallback: float, t: FloatArray | None, model: str, ci_method: str,
+              accel_window: float, outlier_sigma: float, edge: float,
+              wrench: FloatArray | None) -> BatchEstimate:
+    """:func:`estimate_theta_star`'s body."""
     if model not in ("auto", "eq8", "eq8-lag", "force"):
         raise ConfigError("model", f"must be auto, eq8, eq8-lag or force, got {model!r}")
     if model == "force" and wrench is None:
@@ -703,7 +769,11 @@ def estimate_theta_star(task: Task, params: Parameters, x: FloatArray, xdot: Flo
         base = fit_model(False, base.z)
     chosen, lag = base, None
     wald = hausman = force_hausman = float("nan")
-    if model in ("auto", "eq8-lag", "force"):
+    pre = (_lag_pretest(base, xddot[keep], vhat[keep], aniso, method) if model == "auto"
+           else float("inf"))
+    if model == "auto" and pre < LAG_PRETEST * chi2_quantile(0.95, 2 + aniso.shape[0]):
+        wald = pre  # far from significant: Eq. 8, without fitting the lag model
+    elif model in ("auto", "eq8-lag", "force"):
         lag = fit_model(True, base.z)
         i0 = nc + int(lag.fit_alpha)
         idx = np.r_[i0, i0 + 1, np.arange(i0 + 2 + m, lag.z.size)]
