@@ -75,15 +75,19 @@ def test_memory_gives_the_arrays_the_files_give(fitted: tuple[FitResult, Path]) 
         [s.as_dict() for s in disk.analysis.segments]
 
 
-def _content(path: Path) -> dict[str, list[Any]]:
-    """Per entity, its chunks' columns without what rerun stamps at writing: row ids, the
-    ``log_time``/``log_tick`` of ``rec.log`` and the start time where the log has none."""
-    out: dict[str, list[Any]] = {}
+def _content(path: Path) -> dict[tuple[str, bool], dict[str, list[Any]]]:
+    """Per entity (and static or not), its rows' columns, the chunks joined in their order
+    (rerun's batcher cuts chunks by timing), without what rerun stamps at writing: row
+    ids, the ``log_time``/``log_tick`` of ``rec.log`` and the start time where the log has
+    none."""
+    out: dict[tuple[str, bool], dict[str, list[Any]]] = {}
     for ch in RrdReader(path).stream():
         batch = ch.to_record_batch()
         keep = [n for n in batch.schema.names if "RowId" not in n and "row_id" not in n
                 and n not in ("RecordingInfo:start_time", "log_time", "log_tick")]
-        out.setdefault(ch.entity_path, []).append(_nan_free(batch.select(keep).to_pydict()))
+        rows = out.setdefault((ch.entity_path, ch.is_static), {})
+        for name, values in batch.select(keep).to_pydict().items():
+            rows.setdefault(name, []).extend(_nan_free(values))
     return out
 
 
