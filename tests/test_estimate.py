@@ -311,3 +311,20 @@ def test_force_model_covers_the_centre_on_the_physics_engine() -> None:
     err = np.abs(est.theta_star[:2] - star[:2])
     assert np.all(err <= est.theta_star_ci[:2]), (err, est.theta_star_ci[:2])
     assert np.all(est.theta_star_ci[:2] <= 0.005)
+
+
+@pytest.mark.parametrize(("lag_tau", "seed"), [(0.0, 0), (0.0, 1), (0.03, 1), (0.03, 2)])
+def test_the_lag_pretest_decides_as_the_lag_model_would(lag_tau: float, seed: int) -> None:
+    """The one-step Wald statistic skips the lag model's fit only where the fitted lag model
+    (model="eq8-lag" fits it always) would not have been chosen, and is then of its size."""
+    from dsreplay.analysis.estimate import LAG_PRETEST, chi2_quantile
+
+    case = _case(lag_tau, seed)
+    auto, lag = _estimate(case), _estimate(case, model="eq8-lag")
+    q = chi2_quantile(0.95, 4)  # tau, c and the two anisotropy terms on 2 axes
+    assert (auto.model == "eq8-lag") == (lag.lag_wald > q)
+    if math.isnan(auto.hausman):  # not fitted: lag_wald is the one-step statistic
+        assert auto.model == "eq8" and auto.lag_wald < LAG_PRETEST * q
+        assert 0.2 * lag.lag_wald <= auto.lag_wald <= 5.0 * lag.lag_wald
+    else:
+        assert auto.lag_wald == lag.lag_wald
