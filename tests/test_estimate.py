@@ -328,3 +328,33 @@ def test_the_lag_pretest_decides_as_the_lag_model_would(lag_tau: float, seed: in
         assert 0.2 * lag.lag_wald <= auto.lag_wald <= 5.0 * lag.lag_wald
     else:
         assert auto.lag_wald == lag.lag_wald
+
+
+def test_the_lag_pretest_skips_the_lag_fit_where_nothing_lags() -> None:
+    """A robot on its own limit cycle (the ellipse of Theta*, traced at omega, a pose with
+    white noise, the velocity estimated from it as ``fit`` does; nothing lags): the one-step
+    statistic is far from the quantile, the lag model is not fitted, and Theta* is Eq. 8's to
+    the last bit."""
+    from dsreplay.analysis.estimate import LAG_PRETEST, chi2_quantile
+    from dsreplay.streams.series import Streams
+    from dsreplay.velocity import fill_velocity
+
+    rng = np.random.default_rng(0)
+    t = np.arange(20_000) / 500.0
+    s = 1.5 * t  # the DS' omega: on the limit cycle of (cx, cy, a, b, phi) below
+    star = np.array([-0.45, 0.05, 0.12, 0.09, 0.0])
+    pos = np.stack([star[0] + star[2] * np.cos(s), star[1] + star[3] * np.sin(s),
+                    np.full_like(t, 0.1)], 1) + rng.normal(0, 2e-4, (t.size, 3))
+    st = fill_velocity(Streams(t, pos, np.zeros((t.size, 6)), None, ("x", "y")))
+    x, xdot = st.x, st.xdot
+    theta = np.tile(star, (t.size, 1))
+    args = (TASK, TASK.parameters, x, xdot, theta, np.zeros(t.size, dtype=np.int64), star)
+    auto = estimate_theta_star(*args, t=t)
+    lag = estimate_theta_star(*args, t=t, model="eq8-lag")
+    eq8 = estimate_theta_star(*args, t=t, model="eq8")
+    q = chi2_quantile(0.95, 4)
+    assert auto.lag_wald < LAG_PRETEST * q and math.isnan(auto.hausman)
+    assert lag.lag_wald < q  # the fitted lag model would not have been chosen either
+    assert auto.model == "eq8"
+    np.testing.assert_array_equal(auto.theta_star, eq8.theta_star)
+    assert auto.as_dict()["hausman"] is None
