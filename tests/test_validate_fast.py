@@ -804,7 +804,7 @@ def test_quiet_bias_is_bit_identical(n: int, rate: float) -> None:
         assert nq == ref_nq and (np.isnan(b[3:]).all() or n < 4)
 
 
-def test_gap_stats_and_clock_kernels() -> None:
+def test_gap_stats_is_bit_identical() -> None:
     rng = np.random.default_rng(4)
     for n in (1, 2, 3, 4, 5, 100, 101, 5000):
         for jitter in (0.0, 0.4, 0.99):
@@ -812,11 +812,6 @@ def test_gap_stats_and_clock_kernels() -> None:
             if n > 10:
                 t[n // 2:] += 4_000_000_000  # a gap
             same(ref_gap_stats(t), new_align.gap_stats(t), f"{n} {jitter}")
-            if n > 1:
-                assert _kernels.clock_order(t) == 2
-                same(float(np.diff(t / 1e9).max()), _kernels.max_step(t / 1e9), "max step")
-    assert _kernels.clock_order(np.array([1, 2, 2, 3])) == 1
-    assert _kernels.clock_order(np.array([1, 3, 2])) == 0
 
 
 def test_running_median_of_five_with_ties() -> None:

@@ -23,41 +23,6 @@ _BIG = float(np.finfo(np.float64).max)
 
 
 @njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def clock_order(t: Any) -> int:
-    """2 if ``t`` strictly increases, 1 if it never decreases, 0 otherwise
-    (``np.all(np.diff(t) > 0)``, ``np.all(np.diff(t) >= 0)``)."""
-    out = 2
-    for i in range(1, t.shape[0]):
-        if t[i] > t[i - 1]:
-            continue
-        if t[i] == t[i - 1]:
-            out = 1
-        else:
-            return 0
-    return out
-
-
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def max_step(t: FloatArray) -> float:
-    """``np.diff(t).max()`` of a finite clock with at least 2 samples."""
-    m = t[1] - t[0]
-    for i in range(2, t.shape[0]):
-        d = t[i] - t[i - 1]
-        m = max(m, d)
-    return float(m)
-
-
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def count_steps_over(t_ns: Any, threshold: float) -> int:
-    """``((np.diff(t_ns).astype(float) / 1e9) > threshold).sum()``."""
-    c = 0
-    for i in range(1, t_ns.shape[0]):
-        if float(t_ns[i] - t_ns[i - 1]) / 1e9 > threshold:
-            c += 1
-    return c
-
-
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
 def pose_flags(pos: FloatArray, limit: float) -> tuple[BoolArray, BoolArray]:
     """Rows with a non-finite value, and finite rows farther than ``limit`` from the origin
     (``||nan_to_num(pos)|| > limit``)."""
@@ -160,24 +125,6 @@ def magnitude_flags(a: FloatArray, cols_a: Any, limit_a: float, cols_b: Any, lim
     return nonfinite, over_a, over_b
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def finite_columns(a: FloatArray, keep: BoolArray, all_kept: bool) -> BoolArray:
-    """``np.isfinite(a if all_kept else a[keep]).any(axis=0)``."""
-    n, c = a.shape
-    out = np.zeros(c, dtype=np.bool_)
-    left = c
-    for i in range(n):
-        if not all_kept and not keep[i]:
-            continue
-        for j in range(c):
-            if not out[j] and np.isfinite(a[i, j]):
-                out[j] = True
-                left -= 1
-        if left == 0:
-            break
-    return out
-
-
 @njit(cache=True, error_model="numpy", inline="always")  # type: ignore[misc]
 def _median5(a: float, b: float, c: float, d: float, e: float) -> float:
     """The third smallest of five finite values, branch-free: the middle two of a..d are
@@ -233,23 +180,6 @@ def split_pose(a: FloatArray, p_cols: Any, c0: int) -> tuple[FloatArray, FloatAr
         quat[i, 2] = q2 / r
         quat[i, 3] = q3 / r
     return pos, quat
-
-
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def nonfinite_rows(a: FloatArray) -> tuple[BoolArray, bool]:
-    """``~np.isfinite(a).all(axis=1)`` and whether any row is so."""
-    n, c = a.shape
-    out = np.zeros(n, dtype=np.bool_)
-    found = False
-    for i in range(n):
-        if c == 4 and np.isfinite(a[i, 0] + a[i, 1] + a[i, 2] + a[i, 3]):
-            continue  # a finite sum: every value is finite (one NaN or inf would show)
-        for j in range(c):
-            if not np.isfinite(a[i, j]):
-                out[i] = True
-                found = True
-                break
-    return out, found
 
 
 def middle(part: FloatArray, h: int, even: bool) -> FloatArray:
@@ -394,13 +324,4 @@ def out_of_range_rows(a: FloatArray, limit: float) -> BoolArray:
             if not np.isfinite(v) or abs(v) > limit:
                 out[i] = True
                 break
-    return out
-
-
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
-def seconds_since(t_ns: Any, origin: int) -> FloatArray:
-    """``(t_ns - origin).astype(np.float64) / 1e9``."""
-    out = np.empty(t_ns.shape[0])
-    for i in range(t_ns.shape[0]):
-        out[i] = float(t_ns[i] - origin) / 1e9
     return out

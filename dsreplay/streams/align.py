@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from dsreplay.errors import DataError
 from dsreplay.readers import Series
-from dsreplay.streams._kernels import clock_order, count_steps_over, seconds_since, split_pose
+from dsreplay.streams._kernels import split_pose
 from dsreplay.streams.series import Streams, take_columns
 
 FloatArray = NDArray[np.float64]
@@ -49,7 +49,7 @@ def gap_stats(t_ns: IntArray) -> dict[str, float | int | None]:
         return {"median_period": None, "rate": None, "max_gap": None, "n_gaps": 0,
                 "duration": 0.0}
     # the median and the max of np.diff(t_ns) / 1e9, taken on the integers (the conversion
-    # keeps the order): the same numbers without the float copy
+    # keeps the order): the same numbers with one partition of one copy
     d = np.diff(np.asarray(t_ns, dtype=np.int64))
     mx = float(d.max()) / 1e9
     h = d.shape[0] // 2
@@ -63,7 +63,8 @@ def gap_stats(t_ns: IntArray) -> dict[str, float | int | None]:
         "median_period": med,
         "rate": (1.0 / med) if med > 0 else None,
         "max_gap": mx,
-        "n_gaps": int(count_steps_over(t_ns, GAP_FACTOR * med)) if med > 0 else 0,
+        "n_gaps": int(np.count_nonzero(np.true_divide(d, 1e9) > GAP_FACTOR * med))
+        if med > 0 else 0,
         "duration": float(t_ns[-1] - t_ns[0]) / 1e9,
     }
 
@@ -73,7 +74,7 @@ def _same_clock(src_ns: IntArray, dst_ns: IntArray) -> slice | None:
     source's own stamps (a sensor logged on the pose's clock) and the source's stamps strictly
     increase (np.interp then finds each x at its own xp[j]), else None."""
     n = dst_ns.shape[0]
-    if n == 0 or src_ns.shape[0] < n or clock_order(src_ns) != 2:
+    if n == 0 or src_ns.shape[0] < n or not bool(np.all(src_ns[1:] > src_ns[:-1])):
         return None
     i0 = int(np.searchsorted(src_ns, dst_ns[0], side="left"))
     if i0 + n > src_ns.shape[0] or not np.array_equal(src_ns[i0:i0 + n], dst_ns):
@@ -158,7 +159,7 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
             "try streams.time_source = \"log\" (--set streams.time_source=log) or check the "
             "topics")
     keep: slice | NDArray[np.bool_]
-    if clock_order(pose.t_ns) >= 1:  # ordered stamps: the overlap is a run (a view)
+    if bool(np.all(pose.t_ns[1:] >= pose.t_ns[:-1])):  # ordered: the overlap is a run (a view)
         keep = slice(int(np.searchsorted(pose.t_ns, lo, "left")),
                      int(np.searchsorted(pose.t_ns, hi, "right")))
         clipped = {"pose_before": keep.start, "pose_after": pose.t_ns.shape[0] - keep.stop}
@@ -253,8 +254,10 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
         "t0_ns": origin,
         "extras_columns": extra_cols,
     }
+    t = (clock - origin).astype(np.float64)
+    t /= 1e9
     streams = Streams(
-        t=seconds_since(clock, origin), position=position, wrench=w,
+        t=t, position=position, wrench=w,
         velocity=velocity, axes=tuple(inp.axes), t0=origin / 1e9, orientation=orientation,
         extras=extras, info=info,
     )

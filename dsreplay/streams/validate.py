@@ -37,10 +37,7 @@ from numpy.typing import NDArray
 
 from dsreplay.errors import ConfigError, DataError
 from dsreplay.streams._kernels import (
-    finite_columns,
     magnitude_flags,
-    max_step,
-    nonfinite_rows,
     out_of_range_rows,
     pose_flags,
     spikes,
@@ -114,9 +111,9 @@ def _islands(t: FloatArray, limits: Limits) -> BoolArray:
     bad = np.zeros(n, dtype=bool)
     if n < 3:
         return bad
-    if max_step(t) <= limits.time_gap:  # no gap can cut: the median is not needed
-        return bad
     d = np.diff(t)
+    if float(d.max()) <= limits.time_gap:  # no gap can cut: the median is not needed
+        return bad
     med = float(np.median(d))
     gap = max(limits.time_gap, 1000.0 * med)
     cuts = np.flatnonzero(d > gap)
@@ -236,7 +233,12 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
     all_kept = bool(keep.all())
 
     wrench = np.asarray(streams.wrench, dtype=np.float64)  # H11: copied where it is changed
-    finite_cols = finite_columns(_f64(wrench), keep, all_kept)
+    first = wrench[0 if all_kept else int(np.argmax(keep))]
+    if np.isfinite(first).all():  # the usual case: every column present, no pass needed
+        finite_cols = np.ones(6, dtype=bool)
+    else:
+        finite_cols = np.asarray(np.isfinite(wrench if all_kept else wrench[keep]).any(axis=0),
+                                 dtype=bool)
     present = [j for j in range(6) if finite_cols[j]]
     fcols = np.array([j for j in present if j < 3], dtype=np.int64)
     tcols = np.array([j for j in present if j >= 3], dtype=np.int64)
@@ -298,7 +300,8 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
     if orientation is not None:
         o = np.asarray(orientation, dtype=np.float64)
         o = o if all_kept else o[keep]
-        o_bad = nonfinite_rows(o)[0]
+        o_bad = (np.zeros(n, dtype=bool) if np.isfinite(o.sum())  # a finite sum: all finite
+                 else _nonfinite(o))
         orientation = None if o_bad.all() else (_fill_runs(o, o_bad) if o_bad.any() else o)
 
     info = dict(streams.info)
