@@ -39,6 +39,7 @@ from urllib.parse import quote
 import numpy as np
 from numpy.typing import NDArray
 
+from dsreplay.readers.layouts import strided
 from dsreplay.readers.model import normalise_msgtype
 from dsreplay.readers.raw import RawChannel, RawPiece, SourceState
 from dsreplay.readers.sqlitepages import Batch, Pages, PagesUnusableError, table_matches
@@ -278,7 +279,7 @@ class Sqlite3Source(SourceState):
             if st.root:
                 try:
                     pages = Pages(st.fd, st.root)
-                    for batch in pages.batches():
+                    for batch in pages.batches(recycle=True):
                         out = list(self._batch_pieces(pages, batch, ids))
                         for key, piece in out:
                             yield check(key, piece)
@@ -323,7 +324,7 @@ class Sqlite3Source(SourceState):
                 piece = RawPiece.from_payloads(batch.t[idx].tolist(),
                                                [pages.payload(batch, i) for i in idx.tolist()])
             else:
-                piece = RawPiece(batch.t[idx], batch.buf, batch.start[idx], batch.size[idx])
+                piece = _compact(batch.buf, batch.t[idx], batch.start[idx], batch.size[idx])
             yield key, _unzstd(piece) if self._sniff_zstd else piece
 
     def _slices(self, st: _Store, ids: dict[int, int], after: int | None = None
@@ -450,6 +451,24 @@ def _rows(db: sqlite3.Connection, a: int, b: int, ids: list[int], sniff: bool, w
         return _Got(None, None, why)
     piece = RawPiece.from_payloads(times, payloads)
     return _Got(_unzstd(piece) if sniff else piece, np.asarray(tids, dtype=np.int64), why)
+
+
+def _compact(buf: NDArray[np.uint8], t: NDArray[np.int64], start: NDArray[np.int64],
+             size: NDArray[np.int64]) -> RawPiece:
+    """The payloads at ``start`` of ``buf`` copied into a buffer of their own, end to end
+    (one memcpy a payload when they share a length: evenly spaced for the decoders)."""
+    n = int(start.shape[0])
+    s0 = int(size[0])
+    if bool((size == s0).all()):
+        out = np.ascontiguousarray(strided(buf, np.dtype((np.void, s0)))[start]) if s0 else (
+            np.zeros(0, np.uint8))
+        return RawPiece(t, out.view(np.uint8).reshape(-1), np.arange(n, dtype=np.int64) * s0,
+                        size)
+    at = np.zeros(n, dtype=np.int64)
+    np.cumsum(size[:-1], out=at[1:])
+    total = int(size.sum())
+    src = np.repeat(start - at, size) + np.arange(total, dtype=np.int64)
+    return RawPiece(t, buf[src], at, size)
 
 
 def _split(got: _Got, ids: dict[int, int]) -> Iterator[tuple[int, RawPiece]]:

@@ -44,8 +44,13 @@ _TABLE = re.compile(
     r"topic_id\s+INTEGER(\s+NOT\s+NULL)?\s*,\s*timestamp\s+INTEGER(\s+NOT\s+NULL)?\s*,\s*"
     r"data\s+BLOB(\s+NOT\s+NULL)?\s*\)\s*$", re.IGNORECASE | re.DOTALL)
 
-_INT_WIDTH = np.array([0, 1, 2, 3, 4, 6, 8, 0, 0, 0], dtype=np.int64)
+_INT_WIDTH = np.zeros(1 << 16, dtype=np.int64)
+_INT_WIDTH[:10] = [0, 1, 2, 3, 4, 6, 8, 0, 0, 0]
 """Bytes of an integer value by serial type 0..9 (8, 9: the constants 0 and 1)."""
+
+_INT_OK = np.zeros(1 << 16, dtype=bool)
+_INT_OK[[1, 2, 3, 4, 5, 6, 8, 9]] = True
+"""Serial types of an integer value (indexed by any serial type the header fast path reads)."""
 
 
 class PagesUnusableError(Exception):
@@ -133,26 +138,37 @@ class Pages:
         right = int.from_bytes(p[8:12].tobytes(), "big")
         return np.concatenate([child, [right]]).astype(np.int64)
 
-    def batches(self) -> Iterator[Batch]:
+    def batches(self, *, recycle: bool = False) -> Iterator[Batch]:
         """The leaves in batches, in order, each read and parsed in a worker thread while
-        the caller handles the one before (preadv and most numpy loops release the GIL)."""
+        the caller handles the one before (preadv and most numpy loops release the GIL).
+
+        With ``recycle`` a batch's buffer is reused once the caller asks for the next one
+        (no page faults on fresh memory): the caller must copy what it keeps of it."""
         runs = [self.leaves[a : a + BATCH_PAGES]
                 for a in range(0, self.leaves.shape[0], BATCH_PAGES)]
         if len(runs) < 2:
             for pages in runs:
                 yield self._check(self._batch(pages))
             return
+        free: list[U8] = []
+
+        def work(pages: I64) -> Batch:
+            return self._batch(pages, free.pop() if recycle and free else None)
+
         with ThreadPoolExecutor(max_workers=1) as pool:
             todo = iter(runs)
-            ahead: deque[Future[Batch]] = deque(pool.submit(self._batch, r)
+            ahead: deque[Future[Batch]] = deque(pool.submit(work, r)
                                                 for r in itertools.islice(todo, 2))
             try:
                 while ahead:
                     got = ahead.popleft().result()
                     nxt = next(todo, None)
                     if nxt is not None:
-                        ahead.append(pool.submit(self._batch, nxt))
+                        ahead.append(pool.submit(work, nxt))
                     yield self._check(got)
+                    if recycle:
+                        free.append(got.buf)
+                    del got
             finally:
                 for f in ahead:
                     f.cancel()
@@ -165,12 +181,15 @@ class Pages:
             self.last_rowid = batch.last_rowid
         return batch
 
-    def _read(self, pages: I64) -> U8:
+    def _read(self, pages: I64, reuse: U8 | None = None) -> U8:
         ps = self.page_size
         n = int(pages.shape[0])
         if int(pages.min()) < 1 or int(pages.max()) > self.npages:
             raise PagesUnusableError("a leaf page lies outside the file")
-        buf = np.empty(n * ps + 128, dtype=np.uint8)
+        if reuse is not None and reuse.shape[0] >= n * ps + 128:
+            buf = reuse[: n * ps + 128]
+        else:
+            buf = np.empty(n * ps + 128, dtype=np.uint8)
         buf[n * ps :] = 0
         breaks = np.flatnonzero(np.diff(pages) != 1) + 1
         for a, b in zip(np.r_[0, breaks].tolist(), np.r_[breaks, n].tolist(), strict=True):
@@ -180,9 +199,9 @@ class Pages:
                 raise PagesUnusableError("a leaf page is cut")
         return buf
 
-    def _batch(self, pages: I64) -> Batch:
+    def _batch(self, pages: I64, reuse: U8 | None = None) -> Batch:
         ps, usable = self.page_size, self.usable
-        buf = self._read(pages)
+        buf = self._read(pages, reuse)
         n = int(pages.shape[0])
         base = np.arange(n, dtype=np.int64) * ps
         if not bool((buf[base] == 0x0D).all()):
@@ -191,22 +210,20 @@ class Pages:
         if int(ncell.max(initial=0)) * 2 + 8 > usable:
             raise PagesUnusableError("a cell pointer array runs past its page")
         total = int(ncell.sum())
-        page_of = np.repeat(np.arange(n, dtype=np.int64), ncell)
         first = np.cumsum(ncell) - ncell
-        i = np.arange(total, dtype=np.int64) - np.repeat(first, ncell)
-        ptr = base[page_of] + 8 + 2 * i
-        off = (buf[ptr].astype(np.int64) << 8) | buf[ptr + 1]
+        pbase = np.repeat(base, ncell)  # each cell's page
+        ptr = pbase + 8 + 2 * (np.arange(total, dtype=np.int64) - np.repeat(first, ncell))
+        off = strided(buf, ">u2")[ptr].astype(np.int64)
         if total and (int(off.min()) < 8 or int(off.max()) >= usable):
             raise PagesUnusableError("a cell lies outside its page")
-        pos = base[page_of] + off
+        pos = pbase + off
         psize, psize_len = varint(buf, pos)
         pos = pos + psize_len
-        rec = pos + varint_len(buf, pos)  # the rowids: see _check_order
+        rec = pos + varint_len(buf, pos)  # the rowids: see the order check below
         st_id, st_topic, st_t, st_data, cur = _header(buf, rec)
-        if not (bool((st_id == 0).all()) and bool((st_topic <= 9).all())
-                and bool((st_t <= 9).all()) and bool((st_topic != 7).all())
-                and bool((st_t != 7).all()) and bool((st_data >= 12).all())
-                and bool((st_data % 2 == 0).all())):
+        if not (bool((st_id == 0).all()) and bool(_INT_OK[st_topic].all())
+                and bool(_INT_OK[st_t].all()) and bool((st_data >= 12).all())
+                and not bool((st_data & 1).any())):
             raise PagesUnusableError("a record is not (NULL, integer, integer, blob)")
         topic = bigendian(buf, cur, st_topic)
         at_t = cur + _INT_WIDTH[st_topic]
@@ -228,8 +245,8 @@ class Pages:
             firstpage[over] = (buf[at].astype(np.int64) << np.array([24, 16, 8, 0])).sum(axis=1)
             if bool((start[over] > local_end[over]).any()):
                 raise PagesUnusableError("a record header continues on an overflow page")
-        page_end = base[page_of] + usable
-        if bool((local_end + np.where(over, 4, 0) > page_end).any()):
+        ends_at = local_end + np.where(over, 4, 0) if bool(over.any()) else local_end
+        if bool((ends_at > pbase + usable).any()):
             raise PagesUnusableError("a cell runs past its page")
         ends = np.flatnonzero(ncell)
         edge = np.concatenate([first[ends], first[ends] + ncell[ends] - 1])
@@ -340,10 +357,14 @@ def _slow_len(buf: U8, pos: I64) -> I64:
 def bigendian(buf: U8, pos: I64, serial: I64) -> I64:
     """Integers of SQLite serial types ``serial`` (1-6: 1-8 bytes two's complement,
     8: 0, 9: 1) at ``pos``."""
-    out = np.zeros(pos.shape[0], dtype=np.int64)
     if pos.shape[0] == 0:
-        return out
+        return np.zeros(0, dtype=np.int64)
     kinds = np.flatnonzero(np.bincount(serial, minlength=10)).tolist()
+    if kinds == [6]:  # 8-byte integers (timestamps)
+        return strided(buf, ">i8")[pos].astype(np.int64)
+    if set(kinds) <= {1, 8, 9}:  # one byte, or the constants 0 and 1 (topic ids)
+        return np.where(serial == 1, strided(buf, "i1")[pos], serial - 8).astype(np.int64)
+    out = np.zeros(pos.shape[0], dtype=np.int64)
     for st in kinds:
         sel = slice(None) if len(kinds) == 1 else np.flatnonzero(serial == st)
         if st in (8, 9):
