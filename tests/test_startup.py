@@ -78,3 +78,35 @@ def test_fit_timing_adds_up_and_nothing_compiles_twice(tmp_path: Path) -> None:
     # /proc's clock ticks are 10 ms; what is left out (the output folder made, the stage
     # calls themselves) is a few ms
     assert -0.05 <= gap <= 0.05 + 0.02 * tm["total"], tm
+
+
+WARM_CHECK = """
+import json, sys
+from dsreplay.fitting import fit, resolve
+from dsreplay.fitting.warmup import Warmup
+from dsreplay.velocity import _loops
+from dsreplay.adaptation import _fast
+cfg = resolve([], "polishing", {"adaptation": {"epsilon": 0.1}})
+w = Warmup(cfg, lambda: cfg.build_task(("x", "y")), views=False)
+w.join()
+kernels = {"kf_forward": _loops.kf_forward, "rts_backward": _loops.rts_backward,
+           "riccati_settle": _loops.riccati_settle, "lfilter_iir": _loops.lfilter_iir,
+           "observe_states": _loops.observe_states, "windows_kernel": _fast.windows_kernel,
+           "replay_kernel": _fast.replay_kernel}
+warm = {k: len(v.signatures) for k, v in kernels.items()}
+fr = fit(sys.argv[1], sets={"adaptation": {"epsilon": 0.1}})
+print(json.dumps({"warm": warm, "errors": sorted(w.errors),
+                  "fit": {k: len(v.signatures) for k, v in kernels.items()}}))
+"""
+
+
+def test_warmup_loads_the_kernels_the_fit_uses() -> None:
+    """The background start-up loads every compiled kernel of the velocity filter and the
+    replay with the fit's own signatures: the fit adds none (nothing is loaded twice)."""
+    proc = subprocess.run([sys.executable, "-c", WARM_CHECK, str(SAMPLE)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["errors"] == []
+    assert all(n == 1 for n in got["warm"].values()), got
+    assert got["fit"] == got["warm"], got

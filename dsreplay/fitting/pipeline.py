@@ -260,7 +260,7 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
         progress("analysis", 0.6)
     t0 = time.perf_counter()
     if warmup is not None:
-        warmup.ready("analysis")
+        warmup.before_analysis(streams.n)
     analysis = analyze(task, streams, result, config.analysis)
     results = build_results(config, task, streams, result, analysis, load_info or {}, truth,
                             command)

@@ -28,6 +28,11 @@ import numpy as np
 STEPS = ("velocity", "replay", "analysis", "outputs")
 """The stages in the order the thread prepares them."""
 
+#: From this many samples the thread is joined before the analysis, which may fork worker
+#: processes for long logs (no thread may be mid-import then); such logs take longer to read
+#: than the thread's work, so the join costs nothing.
+JOIN_BEFORE_ANALYSIS = 100_000
+
 #: The synthetic log the kernels are loaded on: samples and their rate [Hz].
 SAMPLES, RATE = 1500, 500.0
 
@@ -109,6 +114,15 @@ class Warmup:
         """Wait until ``step``'s imports are done; the seconds waited."""
         t0 = time.perf_counter()
         self._done[step].wait()
+        return time.perf_counter() - t0
+
+    def before_analysis(self, samples: int) -> float:
+        """:meth:`ready` for the analysis, or the whole thread joined for a log of at least
+        :data:`JOIN_BEFORE_ANALYSIS` samples; the seconds waited."""
+        if samples < JOIN_BEFORE_ANALYSIS:
+            return self.ready("analysis")
+        t0 = time.perf_counter()
+        self.join()
         return time.perf_counter() - t0
 
     def join(self, timeout: float | None = None) -> None:
