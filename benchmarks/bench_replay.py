@@ -10,6 +10,7 @@ and extrapolated.
 from __future__ import annotations
 
 import itertools
+import os
 import time
 
 import numpy as np
@@ -39,11 +40,12 @@ def main() -> None:
     log = hour_log()
     replay(task, Streams(log.t[:5000], log.position[:5000], log.wrench[:5000],
                          log.velocity[:5000], log.axes), hyper)  # type: ignore[index]  # compile
-    best = np.inf
+    best, best_cpu = np.inf, np.inf
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = replay(task, log, hyper, keep_info=True)
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
     updates = r.t.size
     # plain per-update numpy loop, on the first 2% of the updates, extrapolated
     n = 60_000
@@ -54,8 +56,9 @@ def main() -> None:
     ref = (time.perf_counter() - t0) * updates / rr.t.size
     print(f"log: 1 h at 500 Hz, {log.n:,} samples, {updates:,} updates (K=10, window 5 s, "
           f"dt 0.05 s)")
-    print(f"replay (fast engine, incl. windows and PE information): {best:.3f} s "
-          f"(target <= 0.5 s: {'OK' if best <= 0.5 else 'MISSED'})")
+    print(f"replay (fast engine, incl. windows and PE information): {best:.3f} s wall, "
+          f"{best_cpu:.3f} s CPU (target <= 0.5 s: {'OK' if best <= 0.5 else 'MISSED'}; load "
+          f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     print(f"plain per-update numpy loop (reference engine, extrapolated from "
           f"{rr.t.size:,} updates): {ref:.1f} s  -> speed-up {ref / best:.0f}x")
     # 100 configurations: epsilon x h x cost x force threshold, sharing the windows
