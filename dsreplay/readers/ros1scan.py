@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import bz2
 import contextlib
+import itertools
 import mmap
 import os
 import struct
+from collections import deque
 from collections.abc import Collection, Generator, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -434,27 +437,52 @@ class Ros1IndexSource(SourceState):
             raise IndexUnusableError(f"the chunk at byte {c.pos} is cut")
         return np.frombuffer(inflate(c.compression, raw, c.size), dtype=np.uint8)
 
+    def _fetch(self, c: _Chunk) -> np.ndarray | Exception:
+        """The chunk decompressed, or the error (a worker thread: bz2/lz4 and pread release
+        the GIL, so the next chunks inflate while the caller decodes this one)."""
+        try:
+            return self._decompress(c)
+        except Exception as err:  # bz2/lz4 errors, IndexUnusableError: a damaged chunk
+            return err
+
     def pieces(self, keys: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
         """Messages of ``keys``: one piece per chunk and connection, in time order."""
         want = set(keys)
-        for c in self._chunks:
-            mine = [k for k in sorted(c.entries) if k in want]
-            if not mine:
-                continue
+        todo = [(c, [k for k in sorted(c.entries) if k in want]) for c in self._chunks]
+        todo = [(c, mine) for c, mine in todo if mine]
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            ahead: deque[tuple[_Chunk, list[int], Future[np.ndarray | Exception]]] = deque()
+            it = iter(todo)
+            for c, mine in itertools.islice(it, 2):
+                ahead.append((c, mine, pool.submit(self._fetch, c)))
             try:
-                buf = self._decompress(c)
-                got = [(k, self._piece(buf, c.entries[k])) for k in mine]
-            except Exception as err:  # bz2/lz4 errors, IndexUnusableError: a damaged chunk
-                n = 0
-                for k in mine:
-                    n += int(c.entries[k].shape[0])
-                    self.damage.messages_lost[k] = (self.damage.messages_lost.get(k, 0)
-                                                    + int(c.entries[k].shape[0]))
-                self.damage.add(f"{self.path.name}: the chunk at byte {c.pos} is damaged "
-                                f"({type(err).__name__}: {str(err)[:120]}); its {n} messages "
-                                "are lost", c.data_len)
-                continue
-            yield from got
+                while ahead:
+                    c, mine, fut = ahead.popleft()
+                    nxt = next(it, None)
+                    if nxt is not None:
+                        ahead.append((nxt[0], nxt[1], pool.submit(self._fetch, nxt[0])))
+                    yield from self._chunk_pieces(c, mine, fut.result())
+            finally:
+                for _c, _m, f in ahead:
+                    f.cancel()
+
+    def _chunk_pieces(self, c: _Chunk, mine: list[int], buf: np.ndarray | Exception
+                      ) -> Iterator[tuple[int, RawPiece]]:
+        try:
+            if isinstance(buf, Exception):
+                raise buf
+            got = [(k, self._piece(buf, c.entries[k])) for k in mine]
+        except Exception as err:  # bz2/lz4 errors, IndexUnusableError: a damaged chunk
+            n = 0
+            for k in mine:
+                n += int(c.entries[k].shape[0])
+                self.damage.messages_lost[k] = (self.damage.messages_lost.get(k, 0)
+                                                + int(c.entries[k].shape[0]))
+            self.damage.add(f"{self.path.name}: the chunk at byte {c.pos} is damaged "
+                            f"({type(err).__name__}: {str(err)[:120]}); its {n} messages "
+                            "are lost", c.data_len)
+            return
+        yield from got
 
     def _piece(self, buf: np.ndarray, e: np.ndarray) -> RawPiece:
         """The messages at the index entries ``e`` of the decompressed chunk ``buf``."""
