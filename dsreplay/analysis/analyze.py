@@ -355,8 +355,13 @@ def _analyze(task: Task, streams: Streams, result: ReplayResult,
                                  cfg.merge_gap, cfg.min_duration))
     theta_r_at, source = _robot_theta(streams, result, cfg.robot_theta)
     logged_mode = streams.extras.get("mode")
-    modes_s = (np.asarray(logged_mode, dtype=np.int64) if logged_mode is not None
-               and np.shape(logged_mode) == (streams.n,) else result.mode_at(ts))
+    logged_modes = (np.asarray(logged_mode, dtype=np.int64) if logged_mode is not None
+                    and np.shape(logged_mode) == (streams.n,) else None)
+
+    def modes_at(sel: slice | NDArray[np.bool_]) -> NDArray[np.int64]:
+        """The mode at the samples ``sel``: logged, else the replay's."""
+        return logged_modes[sel] if logged_modes is not None else result.mode_at(ts[sel])
+
     info = result.info
     names = list(params.names)
     pe_T = cfg.pe_window or (hyper.window if hyper.window > 0 else 1.0)
@@ -379,11 +384,11 @@ def _analyze(task: Task, streams: Streams, result: ReplayResult,
         else:
             theta_end = result.theta_at(np.array([seg.t_end]))[0]
         sel_s = _within(ts, seg, ordered_s)
-        theta_r = theta_r_at(sel_s)
-        preludes.append((seg, sel_u, cols, theta_u, theta_end, sel_s, theta_r))
+        theta_r, modes_seg = theta_r_at(sel_s), modes_at(sel_s)
+        preludes.append((seg, sel_u, cols, theta_u, theta_end, sel_s, theta_r, modes_seg))
         if cfg.estimate and _count(sel_s) >= 10 and cols:
             jobs[k] = {"x": streams.x[sel_s], "xdot": streams.xdot[sel_s],
-                       "theta_robot": theta_r, "modes": modes_s[sel_s],
+                       "theta_robot": theta_r, "modes": modes_seg,
                        "theta_guess": theta_end, "alpha": cfg.alpha, "t": ts[sel_s],
                        "wrench": streams.wrench[sel_s][:, streams.axis_index]}
     estimates = _estimate_all(task, params, jobs, cfg.workers)
@@ -397,7 +402,8 @@ def _analyze(task: Task, streams: Streams, result: ReplayResult,
         series_job = pool.submit(sliding_pe, result.t, info, np.flatnonzero(params.adapt), pe_T,
                                  cfg.pe_rel_tol)
         pool.shutdown(wait=False)
-    for k, (seg, sel_u, cols, theta_u, theta_end, sel_s, theta_r) in enumerate(preludes):
+    for k, (seg, sel_u, cols, theta_u, theta_end, sel_s, theta_r, modes_seg) in enumerate(
+            preludes):
         ccols = np.array(cols, dtype=np.int64)
         tu = result.t[sel_u]
         scaled = hyper.normalize or params.bounded
@@ -457,7 +463,7 @@ def _analyze(task: Task, streams: Streams, result: ReplayResult,
                 missing = ""
             else:
                 missing = "no reference Theta* overlaps the segment"
-        noise = (_noise_floor(task, streams.x[sel_s], streams.xdot[sel_s], modes_s[sel_s],
+        noise = (_noise_floor(task, streams.x[sel_s], streams.xdot[sel_s], modes_seg,
                               star_full, theta_r, alpha if est is not None else 1.0)
                  if star_full is not None else None)
         conv = judge_convergence(

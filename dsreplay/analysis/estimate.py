@@ -383,29 +383,47 @@ def acceleration(xdot: FloatArray, dt: float, window: float, deriv: int = 1,
     window from the polynomial fitted to the first and last window (scipy.signal.savgol_filter's
     ``mode="interp"``). ``at`` (increasing): the samples where it is wanted (default all),
     each computed from its own window only."""
+    return savgol_at(xdot, dt, window, ((deriv, order),), at)[0]
+
+
+def savgol_at(xdot: FloatArray, dt: float, window: float,
+              filters: tuple[tuple[int, int], ...],
+              at: NDArray[np.int64] | None = None) -> list[FloatArray]:
+    """:func:`acceleration` for several (deriv, order) ``filters`` of one window, from one
+    gathering of the windows at the samples ``at``."""
     n = xdot.shape[0]
     idx = np.arange(n) if at is None else np.asarray(at, dtype=np.int64)
-    w = round(window / dt) | 1
-    w = max(order + 3, 5, min(w, n if n % 2 else n - 1))
-    if w > n or n < 5:
-        full = (np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64) if deriv
-                else xdot.copy())
-        return full[idx]
-    half = w // 2
-    start = np.clip(idx - half, 0, n - w)
-    k0 = idx - start - half  # < 0 in the first half window, > 0 in the last, else 0
-    windows = np.lib.stride_tricks.sliding_window_view(xdot, w, axis=0)  # (n - w + 1, m, w)
-    out = np.empty((idx.size, xdot.shape[1]))
-    inner = np.flatnonzero(k0 == 0)  # contiguous: one weight vector for all of them
-    a, b = (int(inner[0]), int(inner[-1]) + 1) if inner.size else (0, 0)
-    if inner.size:
-        out[a:b] = windows[start[a:b]] @ savgol_weights(w, order, deriv, dt,
-                                                        np.zeros(1, dtype=np.int64))[0]
-    edge = np.r_[0:a, b:idx.size] if inner.size else np.arange(idx.size)
-    if edge.size:
-        out[edge] = np.einsum("imw,iw->im", windows[start[edge]],
-                              savgol_weights(w, order, deriv, dt, k0[edge]))
-    return out
+    out: list[FloatArray | None] = [None] * len(filters)
+    groups: dict[int, list[int]] = {}
+    for i, (deriv, order) in enumerate(filters):
+        w = round(window / dt) | 1
+        w = max(order + 3, 5, min(w, n if n % 2 else n - 1))
+        if w > n or n < 5:
+            full = (np.asarray(np.gradient(xdot, dt, axis=0), dtype=np.float64) if deriv
+                    else xdot.copy())
+            out[i] = full[idx]
+        else:
+            groups.setdefault(w, []).append(i)
+    for w, members in groups.items():
+        half = w // 2
+        start = np.clip(idx - half, 0, n - w)
+        k0 = idx - start - half  # < 0 in the first half window, > 0 in the last, else 0
+        windows = np.lib.stride_tricks.sliding_window_view(xdot, w, axis=0)[start]  # (., m, w)
+        inner = np.flatnonzero(k0 == 0)  # contiguous: one weight vector for all of them
+        a, b = (int(inner[0]), int(inner[-1]) + 1) if inner.size else (0, 0)
+        edge = np.r_[0:a, b:idx.size]
+        centre = np.stack([savgol_weights(w, filters[i][1], filters[i][0], dt,
+                                          np.zeros(1, dtype=np.int64))[0] for i in members],
+                          axis=1)  # (w, filters)
+        mid = windows[a:b] @ centre  # (inner, m, filters)
+        for j, i in enumerate(members):
+            res = np.empty((idx.size, xdot.shape[1]))
+            res[a:b] = mid[:, :, j]
+            if edge.size:
+                res[edge] = np.einsum("imw,iw->im", windows[edge], savgol_weights(
+                    w, filters[i][1], filters[i][0], dt, k0[edge]))
+            out[i] = res
+    return [o for o in out if o is not None]
 
 
 def traceless_basis(m: int) -> FloatArray:
@@ -627,10 +645,9 @@ def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
     stride = -(-n // max_samples)  # every stride-th sample: at most max_samples, h apart
     h = stride * dt
     at = np.arange(0, n, stride)  # the filters below only where the fit uses them
-    xddot = acceleration(xdot, dt, accel_window, at=at)
-    # the friction direction: the smoothed motion's (zero where the tool is nearly still),
-    # so that it does not follow the velocity's own noise
-    vsm = acceleration(xdot, dt, accel_window, deriv=0, at=at)
+    # xddot and, for the friction direction, the smoothed motion (zero where the tool is
+    # nearly still, so that it does not follow the velocity's own noise)
+    xddot, vsm = savgol_at(xdot, dt, accel_window, ((1, 2), (0, 2)), at)
     speed = np.linalg.norm(vsm, axis=1, keepdims=True)
     vhat = np.where(speed > MOVING_SPEED, vsm / np.maximum(speed, 1e-12), 0.0)
     force = None if wrench is None else np.asarray(wrench, dtype=np.float64)[::stride]
