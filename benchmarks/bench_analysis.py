@@ -1,8 +1,11 @@
 """The analysis of 1 hour of 500 Hz pose + wrench (a push every minute: 60 segments), serial
-and in the forked workers, against issue 10's target of <= 1 s for the hour's segments.
+and in the forked workers, against issue 10's budget of <= 0.8 s for the hour's analysis and
+its diagnostics, and the cost of importing dsreplay.analysis (budget 0.1 s; 1.56 s before
+issue 10).
 
 The log is bench_fit's (cached in /tmp/dsreplay-bench); it is loaded, filtered and replayed
-once, then :func:`dsreplay.analysis.analyze` is timed with ``workers=1`` and ``workers=2``
+once, then :func:`dsreplay.analysis.analyze` followed by
+:func:`dsreplay.analysis.diagnostics.diagnose` is timed with ``workers=1`` and ``workers=2``
 (two forked processes; the default ``workers=0`` picks 2 where the work pays and a core is
 idle), alternating, wall and CPU (this process and its reaped children). The batch
 estimates of both runs are compared: the workers must not change a single number.
@@ -26,7 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-TARGET_S = 1.0
+TARGET_S = 0.8  # analyze + diagnose, the hour's 60 segments
+IMPORT_TARGET_S = 0.1
 
 
 def _cpu() -> float:
@@ -56,6 +60,23 @@ def main() -> None:
         captured.update(task=task, streams=streams, result=result, cfg=cfg)
         return real(task, streams, result, cfg, **kw)
 
+    import subprocess
+
+    code = ("import time; t0 = time.perf_counter(); import dsreplay.analysis; "
+            "print(time.perf_counter() - t0)")
+    imports = [float(subprocess.run([sys.executable, "-c", code], capture_output=True,
+                                    text=True, check=True, cwd=ROOT).stdout)
+               for _ in range(3)]
+    # numpy and the earlier layers are imported by any command; the analysis' own share:
+    base = ("import time, numpy, dsreplay.adaptation.replay; t0 = time.perf_counter(); "
+            "import dsreplay.analysis; print(time.perf_counter() - t0)")
+    own = [float(subprocess.run([sys.executable, "-c", base], capture_output=True,
+                                text=True, check=True, cwd=ROOT).stdout) for _ in range(3)]
+    print(f"import dsreplay.analysis: {min(imports):.3f} s from nothing, {min(own):.3f} s "
+          f"after numpy and the replay (target <= {IMPORT_TARGET_S:.1f} s: "
+          f"{'OK' if min(own) <= IMPORT_TARGET_S else 'MISSED'}; 1.56 s before issue 10)")
+    from dsreplay.analysis.diagnostics import diagnose
+
     pipeline.analyze = grab  # type: ignore[assignment]
     load0 = os.getloadavg()[0]
     fr = pipeline.fit(path, sets={"adaptation": {"epsilon": 0.1}})
@@ -63,14 +84,17 @@ def main() -> None:
     n_seg = len(fr.analysis.segments)
     print(f"1 h log ({args.format}, {captured['streams'].n} samples): {n_seg} segments; "
           f"in the fit: analysis {fr.timings['analysis']:.2f} s")
-    runs: dict[int, list[tuple[float, float]]] = {1: [], 2: []}
+    runs: dict[int, list[tuple[float, float, float]]] = {1: [], 2: []}
     estimates: dict[int, list[Any]] = {}
     for _ in range(args.repeat):
         for workers in (1, 2):
             cfg = replace(captured["cfg"], workers=workers)
             c0, t0 = _cpu(), time.perf_counter()
             an = analyze(captured["task"], captured["streams"], captured["result"], cfg)
-            runs[workers].append((time.perf_counter() - t0, _cpu() - c0))
+            t1 = time.perf_counter()
+            diagnose(captured["task"], captured["streams"], an, fr.config.hyper)
+            runs[workers].append((time.perf_counter() - t0, _cpu() - c0,
+                                  time.perf_counter() - t1))
             estimates[workers] = [s.estimate for s in an.segments]
     same = all((a is None) == (b is None) and (a is None or (
         np.array_equal(a.theta_star, b.theta_star, equal_nan=True)
@@ -78,11 +102,13 @@ def main() -> None:
         for a, b in zip(estimates[1], estimates[2], strict=True))
     for workers, label in ((1, "serial (analysis.workers = 1)"),
                            (2, "two processes (analysis.workers = 2)")):
-        wall = min(w for w, _ in runs[workers])
-        cpu = min(c for _, c in runs[workers])
-        print(f"  {label}: {wall:.2f} s wall (best of {args.repeat}), {cpu:.2f} s CPU, "
-              f"{1e3 * wall / max(n_seg, 1):.0f} ms per segment "
-              f"(target <= {TARGET_S:.0f} s: {'OK' if wall <= TARGET_S else 'MISSED'})")
+        wall = min(w for w, _, _ in runs[workers])
+        cpu = min(c for _, c, _ in runs[workers])
+        diag = min(d for _, _, d in runs[workers])
+        print(f"  {label}: analyze + diagnose {wall:.2f} s wall (best of {args.repeat}; "
+              f"diagnose {diag:.2f} s), {cpu:.2f} s CPU, {1e3 * wall / max(n_seg, 1):.0f} ms "
+              f"per segment (target <= {TARGET_S:.1f} s: "
+              f"{'OK' if wall <= TARGET_S else 'MISSED'}; ratio {wall / TARGET_S:.2f})")
     print(f"  the workers change no estimate: {'OK' if same else 'MISSED'}")
     print(f"(load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
           f"{os.cpu_count()} CPUs; the target is for a quiet machine)")
