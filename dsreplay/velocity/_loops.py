@@ -36,10 +36,21 @@ def _fill_fq(F: Any, Q: Any, n: int, dt: float, q: float) -> None:
 
 
 @numba.njit(cache=True, nogil=True)  # type: ignore[misc]
-def _solve_into(A: Any, B: Any, X: Any, n: int) -> None:
-    """X = A^-1 B (n x n), Gaussian elimination with partial pivoting on copies."""
-    M = A.copy()
-    R = B.copy()
+def _fill_f(F: Any, n: int, dt: float) -> None:
+    """F(dt) alone, entry for entry as :func:`_fill_fq` computes it."""
+    for i in range(n):
+        for j in range(n):
+            F[i, j] = dt ** (j - i) / _FACT[j - i] if j >= i else 0.0
+
+
+@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+def _solve_into(A: Any, B: Any, X: Any, n: int, M: Any, R: Any) -> None:
+    """X = A^-1 B (n x n), Gaussian elimination with partial pivoting on copies of A and B in
+    the work arrays M and R (n x n, allocated once by the caller)."""
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = A[i, j]
+            R[i, j] = B[i, j]
     for c in range(n):
         piv = c
         for r in range(c + 1, n):
@@ -84,6 +95,8 @@ def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,
     FP = np.empty((n, n))
     Pn = np.empty((n, n))
     X = np.empty((n, n))
+    Mw = np.empty((n, n))
+    Rw = np.empty((n, n))
     xn = np.empty(n)
     K = np.empty(n)
     p0 = np.empty(n)
@@ -114,7 +127,7 @@ def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,
                     Pn[j, i] = a
             if want_gain:
                 # G_{k-1}^T = (P_{k|k-1})^-1 F P_{k-1|k-1}
-                _solve_into(Pn, FP, X, n)
+                _solve_into(Pn, FP, X, n, Mw, Rw)
                 for i in range(n):
                     for j in range(n):
                         G[k - 1, i, j] = X[j, i]
@@ -153,10 +166,9 @@ def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,
     for i in range(n):
         xs[stop, i] = x_end[i]
     F = np.empty((n, n))
-    Q = np.empty((n, n))
     d = np.empty(n)
     for k in range(stop - 1, -1, -1):
-        _fill_fq(F, Q, n, dt[k + 1], 0.0)
+        _fill_f(F, n, dt[k + 1])
         for i in range(n):
             s = xs[k + 1, i]
             for j in range(n):
