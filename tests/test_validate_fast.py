@@ -837,7 +837,11 @@ def test_running_median_of_five_with_ties() -> None:
 
 # -- small logs written by the real writers, read by the real readers -----------------------
 def _reference_pieces(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(load, "prepare_wrench", ref_prepare_wrench)
+    def prepare(*args: Any, check_bias: bool = True) -> Any:
+        return ref_prepare_wrench(*args)  # the quiet-period warning inside, as it was
+
+    monkeypatch.setattr(load, "prepare_wrench", prepare)
+    monkeypatch.setattr(load, "bias_warning", lambda series, opts: [])
     monkeypatch.setattr(load, "align", ref_align)
     monkeypatch.setattr(load, "validate_streams", ref_validate_streams)
 
@@ -890,7 +894,7 @@ def test_load_of_a_damaged_log_is_bit_identical(monkeypatch: pytest.MonkeyPatch,
     s, rep = _compare_load(monkeypatch, path, StreamConfig(wrench_bias=bias))
     rej = s.info["rejected"]["pose"]
     assert rej["jump"] == 3 and rej["magnitude"] == 1 and rej["time"] >= 1, rej
-    assert rep.warnings
+    assert any("force in quiet periods" in w for w in rep.warnings) == (bias == "none")
 
 
 @pytest.mark.parametrize("offset", [0.0, 0.0003])

@@ -1,4 +1,5 @@
-"""Compiled passes over the streams (numba), one pass where numpy made several.
+"""Compiled passes over the streams (numba), one pass where numpy made several; they release
+the GIL, so that the quiet-period check of the wrench runs beside the alignment.
 
 Each kernel does the floating-point operations of the numpy expression it replaces, in the
 same order (sums of squares accumulate column after column, as ``np.sum(..., axis=1)``
@@ -22,7 +23,7 @@ _BIG = float(np.finfo(np.float64).max)
 """What ``np.nan_to_num`` puts for +inf (and its negative for -inf)."""
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def pose_flags(pos: FloatArray, limit: float) -> tuple[BoolArray, BoolArray]:
     """Rows with a non-finite value, and finite rows farther than ``limit`` from the origin
     (``||nan_to_num(pos)|| > limit``)."""
@@ -54,7 +55,7 @@ def pose_flags(pos: FloatArray, limit: float) -> tuple[BoolArray, BoolArray]:
     return nonfinite, far
 
 
-@njit(cache=True, error_model="numpy", inline="always")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")  # type: ignore[misc]
 def _to_num(v: float) -> float:
     """``np.nan_to_num`` of one value."""
     if np.isfinite(v):
@@ -64,7 +65,7 @@ def _to_num(v: float) -> float:
     return _BIG if v > 0 else -_BIG
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def wrench_flags(a: FloatArray, limit_f: float, limit_t: float
                  ) -> tuple[BoolArray, BoolArray, BoolArray]:
     """:func:`magnitude_flags` of an (N, 6) wrench with forces 0..2 and torques 3..5,
@@ -88,7 +89,7 @@ def wrench_flags(a: FloatArray, limit_f: float, limit_t: float
     return nonfinite, over_f, over_t
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def _norm_over(a: FloatArray, i: int, cols: Any) -> tuple[float, bool]:
     """||nan_to_num(a[i, cols])|| and whether a value was non-finite."""
     s = 0.0
@@ -107,7 +108,7 @@ def _norm_over(a: FloatArray, i: int, cols: Any) -> tuple[float, bool]:
     return np.sqrt(s), bad
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def magnitude_flags(a: FloatArray, cols_a: Any, limit_a: float, cols_b: Any, limit_b: float
                     ) -> tuple[BoolArray, BoolArray, BoolArray]:
     """Rows with a non-finite value in ``cols_a`` or ``cols_b``, and rows whose
@@ -125,7 +126,7 @@ def magnitude_flags(a: FloatArray, cols_a: Any, limit_a: float, cols_b: Any, lim
     return nonfinite, over_a, over_b
 
 
-@njit(cache=True, error_model="numpy", inline="always")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")  # type: ignore[misc]
 def _median5(a: float, b: float, c: float, d: float, e: float) -> float:
     """The third smallest of five finite values, branch-free: the middle two of a..d are
     max(p, r) and min(q, s) (p, q and r, s the sorted pairs), and the median of five is e
@@ -136,7 +137,7 @@ def _median5(a: float, b: float, c: float, d: float, e: float) -> float:
     return min(max(e, min(u, v)), max(u, v))
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def spikes(t: FloatArray, x: FloatArray, jump: float, speed: float) -> BoolArray:
     """``||x - median_filter(x, (5, 1), mode="nearest")|| > max(jump, speed * span)`` with
     span the time across the 5 samples (clipped at the ends); ``x`` finite, n >= 5."""
@@ -161,7 +162,7 @@ def spikes(t: FloatArray, x: FloatArray, jump: float, speed: float) -> BoolArray
     return out
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def split_pose(a: FloatArray, p_cols: Any, c0: int) -> tuple[FloatArray, FloatArray]:
     """``a[:, p_cols]`` and ``q / np.linalg.norm(q, axis=1, keepdims=True)`` with
     ``q = a[:, c0:c0 + 4]`` (no orientation, an empty (0, 4), when ``c0 < 0``), one pass."""
@@ -190,7 +191,7 @@ def middle(part: FloatArray, h: int, even: bool) -> FloatArray:
     return np.asarray((part[..., :h].max(axis=-1) + part[..., h]) / 2.0, dtype=np.float64)
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def block_spread(f: FloatArray, k: int, w: int) -> tuple[FloatArray, bool]:
     """``sqrt(sum(var(f[:k*w].reshape(k, w, c), axis=1), axis=1))``, the spread of each
     block of ``w`` rows, and whether those rows are all finite (if not, the spread is not
@@ -223,7 +224,7 @@ def block_medians(f: FloatArray, blocks: NDArray[np.intp], w: int) -> FloatArray
     return middle(part, w // 2, w % 2 == 0)
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def near_rows(f: FloatArray, centre: FloatArray, radius: float, cols: FloatArray
               ) -> tuple[BoolArray, int]:
     """``np.linalg.norm(f - centre, axis=1) < radius``, how many rows that is, and those
@@ -244,7 +245,7 @@ def near_rows(f: FloatArray, centre: FloatArray, radius: float, cols: FloatArray
     return out, k
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def same_near_rows(f: FloatArray, centre: FloatArray, radius: float, rows: BoolArray
                    ) -> bool:
     """Whether :func:`near_rows` of ``centre`` would give ``rows`` again (stops at the first
@@ -270,7 +271,7 @@ def medians_of(cols: FloatArray) -> FloatArray:
     return out
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def _gather(a: FloatArray, rows: BoolArray, col0: int, col1: int
             ) -> tuple[FloatArray, BoolArray, bool]:
     """``a[rows, col0:col1].T`` (contiguous), which columns hold a NaN, whether all is
@@ -312,7 +313,7 @@ def masked_medians(a: FloatArray, rows: BoolArray, col0: int, col1: int
     return out, finite
 
 
-@njit(cache=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def out_of_range_rows(a: FloatArray, limit: float) -> BoolArray:
     """Rows with a non-finite value or one above ``limit`` in magnitude
     (``~isfinite(a).all(1) | (abs(nan_to_num(a)) > limit).any(1)``)."""

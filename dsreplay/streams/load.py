@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ from dsreplay.streams.select import (
 from dsreplay.streams.series import Streams
 from dsreplay.streams.tf import TfTree, chain_names, pose_series, read_tf, tf_topics
 from dsreplay.streams.validate import Limits, validate_streams
-from dsreplay.streams.wrench import prepare_wrench
+from dsreplay.streams.wrench import bias_warning, prepare_wrench
 
 _HASH_BLOCK = 1 << 22
 
@@ -187,8 +188,14 @@ def prepare_streams(log: Log, config: StreamConfig, read: ReadStage, *, sha256: 
     todo = list(read.todo)
     by_name = dict(zip([n for n, _c in todo], read.series, strict=True))
     tree, base, tf_notes = _tree_and_pose(log, sel, config, by_name)
-    wrench, w_notes, w_warn, w_info = prepare_wrench(by_name["wrench"], tree, base,
-                                                     config.wrench_options)
+    opts = config.wrench_options
+    check: Future[list[str] | None] | None = None
+    if opts.bias == "none" and not opts.tool_mass:  # a warning only: beside the alignment
+        pool = ThreadPoolExecutor(1)  # (compiled passes and numpy's partition release the GIL)
+        check = pool.submit(bias_warning, by_name["wrench"], opts)
+        pool.shutdown(wait=False)
+    wrench, w_notes, w_warn, w_info = prepare_wrench(by_name["wrench"], tree, base, opts,
+                                                     check_bias=check is None)
     by_name["wrench"] = wrench
     sel.notes.extend(tf_notes + w_notes)
     if _pose_from_tf(sel, config):
@@ -199,6 +206,8 @@ def prepare_streams(log: Log, config: StreamConfig, read: ReadStage, *, sha256: 
         extras=extras, axes=tuple(config.axes), log_span=log.duration or None))
     streams, valid_warn = validate_streams(streams, limits)  # H6: values checked on entry
     align_warn = [*align_warn, *valid_warn]
+    if check is not None:
+        w_warn = [*w_warn, *(check.result() or [])]
     reports = {n: _report(n, c, by_name[n]) for n, c in todo}
     warnings = list(log.warnings)
     for n, s in by_name.items():

@@ -156,12 +156,40 @@ def _fmt(v: Sequence[float] | FloatArray) -> str:
     return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
 
 
+def _bias_warning(topic: str, w: FloatArray, t: FloatArray, gate: float) -> list[str]:
+    b, _nq = quiet_bias(w, t, gate, torque=False)  # only |F| is reported
+    fb = float(np.linalg.norm(b[:3]))
+    if fb <= BIAS_WARN_FRACTION * gate:
+        return []
+    opened = (" -- above the gate, which then stays open whenever nobody touches "
+              "the robot" if fb > gate else "")
+    return [f"wrench {topic}: the force in quiet periods is {_fmt(b[:3])} N "
+            f"(|F| = {fb:.3g} N, gate {gate:g} N){opened}; a sensor bias? "
+            "set streams.wrench_bias = \"auto\" (or [fx, fy, fz])"]
+
+
+def bias_warning(series: Series, opts: WrenchOptions) -> list[str] | None:
+    """The warning :func:`prepare_wrench` gives with ``wrench_bias = "none"`` about a force
+    in the quiet periods (``[]`` if none), on its own: ``None`` where it cannot be computed
+    apart (another bias setting, or a tool weight removed first). ``prepare_wrench(...,
+    check_bias=False)`` then leaves it out, so that it can run beside the alignment."""
+    if opts.bias != "none" or opts.tool_mass:
+        return None
+    w = np.asarray(series.values, dtype=np.float64)
+    if w.shape[1] == 3:
+        w = np.column_stack([w, np.full((w.shape[0], 3), np.nan)])
+    return _bias_warning(series.topic, w, series.t, opts.gate)
+
+
 def prepare_wrench(series: Series, tree: TfTree | None, base: str | None,
-                   opts: WrenchOptions) -> tuple[Series, list[str], list[str], dict[str, Any]]:
+                   opts: WrenchOptions, *, check_bias: bool = True
+                   ) -> tuple[Series, list[str], list[str], dict[str, Any]]:
     """Bias, tool weight and frame of the wrench series.
 
     Returns the new series (frame_id = the base when rotated), notes (what was done),
-    warnings, and a JSON-ready summary for ``Streams.info["wrench"]``."""
+    warnings, and a JSON-ready summary for ``Streams.info["wrench"]``. ``check_bias=False``:
+    without the quiet-period warning of ``wrench_bias = "none"`` (see :func:`bias_warning`).
+    """
     frame = series.frame_id.strip().strip("/")
     base_n = base.strip().strip("/") if base else None
     notes: list[str] = []
@@ -206,15 +234,8 @@ def prepare_wrench(series: Series, tree: TfTree | None, base: str | None,
         w -= b
         info.update(bias=[float(x) for x in b], bias_source="config")
         notes.append(f"wrench {topic}: bias {_fmt(b[:3])} N (streams.wrench_bias) removed")
-    else:
-        b, nq = quiet_bias(w, series.t, opts.gate, torque=False)  # only |F| is reported
-        fb = float(np.linalg.norm(b[:3]))
-        if fb > BIAS_WARN_FRACTION * opts.gate:
-            opened = (" -- above the gate, which then stays open whenever nobody touches "
-                      "the robot" if fb > opts.gate else "")
-            warnings.append(f"wrench {topic}: the force in quiet periods is {_fmt(b[:3])} N "
-                            f"(|F| = {fb:.3g} N, gate {opts.gate:g} N){opened}; a sensor bias? "
-                            "set streams.wrench_bias = \"auto\" (or [fx, fy, fz])")
+    elif check_bias:
+        warnings.extend(_bias_warning(topic, w, series.t, opts.gate))
     if rot is not None:
         w[:, :3] = rot.apply(w[:, :3])
         if np.isfinite(w[:, 3:]).all():
@@ -230,4 +251,5 @@ def prepare_wrench(series: Series, tree: TfTree | None, base: str | None,
     return out, notes, warnings, info
 
 
-__all__ = ["GRAVITY", "WrenchOptions", "check_options", "prepare_wrench", "quiet_bias"]
+__all__ = ["GRAVITY", "WrenchOptions", "bias_warning", "check_options", "prepare_wrench",
+           "quiet_bias"]
