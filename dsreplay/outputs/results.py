@@ -350,19 +350,19 @@ _STAGED: dict[str, tuple[FitResult, dict[str, tuple[dict[str, np.ndarray], dict[
     = {}
 #: Files of a folder still being written in a thread (:func:`wait_written`).
 _PENDING: dict[str, list[Future[Path]]] = {}
-_POOL: list[ThreadPoolExecutor] = []
 
 
 def _key(out_dir: str | Path) -> str:
     return str(Path(out_dir).resolve())
 
 
-def _submit(out_dir: str | Path, write: Callable[[], Path]) -> None:
-    """``write`` in a thread of the outputs' pool (pyarrow's writer runs without the GIL, so
-    it overlaps with the views being drawn)."""
-    if not _POOL:
-        _POOL.append(ThreadPoolExecutor(max_workers=2, thread_name_prefix="dsreplay-out"))
-    _PENDING.setdefault(_key(out_dir), []).append(_POOL[0].submit(write))
+def _submit(out_dir: str | Path, writes: Sequence[Callable[[], Path]]) -> None:
+    """``writes`` in threads (pyarrow's writer runs without the GIL, so they overlap with the
+    views being drawn); the threads end with their work (none is left idle in the process:
+    a later fork, a long-lived process)."""
+    pool = ThreadPoolExecutor(max_workers=len(writes) or 1, thread_name_prefix="dsreplay-out")
+    _PENDING.setdefault(_key(out_dir), []).extend(pool.submit(w) for w in writes)
+    pool.shutdown(wait=False)
 
 
 def wait_written(out_dir: str | Path) -> None:
@@ -386,11 +386,10 @@ def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tables = stored_tables(fr)
-    paths = {}
-    for name, (cols, meta) in tables.items():
-        paths[name] = out / f"{name}.parquet"
-        _submit(out, functools.partial(write_atomic, paths[name],
-                                       functools.partial(_write_table, cols, meta)))
+    paths = {name: out / f"{name}.parquet" for name in tables}
+    _submit(out, [functools.partial(write_atomic, paths[name],
+                                    functools.partial(_write_table, cols, meta))
+                  for name, (cols, meta) in tables.items()])
     _STAGED[_key(out)] = (fr, tables)
     if json_file:
         wait_written(out)
