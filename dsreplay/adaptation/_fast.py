@@ -264,16 +264,17 @@ def windows_kernel(t: Any, P: Any, V: Any, W: Any, axes: Any, tu: Any, offsets: 
     K = offsets.shape[0]
     m = axes.shape[0]
     inv_dt = (N - 1) / (t[N - 1] - t[0]) if N > 1 and t[N - 1] > t[0] else 0.0
-    for k in range(K + 1):
-        j = 0
-        for u in range(U):
+    js = np.zeros(K + 1, dtype=np.int64)  # the pointer of each offset
+    for u in range(U):  # update by update: the outputs are written in memory order
+        for k in range(K + 1):
             q = tu[u] + (offsets[k] if k < K else 0.0)
             if q <= t[0]:
                 lo, hi, w = 0, 0, 0.0
             elif q >= t[N - 1]:
                 lo, hi, w = N - 1, N - 1, 0.0
             else:
-                j = _advance(t, j, q, inv_dt)
+                j = _advance(t, js[k], q, inv_dt)
+                js[k] = j
                 lo, hi = j, j + 1
                 w = (q - t[lo]) / (t[hi] - t[lo])
             if k < K:
