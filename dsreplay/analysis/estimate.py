@@ -212,11 +212,13 @@ def one_blas_thread() -> Iterator[None]:
     small (thousands of rows, tens of columns), where OpenBLAS' threads cost more than they
     give (an SVD of 3500 x 17 takes 13 ms on two threads of a busy 2-core machine, 1.3 ms on
     one). Nested uses limit once."""
-    if _ONE_THREAD["on"]:
+    try:
+        from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+    except ImportError:  # a declared dependency; without it, BLAS as configured
+        threadpool_limits = None
+    if _ONE_THREAD["on"] or threadpool_limits is None:
         yield
         return
-    from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
-
     _ONE_THREAD["on"] = True
     try:
         with threadpool_limits(1, user_api="blas"):
