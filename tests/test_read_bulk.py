@@ -112,3 +112,25 @@ def test_counts_that_undercount_fall_back_to_arrays_of_their_own(tmp_path: Path,
         for g, w in zip(got, want, strict=True):
             assert g.stats.decoder == "bulk"
             _same(g, w)
+
+
+@pytest.mark.parametrize("comp", ["bz2", "lz4"])
+def test_compressed_ros1_chunks_inflated_ahead_equal_rosbags(tmp_path: Path, comp: str) -> None:
+    """A bz2 / lz4 bag of many chunks (inflated in a worker thread ahead of the decoding):
+    every topic as rosbags reads it, message by message."""
+    path = write_log(tmp_path / f"c-{comp}.bag", robot_topics(20_000), format="ros1",
+                     ros1_compression=comp)  # type: ignore[arg-type]
+    with open_log(path) as bulk, open_log(path, container="reference") as ref:
+        assert type(bulk._source).__name__ == "Ros1IndexSource"
+        assert len(bulk._source._chunks) > 3  # type: ignore[union-attr]
+        names = ["/robot/ee_pose", "/robot/ft", "/robot/ee_twist", "/dsreplay/theta"]
+        got = bulk.read_many([ReadRequest(n) if n != "/dsreplay/theta"
+                              else ReadRequest(n, "array") for n in names])
+        want = [ref.read(n, None if n != "/dsreplay/theta" else "array",
+                         decoder="reference") for n in names]
+    for g, w in zip(got, want, strict=True):
+        assert g.stats.decoder == "bulk" and w.stats.decoder == "per-message"
+        for name in ("columns", "frame_id", "kind", "msgtype"):
+            assert getattr(g, name) == getattr(w, name), name
+        np.testing.assert_array_equal(g.values, w.values)
+        np.testing.assert_array_equal(g.t_ns, w.t_ns)
