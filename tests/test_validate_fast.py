@@ -12,6 +12,7 @@ writers (with tf), and compare every array bit for bit, every warning, note and 
 from __future__ import annotations
 
 import itertools
+import subprocess
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
@@ -916,3 +917,34 @@ def test_load_through_tf_is_bit_identical(monkeypatch: pytest.MonkeyPatch,
                        wrench_bias="auto")
     s, _rep = _compare_load(monkeypatch, path, cfg)
     assert s.info["wrench"]["rotated"] and s.orientation is not None
+
+
+def test_warm_loads_every_signature_the_stage_uses(tmp_path: Path) -> None:
+    """``_kernels.warm()`` (for a fit's start-up thread) loads exactly the compiled variants
+    the stage then calls: nothing is left to load or compile on the stage's own time. In a
+    fresh interpreter, where nothing else has called the kernels yet."""
+    code = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
+from pathlib import Path
+from dataclasses import replace
+import pytest
+import test_validate_fast as T
+from dsreplay.streams import _kernels
+kernels = [v for v in vars(_kernels).values() if hasattr(v, "signatures")]
+_kernels.warm()
+before = {{k.__name__: set(k.signatures) for k in kernels}}
+for case, kw in T.CASES.items():
+    for opt in T.OPTIONS.values():
+        inp = T.hostile(3, **kw)
+        w = T.new_wrench.prepare_wrench(inp.wrench, None, "base", opt)[0]
+        streams = T.new_align.align(replace(inp, wrench=w))[0]
+        T.new_validate.validate_streams(streams, {{"fill": 0.5}})
+with pytest.MonkeyPatch.context() as m:
+    T._compare_load(m, T._damaged_log(Path({str(tmp_path)!r}), jitter=0.3), T.StreamConfig())
+after = {{k.__name__: set(k.signatures) for k in kernels}}
+assert after == before, {{k: after[k] - before[k] for k in after if after[k] != before[k]}}
+"""
+    out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]

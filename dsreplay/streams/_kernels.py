@@ -326,3 +326,28 @@ def out_of_range_rows(a: FloatArray, limit: float) -> BoolArray:
                 out[i] = True
                 break
     return out
+
+
+def warm() -> None:
+    """Load (or, on a cold numba cache, compile) every kernel above with the argument types
+    the stream stage passes, on a few rows: a fit can do this in a background thread while
+    the log is read, so that none of it falls on the stage itself."""
+    n = 8
+    rows = np.linspace(0.0, 1.0, 7 * n).reshape(n, 7)  # a pose as the readers hand it over
+    w = np.ascontiguousarray(rows[:, :6])
+    t = np.arange(n, dtype=np.float64)
+    keep = np.ones(n, dtype=np.bool_)
+    three = np.arange(3, dtype=np.int64)
+    pose_flags(np.ascontiguousarray(rows[:, :3]), 5.0)
+    spikes(t, np.ascontiguousarray(rows[:, :3]), 0.05, 10.0)
+    wrench_flags(w, 5000.0, 1000.0)
+    magnitude_flags(w, three, 5000.0, three + 3, 1000.0)
+    split_pose(rows[1:], three, 3)
+    out_of_range_rows(w, 1e6)
+    f = w[:, :3]  # the force columns: a strided view
+    block_spread(f, 2, 4)
+    centre = np.zeros(3)
+    cols = np.empty((3, n))
+    near_rows(f, centre, 1.0, cols)
+    same_near_rows(f, centre, 1.0, keep)
+    _gather(w, keep, 3, 6)

@@ -175,7 +175,7 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
     n = clock.shape[0]
     pose_v = pose.values[keep]
     p_idx = np.array([pose.columns.index(c) for c in ("x", "y", "z")])
-    src = np.asarray(pose_v, dtype=np.float64)
+    src = np.ascontiguousarray(pose_v, dtype=np.float64)  # (a view, as the readers give it)
     c0 = -1
     if pose.has("qx", "qy", "qz", "qw"):
         q_idx = [pose.columns.index(c) for c in ("qx", "qy", "qz", "qw")]
