@@ -105,9 +105,7 @@ def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[
     def block(names: list[str]) -> np.ndarray | None:
         if not all(n in cols for n in names):
             return None
-        # float32 columns widened exactly, after the stack (one contiguous conversion)
-        return np.stack([np.asarray(cols[n]) for n in names], axis=1).astype(np.float64,
-                                                                             copy=False)
+        return _widened_block([np.asarray(cols[n]) for n in names])
 
     position = block(["x", "y", "z"])
     wrench = block(["fx", "fy", "fz", "tx", "ty", "tz"])
@@ -123,6 +121,31 @@ def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[
     t = np.asarray(cols["t"], dtype=np.float64)
     return Streams(t=t, position=position, wrench=wrench, velocity=block(["vx", "vy", "vz"]),
                    axes=axes, t0=t0, extras=extras)
+
+
+def _widened_block(columns: list[np.ndarray]) -> np.ndarray:
+    """(n, k) float64, C order, of k columns (float32 ones widened exactly): one transposing
+    conversion of their (k, n) stack, or of the (k, n) array they are the rows of."""
+    rows = _rows_of(columns)
+    if rows is None:
+        rows = np.stack(columns)
+    return np.ascontiguousarray(rows.T, dtype=np.float64)
+
+
+def _rows_of(columns: list[np.ndarray]) -> np.ndarray | None:
+    """The (k, n) array whose consecutive rows ``columns`` are (no copy), if there is one."""
+    base = columns[0].base
+    if not isinstance(base, np.ndarray) or base.ndim != 2 or not base.flags.c_contiguous:
+        return None
+    start = columns[0].__array_interface__["data"][0] - base.__array_interface__["data"][0]
+    first, rest = divmod(start, base.strides[0])
+    if rest or first + len(columns) > base.shape[0]:
+        return None
+    rows = base[first:first + len(columns)]
+    same = all(c.base is base and c.dtype == base.dtype and c.shape == rows.shape[1:]
+               and c.__array_interface__["data"][0] == rows[i].__array_interface__["data"][0]
+               for i, c in enumerate(columns))
+    return rows if same else None
 
 
 def _replay(cols: dict[str, np.ndarray], res: dict[str, Any], task: Any,

@@ -17,6 +17,7 @@ import hashlib
 import html
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -202,8 +203,10 @@ def _truth_for(results: dict[str, Any] | None, t0: float, t1: float) -> FloatArr
 
 def ds_snapshots(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
                  results: dict[str, Any] | None = None, *, grid_n: int = 21,
-                 max_points: int = 4000) -> tuple[list[DSSnapshot], FloatArray]:
-    """The DS at the start and at each segment's end, and the common plane bounds."""
+                 max_points: int = 4000, only: Sequence[int] | None = None
+                 ) -> tuple[list[DSSnapshot], FloatArray]:
+    """The DS at the start and at each segment's end, and the common plane bounds (of all
+    of them); ``only``: the snapshots to make, by index (0: the start, k: segment k)."""
     ts = sample_times(streams)
     x = streams.x
     segs = analysis.segments
@@ -240,12 +243,16 @@ def ds_snapshots(task: Task, streams: Streams, result: ReplayResult, analysis: A
         return pts, vec
 
     snaps: list[DSSnapshot] = []
+    wanted = set(range(len(segs) + 1)) if only is None else {int(i) for i in only}
     first_start = segs[0].segment.t_start if segs else float(ts[-1])
-    g, v = field_at(theta0, mode0)
-    snaps.append(DSSnapshot("start", 0.0, 0.0, min(first_start, float(ts[-1])), theta0, mode0,
-                            g, v, _cycle(task, theta0), _targets(task, theta0),
-                            window(0.0, first_start), np.zeros((0, task.dim))))
+    if 0 in wanted:
+        g, v = field_at(theta0, mode0)
+        snaps.append(DSSnapshot("start", 0.0, 0.0, min(first_start, float(ts[-1])), theta0,
+                                mode0, g, v, _cycle(task, theta0), _targets(task, theta0),
+                                window(0.0, first_start), np.zeros((0, task.dim))))
     for k, rep in enumerate(segs):
+        if k + 1 not in wanted:
+            continue
         a, b = rep.segment.t_start, rep.segment.t_end
         nxt = segs[k + 1].segment.t_start if k + 1 < len(segs) else float(ts[-1])
         u_end = int(np.searchsorted(result.t, b, side="right")) - 1
@@ -514,14 +521,14 @@ def _xy(a: FloatArray | None, t: FloatArray | None = None) -> tuple[Raw, Raw]:
 
 def _ds_figures(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
                 results: dict[str, Any], figs: list[dict[str, Any]]) -> str:
-    snaps, bounds = ds_snapshots(task, streams, result, analysis, results, grid_n=17,
-                                 max_points=1500)
-    if not snaps:
-        return ""
-    total = len(snaps)
+    total = 1 + len(analysis.segments)
+    keep = None
     if total > MAX_SNAPSHOTS:  # the start, the last and evenly spread segments between
         keep = np.unique(np.linspace(0, total - 1, MAX_SNAPSHOTS).round().astype(int))
-        snaps = [snaps[i] for i in keep]
+    snaps, bounds = ds_snapshots(task, streams, result, analysis, results, grid_n=17,
+                                 max_points=1500, only=None if keep is None else keep.tolist())
+    if not snaps:
+        return ""
     labels = [int(s.label.split()[-1]) if s.label != "start" else 0 for s in snaps]
     span = float(bounds[0, 1] - bounds[0, 0])
     vmax = max(float(np.max(np.linalg.norm(s.vectors[:, :2], axis=1), initial=0.0))
