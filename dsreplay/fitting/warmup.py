@@ -82,18 +82,25 @@ class Warmup:
                 self._done[step].set()
 
     def _velocity(self) -> None:
+        from dataclasses import replace
+
         import scipy.linalg  # noqa: F401  (the DARE of the steady-state gains)
 
         from dsreplay.velocity.api import fill_velocity
 
+        velocity = self.config.velocity
+        if not velocity.fast:  # filterpy's loop: nothing compiled to load, only slow
+            return
         task = self.build_task()
-        self._streams = fill_velocity(synthetic_streams(tuple(task.axes)), self.config.velocity)
+        # the compiled path only (a noise estimate's optimiser is imported where it runs)
+        self._streams = fill_velocity(synthetic_streams(tuple(task.axes)),
+                                      replace(velocity, estimate_noise=False))
 
     def _replay(self) -> None:
         from dsreplay.adaptation.replay import replay
 
         task = self.build_task()
-        if self._streams is not None:
+        if self._streams is not None and task.kernel is not None:  # the compiled replay
             replay(task, self._streams, self.config.hyper, task.parameters)
 
     def _analysis(self) -> None:
