@@ -5,8 +5,9 @@ validation, the load report) and the series caches the later stages read (``x``,
 
 Issue 10's budget for this stage: <= 0.4 s. The log is read once (``read_streams``, not
 timed here: that is ``bench_read.py``); then ``prepare_streams`` runs ``--repeat`` times on
-the same decoded series, best wall and best CPU time printed with the ratio to the budget,
-and with ``--profile`` a cProfile breakdown of one more run.
+the same decoded series, best wall and best CPU time (of every thread: the quiet-period
+check of the wrench runs beside the alignment) printed with the ratio to the budget, then the
+stage's peak allocation (tracemalloc), and with ``--profile`` a cProfile breakdown.
 
     .venv/bin/python benchmarks/bench_streams.py [--cache /tmp/dsreplay-bench]
         [--format mcap] [--set streams.wrench_bias=auto] [--repeat 5] [--profile]
@@ -20,6 +21,7 @@ import os
 import pstats
 import sys
 import time
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +110,13 @@ def main() -> int:
         verdict = "within" if wall <= BUDGET_S else "OVER"
         print(f"  prepare_streams + x + force_norm: {wall:.3f} s wall, {cpu:.3f} s CPU; "
               f"budget {BUDGET_S} s: {wall / BUDGET_S:.2f}x of it ({verdict})")
+        tracemalloc.start()  # numpy reports its buffers: the stage's own peak allocation
+        _stage(log, sc, read, limits)
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+        tracemalloc.stop()
+        decoded = sum(s.values.nbytes + s.t_ns.nbytes + s.t.nbytes for s in read.series)
+        print(f"  peak allocated during the stage: {peak:.0f} MB beside the decoded series "
+              f"({decoded / 2**20:.0f} MB)")
         if args.profile:
             prof = cProfile.Profile()
             prof.runcall(_stage, log, sc, read, limits)
