@@ -1,4 +1,5 @@
-"""ROS 2 sqlite3 bags read in bulk with the standard library's :mod:`sqlite3`.
+"""ROS 2 sqlite3 bags read in bulk: the stdlib :mod:`sqlite3` for the schema, the pages for
+the messages.
 
 rosbags opens an sqlite3 bag with a ``count`` / ``min`` / ``max`` aggregate over the whole
 messages table (a full scan, seconds for an hour) and reads it one row, one Python object,
@@ -8,17 +9,21 @@ at a time in ``ORDER BY timestamp``. This module instead
   ``count(*)``, answered from the timestamp index, equals the count metadata.yaml declares,
   for a bag of one file), else from one ``GROUP BY topic_id`` scan; the first and last
   time of a topic from the timestamp index (a bounded walk, a scan when it runs long);
-- reads a topic in rowid (insertion) order in slices of rowids, each slice one query whose
-  aggregates concatenate the payloads, their lengths and the timestamps in C
-  (``group_concat``), so a slice of 10^5 messages is three Python objects, not 10^5;
-  topics are read in worker threads (sqlite releases the GIL), one connection each;
+- reads the messages table from its pages (:mod:`.sqlitepages`: numpy over batches of leaf
+  pages, parsed in a worker thread), in rowid (insertion) order, each wanted topic's
+  payloads copied end to end for the fixed-layout decoders;
+- where the pages are not laid out as expected, or from the first damaged batch on, reads
+  slices of rowids with one SQL query each, whose aggregates concatenate payloads, lengths
+  and timestamps in C (``group_concat``; two worker threads, one connection each), and row
+  by row up to a damaged record;
 - checks that the timestamps come in order, as ``ORDER BY timestamp`` would give them (ties
-  in rowid order, like the timestamp index), and sorts with numpy only when they do not.
+  in rowid order, like the timestamp index); a topic whose rows do not is read again and
+  sorted with numpy (:meth:`Sqlite3Source.sorted_pieces`).
 
 Where the bag is not what this expects (no messages/topics table, an unknown definition
-encoding, files missing), :class:`Sqlite3UnusableError` sends the caller to rosbags
-(``rosbagsrc.Ros2Source``), also the reference it is tested against. A database that fails
-mid-read keeps the messages before the damaged record, as the rosbags path does.
+encoding, files missing, compression), :class:`Sqlite3UnusableError` sends the caller to
+rosbags (``rosbagsrc.Ros2Source``), also the reference it is tested against. A database that
+fails mid-read keeps the messages before the damaged record, as the rosbags path does.
 """
 
 from __future__ import annotations
