@@ -7,7 +7,8 @@ about a second before the first result; here one daemon thread imports them, sta
 while the main thread reads the log (decompression, file reads and numpy decoding release the
 GIL, and a second core is there). The kernels are loaded by running the real velocity filter
 and replay on a three-second synthetic log, so exactly the signatures the fit uses are loaded
-(nothing compiles unless numba's cache is cold).
+(nothing compiles unless numba's cache is cold); the stream and output stages' kernels by
+their modules' own ``warm()`` (:data:`STAGE_WARMERS`).
 
 The main thread calls :meth:`Warmup.ready` before a stage: it waits until the thread has
 finished that stage's imports, so the two threads never import the same module at the same
@@ -25,8 +26,13 @@ from typing import Any
 
 import numpy as np
 
-STEPS = ("velocity", "replay", "analysis", "outputs")
+STEPS = ("read", "velocity", "replay", "analysis", "outputs")
 """The stages in the order the thread prepares them."""
+
+#: Modules of other stages whose ``warm()`` loads their compiled kernels (the stream
+#: stage's are needed first, while the log is still being read), by step.
+STAGE_WARMERS = {"read": ("dsreplay.streams._kernels",),
+                 "outputs": ("dsreplay.outputs._kernels", "dsreplay.outputs._envelope")}
 
 #: From this many samples the thread is joined before the analysis, which may fork worker
 #: processes for long logs (no thread may be mid-import then); such logs take longer to read
@@ -49,6 +55,20 @@ def synthetic_streams(axes: tuple[str, ...]) -> Any:
     wrench = np.zeros((SAMPLES, 6))
     wrench[SAMPLES // 3: 2 * SAMPLES // 3, 0] = 20.0
     return Streams(t=t, position=position, wrench=wrench, axes=axes)
+
+
+def _stage_warmers(step: str) -> None:
+    """Each ``warm()`` of :data:`STAGE_WARMERS` for ``step`` that exists."""
+    import importlib
+
+    for name in STAGE_WARMERS.get(step, ()):
+        try:
+            module = importlib.import_module(name)
+        except ImportError:
+            continue
+        warm = getattr(module, "warm", None)
+        if callable(warm):
+            warm()
 
 
 class Warmup:
@@ -74,7 +94,8 @@ class Warmup:
         for step in STEPS:
             t0 = time.perf_counter()
             try:
-                getattr(self, f"_{step}")()
+                _stage_warmers(step)
+                getattr(self, f"_{step}", lambda: None)()
             except Exception as exc:  # best effort: the stage itself imports what it needs
                 self.errors[step] = exc
             finally:
