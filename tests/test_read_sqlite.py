@@ -144,9 +144,12 @@ def _bag(tmp_path: Path, n: int = 3000, **kw: Any) -> Path:
 
 def test_bulk_source_equals_rosbags_through_pages_and_through_sql(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The page parser (small batches) and the SQL slices (small slices, two threads, used
-    when the table is laid out otherwise): the same as rosbags, long strings included."""
+    """The page parser (small batches), the SQL slices (small slices, two threads, used
+    when the table is laid out otherwise) and the ordered query for a few messages: the
+    same as rosbags, long strings included."""
     path = _bag(tmp_path)
+    assert _containers_agree(path) >= 6  # 3000 messages a topic: the ordered query
+    monkeypatch.setattr(sqlite_mod, "FEW", 0)
     monkeypatch.setattr(sqlitepages, "BATCH_PAGES", 5)
     assert _containers_agree(path) >= 6
     monkeypatch.setattr(sqlite_mod, "table_matches", lambda sql: False)
@@ -154,9 +157,13 @@ def test_bulk_source_equals_rosbags_through_pages_and_through_sql(
     assert _containers_agree(path) >= 6
 
 
-def test_unsorted_rows_with_ties_are_read_in_timestamp_order(tmp_path: Path) -> None:
+@pytest.mark.parametrize("few", [0, 20_000])
+def test_unsorted_rows_with_ties_are_read_in_timestamp_order(
+        tmp_path: Path, few: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """Rows inserted out of time order (ties among them) on two topics: the bulk source
-    reads them again sorted, like ``ORDER BY timestamp`` (ties in rowid order)."""
+    reads them again sorted (or in one ordered query), like ``ORDER BY timestamp`` (ties in
+    rowid order)."""
+    monkeypatch.setattr(sqlite_mod, "FEW", few)
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -183,6 +190,7 @@ def test_counts_from_the_database_when_metadata_disagrees_or_is_absent(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """metadata.yaml counting other numbers, a lone .db3 (no metadata), a topic too sparse
     for the bounded index walk: counts and time ranges still those of the messages."""
+    monkeypatch.setattr(sqlite_mod, "FEW", 0)
     path = _bag(tmp_path, 2000)
     meta = path / "metadata.yaml"
     text = meta.read_text()
@@ -205,6 +213,7 @@ def test_a_damaged_leaf_keeps_the_messages_before_it(tmp_path: Path,
     """A leaf page overwritten mid-file: the page parser stops at its batch, SQL reads on
     from there and stops at the damage; what is read is the undamaged prefix, and said."""
     monkeypatch.setattr(sqlitepages, "BATCH_PAGES", 4)
+    monkeypatch.setattr(sqlite_mod, "FEW", 0)
     path = write_log(log_path(tmp_path, "ros2-sqlite3"), robot_topics(20_000, extras=False),
                      format="ros2-sqlite3")
     db3 = next(path.glob("*.db3"))

@@ -52,6 +52,10 @@ from dsreplay.readers.sqlitepages import Batch, Pages, PagesUnusableError, table
 ROWS_PER_QUERY = 1 << 17
 """Rowids per slice query (a topic holding half the rows: 65k messages, ~6 MB a slice)."""
 
+FEW = 20_000
+"""Messages up to which the wanted channels of a file are read with one query ordered by
+the timestamp index over their time range instead of a pass over every page."""
+
 WALK_BUDGET = 2000
 """Progress-handler calls (:data:`WALK_STEP` VM steps each) an index walk for a topic's first
 or last time may take before a scan of the table answers instead."""
@@ -280,6 +284,9 @@ class Sqlite3Source(SourceState):
             ids = {tid: key for tid, key in st.ids.items() if key in want}
             if not ids:
                 continue
+            if self._wanted(ids) <= FEW:
+                yield from self._few(st, ids)
+                continue
             after: int | None = None
             if st.root:
                 try:
@@ -298,6 +305,37 @@ class Sqlite3Source(SourceState):
                 if got.why:
                     self.damage.add(f"{self.path.name}: reading stopped at a damaged record "
                                     f"({got.why}); kept the messages before it")
+
+    def _wanted(self, ids: dict[int, int]) -> int:
+        """Messages the channels of topic ids ``ids`` hold (all files)."""
+        keys = set(ids.values())
+        return sum(c.count for c in self.channels if c.key in keys)
+
+    def _few(self, st: _Store, ids: dict[int, int]) -> Iterator[tuple[int, RawPiece]]:
+        """A few messages (a metadata topic, a sparse stream): one query ordered by the
+        timestamp index over the channels' time range, not a pass over every page."""
+        chans = [c for c in self.channels if c.key in set(ids.values()) and c.count]
+        if not chans:
+            return
+        t0 = min(int(c.t_start_ns or 0) for c in chans)
+        t1 = max(int(c.t_end_ns or 0) for c in chans)
+        rows: dict[int, tuple[list[int], list[bytes]]] = {}
+        tids = sorted(ids)
+        try:
+            for tid, t, data in st.db.execute(
+                    "SELECT topic_id, timestamp, data FROM messages WHERE timestamp BETWEEN ? "
+                    f"AND ? AND topic_id IN ({','.join('?' * len(tids))}) ORDER BY timestamp",
+                    [t0, t1, *tids]):
+                ts, ps = rows.setdefault(ids[int(tid)], ([], []))
+                ts.append(int(t))
+                ps.append(bytes(data))
+        except (sqlite3.Error, TypeError, ValueError) as err:
+            self.damage.add(f"{self.path.name}: reading stopped at a damaged record "
+                            f"({type(err).__name__}: {str(err)[:120]}); kept the messages "
+                            "before it")
+        for key in sorted(rows):
+            piece = RawPiece.from_payloads(*rows[key])
+            yield key, _unzstd(piece) if self._sniff_zstd else piece
 
     def sorted_pieces(self, keys: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
         """Raw messages of ``keys`` in timestamp order (rowid order among equal times, as
