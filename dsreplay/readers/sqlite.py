@@ -56,7 +56,7 @@ FEW = 20_000
 """Messages up to which the wanted channels of a file are read with one query ordered by
 the timestamp index over their time range instead of a pass over every page."""
 
-WALK_BUDGET = 2000
+WALK_BUDGET = 300
 """Progress-handler calls (:data:`WALK_STEP` VM steps each) an index walk for a topic's first
 or last time may take before a scan of the table answers instead."""
 
@@ -245,7 +245,7 @@ class Sqlite3Source(SourceState):
                     calls[0] = 0
                     first = st.query(q + "LIMIT 1", (tid,))
                     calls[0] = 0
-                    last = st.query(q + "DESC LIMIT 1", (tid,))
+                    last = first if row[0] == 1 else st.query(q + "DESC LIMIT 1", (tid,))
                 except sqlite3.OperationalError:  # interrupted: a sparse topic
                     slow.append(tid)
                     continue
