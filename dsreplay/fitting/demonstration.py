@@ -196,7 +196,12 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
                        task: str | None = None, sets: Mapping[str, Any] | None = None,
                        command: list[str] | None = None, progress: Progress | None = None,
                        demonstration: bool = True) -> FitResult:
-    """Fit Theta* to each demonstration of the logs at ``paths`` and jointly to all."""
+    """Fit Theta* to each demonstration of the logs at ``paths`` and jointly to all.
+
+    ``timings``: ``read`` (the first log's metadata, the configuration, every log loaded and
+    each demonstration's velocity), ``replay``, ``analysis`` (with the joint estimate, the
+    results and the warnings)."""
+    t_read = time.perf_counter()
     if not paths:
         raise ConfigError("LOG", "no log given")
     files = [Path(p) for p in paths]
@@ -219,7 +224,6 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
                               tool_mass=s.tool_mass, tool_com=s.tool_com,
                               force_threshold=cfg.hyper.force_threshold)
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
     gap = cfg.analysis.merge_gap
     parts, owners, infos = [], [], []
     for i, path in enumerate(files):
@@ -235,7 +239,7 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
         for seg in found:  # the velocity of each demonstration on its own
             parts.append(fill_velocity(_slice(streams_i, seg.contains(rel)), cfg.velocity))
             owners.append((i, seg))
-    timings["read"] = time.perf_counter() - t0
+    timings["read"] = time.perf_counter() - t_read
     streams, offsets = concatenate(parts, max(LOG_SPACING, 2.0 * gap))
     filtered = streams.extras.get("velocity_filtered")
     if filtered is not None and streams.info.get("velocity_estimation", {}).get(
@@ -263,7 +267,6 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
                                 np.tile(params.init, (int(sel.sum()), 1)),
                                 np.zeros(int(sel.sum()), dtype=np.int64), params.init,
                                 alpha=1.0, max_samples=20000)
-    timings["analysis"] = time.perf_counter() - t0
     load_info = dict(infos[0]) if len(infos) == 1 else {
         "path": ", ".join(str(p) for p in paths), "format": infos[0].get("format"),
         "logs": infos, "warnings": [w for inf in infos for w in inf.get("warnings", [])]}
@@ -287,6 +290,7 @@ def fit_demonstrations(paths: Sequence[str | Path], *,
     load_warnings = [w for inf in infos for w in inf.get("warnings", [])]
     results["warnings"] = list(dict.fromkeys(
         [*load_warnings, *workspace(the_task, streams.x), *poor_fit(analysis, streams)]))
+    timings["analysis"] = time.perf_counter() - t0
     if progress:
         progress("done", 1.0)
     return FitResult(cfg, the_task, streams, result, analysis, results, None, None, timings)
