@@ -314,18 +314,18 @@ class Sqlite3Source(SourceState):
     def _few(self, st: _Store, ids: dict[int, int]) -> Iterator[tuple[int, RawPiece]]:
         """A few messages (a metadata topic, a sparse stream): one query ordered by the
         timestamp index over the channels' time range, not a pass over every page."""
-        chans = [c for c in self.channels if c.key in set(ids.values()) and c.count]
-        if not chans:
-            return
-        t0 = min(int(c.t_start_ns or 0) for c in chans)
-        t1 = max(int(c.t_end_ns or 0) for c in chans)
-        rows: dict[int, tuple[list[int], list[bytes]]] = {}
+        chans = [c for c in self.channels if c.key in set(ids.values())]
         tids = sorted(ids)
+        sql = ("SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN "
+               f"({','.join('?' * len(tids))})")
+        args: list[int] = list(tids)
+        if all(c.count and c.t_start_ns is not None and c.t_end_ns is not None for c in chans):
+            sql += " AND timestamp BETWEEN ? AND ?"
+            args += [min(int(c.t_start_ns or 0) for c in chans),
+                     max(int(c.t_end_ns or 0) for c in chans)]
+        rows: dict[int, tuple[list[int], list[bytes]]] = {}
         try:
-            for tid, t, data in st.db.execute(
-                    "SELECT topic_id, timestamp, data FROM messages WHERE timestamp BETWEEN ? "
-                    f"AND ? AND topic_id IN ({','.join('?' * len(tids))}) ORDER BY timestamp",
-                    [t0, t1, *tids]):
+            for tid, t, data in st.db.execute(sql + " ORDER BY timestamp", args):
                 ts, ps = rows.setdefault(ids[int(tid)], ([], []))
                 ts.append(int(t))
                 ps.append(bytes(data))
