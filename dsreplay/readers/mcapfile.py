@@ -281,6 +281,14 @@ def gather(b: NDArray[np.uint8], offsets: I64Array, cid: int
     """
     n = int(b.shape[0])
     off = offsets.astype(np.int64, copy=False)
+    k = int(off.shape[0])
+    if k and int(off.min()) >= 0 and int(off.max()) + 31 <= n:  # the common case: reductions
+        rec = gather_records(b, off, _MSG_REC)
+        length = rec["len"]
+        l0 = int(length[0])
+        if (l0 >= 22 and int(off.max()) + 9 + l0 <= n and bool((length == length[0]).all())
+                and bool((rec["op"] == OP_MESSAGE).all()) and bool((rec["chan"] == cid).all())):
+            return rec["t"].astype(np.int64), off + 31, np.full(k, l0 - 22, np.int64), 0
     ok = (off >= 0) & (off + 31 <= n)
     if not ok.all():
         off = off[ok]
