@@ -67,16 +67,29 @@ def desired_velocity(task: Task, streams: Streams, result: ReplayResult) -> Floa
         full = np.vstack([result.theta0[None, :], result.theta])
         modes = np.concatenate([result.mode[:1], result.mode])
     single = len(task.modes) == 1
-    for a in range(0, n, _CHUNK):  # chunks keep the temporaries in cache
-        b = min(n, a + _CHUNK)
+
+    def rows(a: int, b: int) -> None:
         ii = i[a:b]
         if single:
             out[a:b] = np.real(task.velocity(x[a:b], full[ii], 0))
-            continue
+            return
         md = modes[ii]
         for mode in np.unique(md):
             sel = np.flatnonzero(md == mode) + a
             out[sel] = np.real(task.velocity(x[sel], full[i[sel]], int(mode)))
+
+    def run(chunks: list[tuple[int, int]]) -> None:
+        for a, b in chunks:
+            rows(a, b)
+
+    chunks = [(a, min(n, a + _CHUNK)) for a in range(0, n, _CHUNK)]  # temporaries in cache
+    if task.kernel is None:  # a user's DS: its code, in this thread
+        run(chunks)
+        return out
+    from dsreplay.outputs._threads import map_threads, workers
+
+    k = workers()  # the built-in DS: numpy's loops, in threads over disjoint rows
+    map_threads(run, [chunks[j::k] for j in range(k)])
     return out
 
 

@@ -194,12 +194,20 @@ def stored_columns(frame: pd.DataFrame | Mapping[str, Any]) -> dict[str, np.ndar
     float32-precise as float32 (:func:`float32_precise`), the others as they are."""
     names = [str(c) for c in (frame.columns if hasattr(frame, "columns") else frame)]
     values = {name: np.asarray(frame[name]) for name in names}
-    # columns of one 2-D array (x, y, z of the position, ...) are checked in one pass over it
+    from dsreplay.outputs._threads import map_threads
+
+    # columns of one 2-D array (x, y, z of the position, ...) are checked in one pass over it;
+    # the arrays (and the other float columns) are checked in threads (the scan is nogil)
+    blocks = _blocks(values)
+    in_block = {name for _, cols in blocks for name, _ in cols}
+    alone = [n for n, v in values.items() if v.dtype == np.float64 and n not in in_block]
+    jobs: list[tuple[np.ndarray, list[tuple[str, int]]]] = [
+        *blocks, *((v.reshape(-1, 1), [(n, 0)]) for n in alone
+                   for v in [values[n]] if v.ndim == 1 and v.size)]
     checked: dict[str, np.ndarray | None] = {}
-    for block, cols in _blocks(values):
-        for (name, _), f32 in zip(cols, _as_float32_block(block, [j for _, j in cols]),
-                                  strict=True):
-            checked[name] = f32
+    for (_, cols), verdicts in zip(jobs, map_threads(
+            lambda job: _as_float32_block(job[0], [j for _, j in job[1]]), jobs), strict=True):
+        checked.update({name: f32 for (name, _), f32 in zip(cols, verdicts, strict=True)})
     out: dict[str, np.ndarray] = {}
     for name, v in values.items():
         f32 = None
