@@ -101,6 +101,9 @@ def main() -> int:
               + f" samples (read once in {read_s:.2f} s, not counted)")
         print(f"  (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; best of "
               f"{args.repeat})")
+        w0, c0 = time.perf_counter(), time.process_time()
+        _stage(log, sc, read, limits)
+        first = (time.perf_counter() - w0, time.process_time() - c0)
         wall, cpu = float("inf"), float("inf")
         for _ in range(args.repeat):
             w0, c0 = time.perf_counter(), time.process_time()
@@ -110,6 +113,9 @@ def main() -> int:
         verdict = "within" if wall <= BUDGET_S else "OVER"
         print(f"  prepare_streams + x + force_norm: {wall:.3f} s wall, {cpu:.3f} s CPU; "
               f"budget {BUDGET_S} s: {wall / BUDGET_S:.2f}x of it ({verdict})")
+        print(f"  the first run, which loads the compiled kernels from numba's cache (and "
+              f"starts numba) unless dsreplay.streams._kernels.warm() ran before: "
+              f"{first[0]:.3f} s wall, {first[1]:.3f} s CPU")
         tracemalloc.start()  # numpy reports its buffers: the stage's own peak allocation
         _stage(log, sc, read, limits)
         peak = tracemalloc.get_traced_memory()[1] / 2**20
