@@ -291,8 +291,12 @@ class Sqlite3Source(SourceState):
             if st.root:
                 try:
                     pages = Pages(st.fd, st.root)
-                    for batch in pages.batches(recycle=True):
-                        out = list(self._batch_pieces(pages, batch, ids))
+
+                    def split(b: Batch, p: Pages = pages, i: dict[int, int] = ids
+                              ) -> list[tuple[int, RawPiece]]:
+                        return list(self._batch_pieces(p, b, i))  # in the worker thread
+
+                    for _batch, out in pages.prepared(split):
                         for key, piece in out:
                             yield check(key, piece)
                         after = pages.last_rowid

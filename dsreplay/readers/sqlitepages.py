@@ -24,9 +24,10 @@ import itertools
 import os
 import re
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +36,7 @@ from dsreplay.readers.layouts import strided
 
 I64 = NDArray[np.int64]
 U8 = NDArray[np.uint8]
+T = TypeVar("T")
 
 BATCH_PAGES = 2048
 """Leaf pages per batch (8 MiB of 4 KiB pages)."""
@@ -138,37 +140,49 @@ class Pages:
         right = int.from_bytes(p[8:12].tobytes(), "big")
         return np.concatenate([child, [right]]).astype(np.int64)
 
-    def batches(self, *, recycle: bool = False) -> Iterator[Batch]:
+    def batches(self) -> Iterator[Batch]:
         """The leaves in batches, in order, each read and parsed in a worker thread while
-        the caller handles the one before (preadv and most numpy loops release the GIL).
+        the caller handles the one before (preadv and most numpy loops release the GIL)."""
+        for batch, _none in self.prepared(lambda b: None, keep=True):
+            yield batch
 
-        With ``recycle`` a batch's buffer is reused once the caller asks for the next one
-        (no page faults on fresh memory): the caller must copy what it keeps of it."""
+    def prepared(self, fn: Callable[[Batch], T], *, keep: bool = False
+                 ) -> Iterator[tuple[Batch, T]]:
+        """(batch, ``fn(batch)``) for the leaves in batches, in order, each read, parsed and
+        given to ``fn`` in a worker thread while the caller handles the one before.
+
+        Unless ``keep``, ``fn`` must copy what it keeps of the batch's buffer: the buffer is
+        reused for the next batch (no page faults on fresh memory) and the batch handed to
+        the caller has none."""
         runs = [self.leaves[a : a + BATCH_PAGES]
                 for a in range(0, self.leaves.shape[0], BATCH_PAGES)]
-        if len(runs) < 2:
-            for pages in runs:
-                yield self._check(self._batch(pages))
-            return
         free: list[U8] = []
 
-        def work(pages: I64) -> Batch:
-            return self._batch(pages, free.pop() if recycle and free else None)
+        def work(pages: I64) -> tuple[Batch, T]:
+            b = self._batch(pages, free.pop() if free else None)
+            out = fn(b)
+            if keep:
+                return b, out
+            free.append(b.buf)
+            return replace(b, buf=np.zeros(0, dtype=np.uint8)), out
 
+        if len(runs) < 2:
+            for pages in runs:
+                b, out = work(pages)
+                yield self._check(b), out
+            return
         with ThreadPoolExecutor(max_workers=1) as pool:
             todo = iter(runs)
-            ahead: deque[Future[Batch]] = deque(pool.submit(work, r)
-                                                for r in itertools.islice(todo, 2))
+            ahead: deque[Future[tuple[Batch, T]]] = deque(
+                pool.submit(work, r) for r in itertools.islice(todo, 2))
             try:
                 while ahead:
-                    got = ahead.popleft().result()
+                    b, out = ahead.popleft().result()
                     nxt = next(todo, None)
                     if nxt is not None:
                         ahead.append(pool.submit(work, nxt))
-                    yield self._check(got)
-                    if recycle:
-                        free.append(got.buf)
-                    del got
+                    yield self._check(b), out
+                    del b, out
             finally:
                 for f in ahead:
                     f.cancel()
