@@ -52,6 +52,7 @@ from numpy.typing import NDArray
 from dsreplay.adaptation.replay import ReplayResult
 from dsreplay.analysis.analyze import Analysis
 from dsreplay.ds.base import Task
+from dsreplay.outputs._threads import map_threads
 from dsreplay.outputs.atomic import write_atomic
 from dsreplay.outputs.html_report import (
     DSSnapshot,
@@ -155,13 +156,6 @@ def envelope_columns(columns: Sequence[FloatArray], k: int) -> FloatArray:
         out[: 2 * nb, j] = fixed_bucket_envelope(c.reshape(n, 1), k)[:, 0]
         out[2 * nb:, j] = c[nb * k:]
     return out
-
-
-def _send_samples(rec: Any, entity: str, ts: FloatArray, tt: FloatArray,
-                  columns: Sequence[FloatArray], k: int) -> None:
-    """Per-sample scalars given as columns: their envelope over buckets of ``k`` samples
-    (``tt``: :func:`envelope_times` of ``ts``), or themselves if ``k`` < 3."""
-    _send(rec, entity, tt if k >= 3 else ts, envelope_columns(columns, k))
 
 
 def _send(rec: Any, entity: str, t: FloatArray, values: FloatArray, *,
@@ -411,11 +405,11 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
             rec.send_recording_start_time_nanos(round(start * 1e9))
         rec.log("summary", rr.TextDocument(_summary_markdown(task, result, analysis, results),
                                            media_type=rr.MediaType.MARKDOWN), static=True)
-        # ---- per-sample time series
-        _series_style(rec, "signals/position", [f"x_r.{a}" for a in axes])
-        k = bucket_size(ts)
-        tt = envelope_times(ts, k)
-        _send_samples(rec, "signals/position", ts, tt, [x[:, j] for j in range(m)], k)
+        # ---- per-sample time series: (entity, names, colors or None, columns)
+        series: list[tuple[str, list[str], list[tuple[int, int, int]] | None,
+                           list[FloatArray]]] = [
+            ("signals/position", [f"x_r.{a}" for a in axes], None,
+             [x[:, j] for j in range(m)])]
         for j, a in enumerate(axes):
             cols = [v[:, j], xd[:, j]]
             names = [f"real xdot_r.{a}", f"desired xdot_d.{a}"]
@@ -428,17 +422,21 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                 cols.append(logged[:, j])
                 names.append(f"logged xdot_d.{a}")
                 colors.append(COLORS["logged"])
-            ent = f"signals/velocity/{a}"
-            _series_style(rec, ent, names, colors)
-            _send_samples(rec, ent, ts, tt, cols, k)
+            series.append((f"signals/velocity/{a}", names, colors, cols))
         force = streams.wrench[:, :3]
         if not math.isfinite(float(force.sum())):  # NaN/inf somewhere (or a huge sum)
             force = np.nan_to_num(force)
-        _series_style(rec, "signals/force", ["|F_ext|", "F_x", "F_y", "F_z"],
-                      [COLORS["force"], PALETTE[0], PALETTE[2], PALETTE[4]])
         # ||F_ext|| as the gate thresholds it: that of the NaN-free force (Streams.force_norm)
-        _send_samples(rec, "signals/force", ts, tt, [streams.force_norm, force[:, 0],
-                                                     force[:, 1], force[:, 2]], k)
+        series.append(("signals/force", ["|F_ext|", "F_x", "F_y", "F_z"],
+                       [COLORS["force"], PALETTE[0], PALETTE[2], PALETTE[4]],
+                       [streams.force_norm, force[:, 0], force[:, 1], force[:, 2]]))
+        k = bucket_size(ts)
+        tt = envelope_times(ts, k) if k >= 3 else ts
+        # the envelopes in threads (nogil kernels), then sent in order
+        for (ent, labels, style, _), values in zip(series, map_threads(
+                lambda item: envelope_columns(item[3], k), series), strict=True):
+            _series_style(rec, ent, labels, style)
+            _send(rec, ent, tt, values)
         # ---- per-update series
         if tu.size:
             _series_style(rec, "adaptation/gate", ["gate (adapting)"], [COLORS["gate"]])
