@@ -948,3 +948,20 @@ assert after == before, {{k: after[k] - before[k] for k in after if after[k] != 
     out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True,
                          text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_interpolation_is_numpys_bit_for_bit() -> None:
+    """Ordered clocks go through one compiled walk: numpy's np.interp per column, including
+    the ends, stamps that coincide, repeated destinations, NaN and inf in the values."""
+    rng = np.random.default_rng(8)
+    for m, n in ((2, 5), (3, 1), (50, 400), (3000, 1000)):
+        src = T0_NS + np.cumsum(rng.integers(1, 5_000_000, m))
+        dst = np.sort(rng.integers(int(src[0]) - 3_000_000, int(src[-1]) + 3_000_000, n))
+        dst[: n // 3] = np.sort(rng.choice(src, n // 3))  # on source stamps
+        dst = np.sort(dst)
+        vals = rng.normal(size=(m, 4))
+        vals[rng.integers(0, m, 3), rng.integers(0, 4, 3)] = np.nan
+        vals[rng.integers(0, m, 2), 2] = np.inf
+        origin = int(dst[0])
+        same(ref_interp_linear(src, vals, dst, origin),
+             new_align.interp_linear(src, vals, dst, origin), f"{m} {n}")

@@ -328,6 +328,43 @@ def out_of_range_rows(a: FloatArray, limit: float) -> BoolArray:
     return out
 
 
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
+def interp_rows(src_ns: Any, values: FloatArray, dst_ns: Any, origin: int) -> FloatArray:
+    """``np.interp(x, xp, values[:, j], left=nan, right=nan)`` for every column j at once,
+    with x, xp the stamps as float nanoseconds from ``origin``; ``src_ns``
+    strictly increasing, ``dst_ns`` non-decreasing (one walk instead of a search per
+    point), every offset below 2**53. numpy's own arithmetic: the slope of the interval,
+    ``slope * (x - xp[j]) + fp[j]`` (from the right end if that is NaN), fp[j] where
+    x == xp[j] and at the last stamp."""
+    n, m, c = dst_ns.shape[0], src_ns.shape[0], values.shape[1]
+    out = np.empty((n, c))
+    first, last = float(src_ns[0] - origin), float(src_ns[m - 1] - origin)
+    j = 0
+    for i in range(n):
+        x = float(dst_ns[i] - origin)
+        if x < first or x > last:
+            for k in range(c):
+                out[i, k] = np.nan
+            continue
+        while j + 1 < m and float(src_ns[j + 1] - origin) <= x:
+            j += 1
+        xj = float(src_ns[j] - origin)
+        if j == m - 1 or xj == x:
+            for k in range(c):
+                out[i, k] = values[j, k]
+            continue
+        xj1 = float(src_ns[j + 1] - origin)
+        for k in range(c):
+            fj, fj1 = values[j, k], values[j + 1, k]
+            slope = (fj1 - fj) / (xj1 - xj)
+            r = slope * (x - xj) + fj
+            if np.isnan(r):
+                r = slope * (x - xj1) + fj1
+                if np.isnan(r) and fj == fj1:
+                    r = fj
+            out[i, k] = r
+    return out
+
 def warm() -> None:
     """Load (or, on a cold numba cache, compile) every kernel above with the argument types
     the stream stage passes, on a few rows: a fit can do this in a background thread while
@@ -351,3 +388,5 @@ def warm() -> None:
     near_rows(f, centre, 1.0, cols)
     same_near_rows(f, centre, 1.0, keep)
     _gather(w, keep, 3, 6)
+    stamps = np.arange(n, dtype=np.int64)
+    interp_rows(stamps, w, stamps[1:] - 1, int(stamps[0]))

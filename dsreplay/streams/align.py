@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from dsreplay.errors import DataError
 from dsreplay.readers import Series
-from dsreplay.streams._kernels import split_pose
+from dsreplay.streams._kernels import interp_rows, split_pose
 from dsreplay.streams.series import Streams, take_columns
 
 FloatArray = NDArray[np.float64]
@@ -88,6 +88,16 @@ def interp_linear(src_ns: IntArray, values: FloatArray, dst_ns: IntArray, origin
     same = _same_clock(src_ns, dst_ns)
     if same is not None:  # np.interp returns fp[j] where x == xp[j]: the same values, copied
         return np.array(values[same], dtype=np.float64, order="C")
+    n, m = dst_ns.shape[0], src_ns.shape[0]
+    if (n and m > 1 and bool(np.all(src_ns[1:] > src_ns[:-1]))
+            and bool(np.all(dst_ns[1:] >= dst_ns[:-1]))
+            and max(abs(int(src_ns[0]) - origin), abs(int(src_ns[-1]) - origin),
+                    abs(int(dst_ns[0]) - origin), abs(int(dst_ns[-1]) - origin)) < 2**53):
+        # ordered clocks (as the readers give them): every column in one compiled walk
+        return np.asarray(interp_rows(np.ascontiguousarray(src_ns, dtype=np.int64),
+                                      np.ascontiguousarray(values, dtype=np.float64),
+                                      np.ascontiguousarray(dst_ns, dtype=np.int64), origin),
+                          dtype=np.float64)
     x = (dst_ns - origin).astype(np.float64)
     xp = (src_ns - origin).astype(np.float64)
     out = np.empty((dst_ns.shape[0], values.shape[1]), dtype=np.float64)
@@ -197,7 +207,8 @@ def align(inp: AlignInput) -> tuple[Streams, list[str]]:
         for c in have:
             w[:, names.index(c)] = wrench.values[same, wrench.columns.index(c)]
     else:
-        w_i = interp_linear(wrench.t_ns, _cols(wrench, tuple(have)), clock, origin)
+        w_i = interp_linear(wrench.t_ns, wrench.values if whole else _cols(wrench, tuple(have)),
+                            clock, origin)
         if whole:
             w = w_i
         else:
