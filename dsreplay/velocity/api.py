@@ -149,7 +149,8 @@ def _run(t: FloatArray, z: FloatArray, *, sampling: Sampling, n: int, sigma_m: f
     def one(j: int) -> AxisRun:
         r = run_axis(t, z[:, j], n=n, sigma_m=float(sm[j]), sigma_w=float(sw[j]),
                      sampling=sampling, smooth=smooth, fast=config.fast,
-                     regular_tol=config.regular_tol, derivative_offset=derivative_offset)
+                     regular_tol=config.regular_tol, derivative_offset=derivative_offset,
+                     keep_filtered=not smooth)  # only the smoothed states are returned
         if smooth and r.smoothed is not None:  # the filtered states are not used: free them
             r = replace(r, filtered=r.smoothed)
         if into is not None:

@@ -87,8 +87,11 @@ def _steady_cached(n: int, q: float, r: float) -> SteadyState:
 
 def run_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: float,
              sampling: Sampling, smooth: bool, fast: bool, regular_tol: float,
-             derivative_offset: int) -> AxisRun:
-    """Kalman filter (and RTS smoother) of one measured axis z (N,) on clock t (N,)."""
+             derivative_offset: int, keep_filtered: bool = True) -> AxisRun:
+    """Kalman filter (and RTS smoother) of one measured axis z (N,) on clock t (N,).
+
+    ``keep_filtered=False`` with ``smooth``: the filtered states are not kept (the steady-state
+    path smooths them in place; ``filtered`` is then the smoothed states too)."""
     finite = np.isfinite(z)
     if not finite.any():
         raise DataError("an axis has no finite sample")
@@ -130,14 +133,17 @@ def run_axis(t: FloatArray, z: FloatArray, *, n: int, sigma_m: float, sigma_w: f
             _, y = steady_filter(ss, zb, x_prev, out=xf_t[:, M:])
             xs_t = None
             if smooth:
-                xs_t = np.empty((n, N))
-                steady_smoother(ss, xf_t[:, M:], y, out=xs_t[:, M:])
-                xs_t[0, M:] += c
                 head = np.array(xf_t[:, : M + 1].T, order="C")  # a copy, also for n = 1
                 head[M, 0] += c
+                in_place = not keep_filtered  # the filtered states are overwritten
+                xs_t = xf_t if in_place else np.empty((n, N))
+                steady_smoother(ss, xf_t[:, M:], y, out=xs_t[:, M:])
+                xs_t[0, M:] += c
                 end = xs_t[:, M].copy()
                 xs_t[:, : M + 1] = _loops.rts_backward(ones, head, Gh, n, end, M).T
                 xs_t /= D[:, None]
+                if in_place:
+                    return AxisRun(xs_t, xs_t, "steady-state", M, std_f, std_s)
             xf_t[0, M:] += c
             xf_t /= D[:, None]
             return AxisRun(xf_t, xs_t, "steady-state", M, std_f, std_s)
