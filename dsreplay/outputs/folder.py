@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import weakref
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -56,11 +57,17 @@ def current_tables(folder: str | Path) -> bool:
     return b"dsreplay.units" in meta
 
 
+#: Fits read back by :func:`load_folder` (by id; held weakly): their views are drawn from
+#: them as they are, without reading the files a second time.
+_FROM_FILES: weakref.WeakValueDictionary[int, FitResult] = weakref.WeakValueDictionary()
+
+
 def views_source(fr: FitResult, folder: str | Path) -> FitResult:
     """What the views of a fit are drawn from: the fit read back from ``folder``'s Parquet
     files (with its results dictionary), so that ``fit`` and a later ``dsreplay report DIR``
-    draw the same numbers; ``fr`` itself if the folder lacks them."""
-    if not has_tables(folder, results=False):
+    draw the same numbers; ``fr`` itself if the folder lacks them or ``fr`` was read back
+    from files already (:func:`load_folder`)."""
+    if _FROM_FILES.get(id(fr)) is fr or not has_tables(folder, results=False):
         return fr
     back = load_folder(folder, results=fr.results)
     return FitResult(back.config, back.task, back.streams, back.replay, back.analysis,
@@ -254,7 +261,9 @@ def load_folder(folder: str | Path, results: dict[str, Any] | None = None) -> Fi
             raise DataError(f"{d / 'results.json'}: not readable ({err})") from None
         from_json(res)  # the contract's check: a wrong key is one line, not a traceback
     try:
-        return _rebuild(d, res)
+        back = _rebuild(d, res)
+        _FROM_FILES[id(back)] = back
+        return back
     except DsreplayError:
         raise
     except (KeyError, IndexError, TypeError, ValueError) as err:  # tables that do not fit
