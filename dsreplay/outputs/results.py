@@ -398,10 +398,11 @@ def write_results(fr: FitResult, out_dir: str | Path, *, json_file: bool = True
     _submit(out, [functools.partial(write_atomic, paths[name],
                                     functools.partial(_write_table, cols, meta))
                   for name, (cols, meta) in tables.items()])
-    _STAGED[_key(out)] = (fr, tables)
     if json_file:
         wait_written(out)
         paths["results"] = write_text_atomic(out / "results.json", results_json(fr.results))
+    else:  # write_views and finish_results follow: they take the tables from here
+        _STAGED[_key(out)] = (fr, tables)
     return paths
 
 
