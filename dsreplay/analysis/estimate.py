@@ -219,6 +219,10 @@ def one_blas_thread() -> Iterator[None]:
     if _ONE_THREAD["on"] or threadpool_limits is None:
         yield
         return
+    # the limit reaches the BLAS libraries loaded when it is set: scipy's own OpenBLAS comes
+    # with scipy.optimize, which the fits import anyway
+    import scipy.optimize  # noqa: F401
+
     _ONE_THREAD["on"] = True
     try:
         with threadpool_limits(1, user_api="blas"):
