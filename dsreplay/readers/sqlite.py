@@ -56,6 +56,10 @@ FEW = 20_000
 """Messages up to which the wanted channels of a file are read with one query ordered by
 the timestamp index over their time range instead of a pass over every page."""
 
+FEW_RANGE = 200_000
+"""Rows of the bag that time range may span at most (an index walk with a table lookup a
+row: beyond this, one pass over the pages is cheaper)."""
+
 WALK_BUDGET = 300
 """Progress-handler calls (:data:`WALK_STEP` VM steps each) an index walk for a topic's first
 or last time may take before a scan of the table answers instead."""
@@ -284,7 +288,7 @@ class Sqlite3Source(SourceState):
             ids = {tid: key for tid, key in st.ids.items() if key in want}
             if not ids:
                 continue
-            if self._wanted(ids) <= FEW:
+            if self._wanted(ids) <= FEW and self._in_range(ids) <= FEW_RANGE:
                 yield from self._few(st, ids)
                 continue
             after: int | None = None
@@ -314,6 +318,22 @@ class Sqlite3Source(SourceState):
         """Messages the channels of topic ids ``ids`` hold (all files)."""
         keys = set(ids.values())
         return sum(c.count for c in self.channels if c.key in keys)
+
+    def _in_range(self, ids: dict[int, int]) -> float:
+        """Rows of the whole bag expected between the first and last time of the channels
+        of ``ids`` (what an index range over their times walks), from the counts."""
+        keys = set(ids.values())
+        timed = [c for c in self.channels if c.count and c.t_start_ns is not None
+                 and c.t_end_ns is not None]
+        mine = [c for c in timed if c.key in keys]
+        total = sum(c.count for c in self.channels)
+        if not mine or len(mine) < len([c for c in self.channels if c.key in keys]):
+            return float(total)
+        a0, a1 = min(int(c.t_start_ns or 0) for c in timed), max(int(c.t_end_ns or 0)
+                                                                 for c in timed)
+        w0, w1 = min(int(c.t_start_ns or 0) for c in mine), max(int(c.t_end_ns or 0)
+                                                                for c in mine)
+        return total * (w1 - w0 + 1) / (a1 - a0 + 1)
 
     def _few(self, st: _Store, ids: dict[int, int]) -> Iterator[tuple[int, RawPiece]]:
         """A few messages (a metadata topic, a sparse stream): one query ordered by the
