@@ -133,3 +133,26 @@ def float32_scan(v: Any, step: int) -> tuple[Any, Any, Any, Any, Any]:
         for j in range(c):
             d2[j, k] = abs((v[s + 2, j] - v[s + 1, j]) - (v[s + 1, j] - v[s, j]))
     return f32, lo, hi, finite, d2
+
+
+def warm() -> None:
+    """Load every kernel above from numba's cache with the array layouts the outputs pass
+    (contiguous and strided), and make pyarrow's first fixed-size-list array (rerun's
+    ranges and points; 0.1-0.2 s the first time in a process): called by the fit's
+    background warm-up (:mod:`dsreplay.fitting.warmup`) while the log is read."""
+    import pyarrow as pa
+
+    block = np.zeros((64, 3))
+    contiguous = np.ascontiguousarray(block[:, :2])  # (n, 2) C
+    strided = block[:, :2]  # (n, 2) A
+    column = np.zeros(64)
+    edges = np.array([0, 32, 64], dtype=np.int64)
+    for v2 in (contiguous, strided, column.reshape(-1, 1), block[:, 1].reshape(-1, 1)):
+        fixed_bucket_envelope(v2, 10)
+        nan_extremes(v2)
+        float32_scan(v2, 1)
+    edge_bucket_envelope(column, edges)
+    edge_bucket_envelope(block[:, 1], edges)
+    pa.FixedSizeListArray.from_arrays(pa.array(np.zeros(2)), 2)
+    import dsreplay.outputs.folder
+    import dsreplay.outputs.html_report  # noqa: F401
