@@ -308,6 +308,10 @@ def gather(b: NDArray[np.uint8], offsets: I64Array, cid: int
     return (rec["t"].astype(np.int64), off + 31, rec["len"].astype(np.int64) - 22, bad)
 
 
+_Fetched = tuple[bytes | None, str, int, list[tuple[int, RawPiece]] | None]
+"""A chunk's records (or ``None``), a damage note and the bytes it lost, its pieces."""
+
+
 class McapFile:
     """One MCAP file: its records indexed at open, payloads read on demand."""
 
@@ -584,16 +588,15 @@ class McapFile:
                 todo.append(item)
         workers = max(1, min(4, (os.cpu_count() or 1)))
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            ahead: deque[tuple[_Chunk | _Segment, Future[tuple[bytes | None, str, int]] | None]]
-            ahead = deque()
+            ahead: deque[tuple[_Chunk | _Segment, Future[_Fetched] | None]] = deque()
             it = iter(todo)
 
             def submit() -> bool:
                 nxt = next(it, None)
                 if nxt is None:
                     return False
-                fut = (pool.submit(self._decompress, nxt)
-                       if isinstance(nxt, _Chunk) and nxt.compression else None)
+                fut = (pool.submit(self._fetch, nxt, wanted) if isinstance(nxt, _Chunk)
+                       else None)
                 ahead.append((nxt, fut))
                 return True
 
@@ -603,18 +606,41 @@ class McapFile:
             while ahead:
                 item, fut = ahead.popleft()
                 submit()
-                if isinstance(item, _Segment):
+                if isinstance(item, _Segment) or fut is None:
+                    assert isinstance(item, _Segment)
                     yield from self._segment_pieces(item, wanted)
                     continue
-                assert isinstance(item, _Chunk)
-                data, note, nbytes = fut.result() if fut is not None else self._decompress(item)
+                data, note, nbytes, found = fut.result()
                 if data is None:
                     self.damage.add(note, nbytes)
                     for c in wanted:
                         if c in item.index:
                             self.lost[c] = self.lost.get(c, 0) + int(item.index[c][0].shape[0])
                     continue
+                if found is not None:
+                    yield from found
+                    continue
                 yield from self._chunk_pieces(item, data, wanted)
+
+    def _fetch(self, chunk: _Chunk, wanted: set[int]) -> _Fetched:
+        """A chunk decompressed and its wanted messages located (a worker thread: zstd,
+        lz4, pread and crc32 release the GIL). The pieces are ``None`` where a message
+        index entry does not point at a message: the caller then walks the chunk."""
+        data, note, nbytes = self._decompress(chunk)
+        if data is None:
+            return data, note, nbytes, None
+        b = np.frombuffer(data, dtype=np.uint8)
+        found: list[tuple[int, RawPiece]] = []
+        for cid in sorted(wanted):
+            entry = chunk.index.get(cid)
+            if entry is None or entry[0].shape[0] == 0:
+                continue
+            t, start, size, bad = gather(b, entry[1].astype(np.int64), cid)
+            if bad:
+                return data, note, nbytes, None
+            if t.shape[0]:
+                found.append((cid, RawPiece(t, b, start, size)))
+        return data, note, nbytes, found
 
     def _chunk_pieces(self, chunk: _Chunk, data: bytes, wanted: set[int]
                       ) -> Iterator[tuple[int, RawPiece]]:
