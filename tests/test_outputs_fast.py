@@ -266,3 +266,39 @@ def test_columns_of_one_array_are_checked_as_each_alone() -> None:
 
     spans = {tuple(c for c, _ in cols): b.shape for b, cols in _blocks(cols)}
     assert spans[("f1", "f2")] == (n, 2)  # no wider than the columns it holds
+
+
+WARM_CHECK = """
+import json, sys, tempfile, time
+from dsreplay.outputs import _kernels
+from dsreplay.outputs.results import finish_results, write_results, write_views
+_kernels.warm()
+names = ("fixed_bucket_envelope", "edge_bucket_envelope", "nan_extremes", "float32_scan")
+warm = {k: len(getattr(_kernels, k).signatures) for k in names}
+from dsreplay.fitting import fit
+fr = fit(sys.argv[1])
+with tempfile.TemporaryDirectory() as out:
+    t0 = time.perf_counter()
+    write_results(fr, out, json_file=False)
+    write_views(fr, out)
+    finish_results(fr, out, t0)
+print(json.dumps({"warm": warm, "fit": {k: len(getattr(_kernels, k).signatures)
+                                        for k in names}}))
+"""
+
+
+def test_warm_loads_the_kernels_the_outputs_use() -> None:
+    """The fit's background warm-up (``_kernels.warm``) loads the outputs' kernels with the
+    layouts a fit passes them: writing a fit's outputs adds no signature."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.run([sys.executable, "-c", WARM_CHECK,
+                           str(root / "datasets" / "polishing.mcap")], cwd=root,
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["fit"] == got["warm"], got

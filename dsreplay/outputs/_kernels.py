@@ -136,23 +136,27 @@ def float32_scan(v: Any, step: int) -> tuple[Any, Any, Any, Any, Any]:
 
 
 def warm() -> None:
-    """Load every kernel above from numba's cache with the array layouts the outputs pass
-    (contiguous and strided), and make pyarrow's first fixed-size-list array (rerun's
-    ranges and points; 0.1-0.2 s the first time in a process): called by the fit's
+    """Load every kernel above from numba's cache with the arrays the outputs pass them
+    (contiguous or strided, writable or read-only: each a signature of its own), and make
+    pyarrow's first fixed-size-list array (rerun's ranges and points): called by the fit's
     background warm-up (:mod:`dsreplay.fitting.warmup`) while the log is read."""
     import pyarrow as pa
 
+    def variants(a: Any) -> list[Any]:
+        frozen = a.view()
+        frozen.flags.writeable = False
+        return [a, frozen]
+
     block = np.zeros((64, 3))
-    contiguous = np.ascontiguousarray(block[:, :2])  # (n, 2) C
-    strided = block[:, :2]  # (n, 2) A
-    column = np.zeros(64)
     edges = np.array([0, 32, 64], dtype=np.int64)
-    for v2 in (contiguous, strided, column.reshape(-1, 1), block[:, 1].reshape(-1, 1)):
-        fixed_bucket_envelope(v2, 10)
-        nan_extremes(v2)
-        float32_scan(v2, 1)
-    edge_bucket_envelope(column, edges)
-    edge_bucket_envelope(block[:, 1], edges)
+    for base in (np.zeros((64, 2)), block[:, :2]):  # (n, c): C and A
+        for v2 in variants(base):
+            fixed_bucket_envelope(v2, 10)
+            nan_extremes(v2)
+            float32_scan(v2, 1)
+    for base in (np.zeros(64), block[:, 1]):  # (n,): C and A
+        for v in variants(base):
+            edge_bucket_envelope(v, edges)
     pa.FixedSizeListArray.from_arrays(pa.array(np.zeros(2)), 2)
     import dsreplay.outputs.folder
     import dsreplay.outputs.html_report  # noqa: F401
