@@ -110,3 +110,16 @@ def test_warmup_loads_the_kernels_the_fit_uses() -> None:
     assert got["errors"] == []
     assert all(n == 1 for n in got["warm"].values()), got
     assert got["fit"] == got["warm"], got
+
+
+def test_package_names_are_the_functions_whatever_was_imported_first() -> None:
+    """``from dsreplay.adaptation import replay`` is the function even after the submodule of
+    the same name was imported (a lazy package attribute would be the module then)."""
+    code = ("import dsreplay.adaptation.replay, dsreplay.velocity.api, types\n"
+            "from dsreplay.adaptation import replay, make_windows\n"
+            "from dsreplay.velocity import estimate_velocity\n"
+            "assert not any(isinstance(f, types.ModuleType) for f in "
+            "(replay, make_windows, estimate_velocity))\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
