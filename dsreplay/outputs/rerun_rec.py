@@ -343,6 +343,7 @@ class PendingRecording:
         try:
             self._rec.flush()
             data = self._stream.read(flush=True) or b""
+            self._rec.disconnect()  # its rows are encoded: rerun may free them now
             # encoded in memory and written by Python (H8): a full disk is an OSError, not
             # a dying Rust file-writer thread that logs to stderr
             write_atomic(self.target, lambda tmp: tmp.write_bytes(data))

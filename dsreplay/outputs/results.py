@@ -490,6 +490,7 @@ def write_views(fr: FitResult, out_dir: str | Path,
             if progress is not None:
                 progress("html report", 0.95)
             write_html_report(*args, out / "report.html", xdot_d=xd)
+            del src, args, xd  # the views' arrays freed while rerun still encodes (peak RSS)
         finally:
             if pending is not None:
                 pending.result()
