@@ -27,13 +27,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from dsreplay.errors import DataError
 from dsreplay.readers import POSE_COLUMNS, ReadStats, Series
 from dsreplay.readers.model import TF_TYPES
 
 if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
+
     from dsreplay.readers import Log, TimeSource
 
 FloatArray = NDArray[np.float64]
@@ -74,7 +75,7 @@ class Edge:
     quat: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        q = (self.rotation.as_quat() if isinstance(self.rotation, Rotation)
+        q = (self.rotation.as_quat() if hasattr(self.rotation, "as_quat")  # a Rotation
              else np.asarray(self.rotation, dtype=np.float64))
         q = np.ascontiguousarray(q.reshape(-1, 4))
         nn = np.einsum("ij,ij->i", q, q)
@@ -307,6 +308,8 @@ class TfTree:
 
     def rotation(self, frame: str, base: str, t_ns: IntArray) -> Rotation:
         """Rotation base <- ``frame`` at ``t_ns`` (for re-expressing vectors)."""
+        from scipy.spatial.transform import Rotation  # where used: 0.2 s of start-up
+
         return Rotation.from_quat(self.lookup(frame, base, t_ns)[2])
 
     def describe(self) -> list[dict[str, Any]]:

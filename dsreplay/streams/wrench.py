@@ -22,14 +22,15 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from numbers import Real
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.distance import cdist
-from scipy.spatial.transform import Rotation
 
 from dsreplay.readers import Series
+
+if TYPE_CHECKING:  # scipy.spatial is imported where it is used (0.2 s of every start-up)
+    from scipy.spatial.transform import Rotation
 from dsreplay.streams._kernels import (
     block_medians,
     block_spread,
@@ -116,6 +117,8 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float, *, torque: bool =
     m = m[np.isfinite(m).all(axis=1)]
     if m.shape[0] == 0:
         return np.full(6, np.nan), 0
+    from scipy.spatial.distance import cdist
+
     radius = 0.25 * max(gate, 1e-6)
     near = cdist(m, m) <= radius
     # Of the clusters of calm blocks with enough support, the one of least force: a human
