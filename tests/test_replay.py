@@ -294,3 +294,23 @@ def test_truth_errors_only_for_what_the_human_expressed(tmp_path: Path) -> None:
     assert ev_guided["compared"] == list(task.param_names)
     assert set(ev_guided["theta_end"]) == {"centre", "axes", "phi"}
     assert ev_guided["theta_end"]["centre"] > 0.0
+
+
+def test_theta_at_and_mode_at_are_a_zero_order_hold() -> None:
+    """theta_at/mode_at against the definition: theta0 (the first mode) before the first
+    update, then the last update at or before each time."""
+    from types import SimpleNamespace
+
+    from dsreplay.adaptation.replay import ReplayResult
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 40):
+        r = SimpleNamespace(t=np.sort(rng.uniform(0, 10, n)), theta=rng.normal(size=(n, 3)),
+                            theta0=rng.normal(size=3), mode=rng.integers(0, 3, n))
+        times = np.concatenate([rng.uniform(-1, 11, 200), r.t])
+        want = np.array([r.theta[np.flatnonzero(r.t <= s)[-1]] if (r.t <= s).any()
+                         else r.theta0 for s in times])
+        want_mode = np.array([r.mode[np.flatnonzero(r.t <= s)[-1]] if (r.t <= s).any()
+                              else (r.mode[0] if n else 0) for s in times])
+        assert np.array_equal(ReplayResult.theta_at(r, times), want)  # type: ignore[arg-type]
+        assert np.array_equal(ReplayResult.mode_at(r, times), want_mode)  # type: ignore[arg-type]

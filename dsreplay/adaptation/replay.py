@@ -132,14 +132,18 @@ class ReplayResult:
     def theta_at(self, t: FloatArray) -> FloatArray:
         """Theta in force at times ``t`` (zero-order hold; theta0 before the first update)."""
         i = np.searchsorted(self.t, np.asarray(t), side="right") - 1
-        full = np.vstack([self.theta0[None, :], self.theta])
-        return np.asarray(full[i + 1], dtype=np.float64)
+        if not self.theta.shape[0]:
+            return np.broadcast_to(self.theta0, (*i.shape, self.theta0.shape[0])).astype(
+                np.float64)
+        out = np.asarray(self.theta[np.maximum(i, 0)], dtype=np.float64)  # no (U+1, p) copy
+        out[i < 0] = self.theta0
+        return out
 
     def mode_at(self, t: FloatArray) -> NDArray[np.int64]:
         i = np.searchsorted(self.t, np.asarray(t), side="right") - 1
-        first = self.mode[0] if self.mode.size else 0
-        full = np.concatenate([[first], self.mode])
-        return np.asarray(full[i + 1], dtype=np.int64)
+        if not self.mode.size:
+            return np.zeros(i.shape, dtype=np.int64)
+        return np.asarray(self.mode[np.maximum(i, 0)], dtype=np.int64)  # before: the first
 
     def normalized_theta(self) -> FloatArray:
         return self.parameters.normalize(self.theta)
