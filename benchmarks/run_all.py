@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ["bench_replay.py", "bench_velocity.py", "bench_read.py", "bench_analysis.py",
+BENCHES = ["bench_replay.py", "bench_velocity.py", "bench_read.py", "bench_streams.py",
+           "bench_analysis.py",
            "bench_fit.py",
            "bench_simulate.py", "bench_outputs.py", "bench_coverage.py",
            "bench_fleet.py", "bench_tf.py"]
