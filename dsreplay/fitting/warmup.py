@@ -32,7 +32,7 @@ STEPS = ("read", "velocity", "replay", "analysis", "outputs")
 #: Modules of other stages whose ``warm()`` loads their compiled kernels (the stream
 #: stage's are needed first, while the log is still being read), by step.
 STAGE_WARMERS = {"read": ("dsreplay.streams._kernels",),
-                 "outputs": ("dsreplay.outputs._kernels", "dsreplay.outputs._envelope")}
+                 "outputs": ("dsreplay.outputs._kernels",)}
 
 #: From this many samples the thread is joined before the analysis, which may fork worker
 #: processes for long logs (no thread may be mid-import then); such logs take longer to read
