@@ -123,3 +123,50 @@ def test_package_names_are_the_functions_whatever_was_imported_first() -> None:
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+AFTER_READ_CHECK = """
+import json, os, threading, time
+from dsreplay.fitting import resolve
+from dsreplay.fitting import warmup as W
+cfg = resolve([], "polishing", {"adaptation": {"epsilon": 0.1}})
+w = W.Warmup(cfg, lambda: cfg.build_task(("x", "y")), views=False, after_read=True)
+time.sleep(0.3)
+before = dict(w.seconds)
+w.read_done()
+w.ready("analysis")
+# a fork while a step holds the step lock waits for the step to end
+held, order = threading.Event(), []
+def step():
+    with W._STEP:
+        held.set()
+        time.sleep(0.2)
+        order.append("step")
+t = threading.Thread(target=step)
+t.start()
+held.wait()
+pid = os.fork()
+if pid == 0:
+    os._exit(0)
+order.append("fork")
+os.waitpid(pid, 0)
+t.join()
+w.join()
+print(json.dumps({"before": before, "steps": sorted(w.seconds), "errors": sorted(w.errors),
+                  "order": order}))
+"""
+
+
+def test_long_log_warmup_waits_for_the_read_and_forks_wait_for_a_step() -> None:
+    """A long log's background start-up begins only once the log is read (its imports would
+    stall the read's threads), leaves the kernels of the stream stage, the velocity filter and
+    the replay to the main thread, and a fork (the analysis's workers) never happens in the
+    middle of one of its steps."""
+    proc = subprocess.run([sys.executable, "-c", AFTER_READ_CHECK], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["before"] == {}
+    assert got["steps"] == ["analysis", "outputs"]
+    assert got["errors"] == []
+    assert got["order"] == ["step", "fork"]

@@ -337,10 +337,10 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
         progress("reading", 0.0)
     warmup = None
     if warm:
-        from dsreplay.fitting.warmup import Warmup
+        from dsreplay.fitting.warmup import AFTER_READ, Warmup
 
         warmup = Warmup(cfg, functools.partial(cfg.build_task, tuple(s.axes or ("x", "y"))),
-                        views=views)
+                        views=views, after_read=opened.log.message_count >= AFTER_READ)
     stream_cfg = StreamConfig(pose=s.pose, twist=s.twist, wrench=s.wrench,
                               axes=tuple(s.axes or ("x", "y")), time_source=s.time_source,
                               child_frame=s.child_frame, pose_field=s.pose_field,
@@ -351,6 +351,8 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
                               force_threshold=cfg.hyper.force_threshold)
     try:
         streams, report = opened.load(stream_cfg, limits=cfg.streams.limits)
+        if warmup is not None:
+            warmup.read_done()
         load_info = report.to_dict()
         load_info.pop("metadata", None)  # config and truth are reported on their own
         read_s = time.perf_counter() - t0
@@ -359,7 +361,7 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
                          warmup=warmup)
     except BaseException:
         if warmup is not None:  # no thread left importing while the error is reported
-            warmup.join(timeout=5.0)
+            warmup.cancel()
         raise
     timings = {"read": read_s, **{k: v for k, v in fr.timings.items() if k != "read"}}
     fr.timings.clear()

@@ -13,12 +13,17 @@ their modules' own ``warm()`` (:data:`STAGE_WARMERS`).
 The main thread calls :meth:`Warmup.ready` before a stage: it waits until the thread has
 finished that stage's imports, so the two threads never import the same module at the same
 time (no import-lock races), and a stage's time includes whatever it still had to wait for.
+On a long log (:data:`AFTER_READ`) the thread starts once the log is read and prepares only
+the analysis and the outputs, the latter once the analysis's workers are forked; a fork
+waits for the step under way (:data:`_STEP`).
+
 Everything here is best effort: a failure is recorded and the stage imports what it needs
 itself.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -34,10 +39,45 @@ STEPS = ("read", "velocity", "replay", "analysis", "outputs")
 STAGE_WARMERS = {"read": ("dsreplay.streams._kernels",),
                  "outputs": ("dsreplay.outputs._kernels",)}
 
-#: From this many samples the thread is joined before the analysis, which may fork worker
-#: processes for long logs (no thread may be mid-import then); such logs take longer to read
-#: than the thread's work, so the join costs nothing.
-JOIN_BEFORE_ANALYSIS = 100_000
+#: From this many messages in the log the thread starts only once the log is read
+#: (:meth:`Warmup.read_done`), and without the stream stage's step (the read has loaded those
+#: kernels by then). Its imports hold the GIL for about a second (numba, scipy, pyarrow,
+#: rerun): during a long read, which hands chunks between the main thread and the readers'
+#: worker threads, every hand-over then waits for the GIL (the hour's MCAP read in 3.5-5 s
+#: instead of 1.2-1.6 s, same minute); a short log's read is over before that matters, and
+#: there the thread's head start pays.
+AFTER_READ = 200_000
+
+#: The steps an ``after_read`` thread leaves to the main thread: their kernels are needed
+#: at once after the read (handing them over costs more than loading them where they run).
+MAIN_LOADS = frozenset({"read", "velocity", "replay"})
+
+_STEP = threading.RLock()
+"""Held by the thread through each step; a fork (the analysis's worker processes) waits for
+it (:func:`os.register_at_fork`), so that no child starts with an import or numba's compiler
+lock half taken, and the analysis need not wait for the whole thread."""
+
+
+_FORKS: list[float] = [0.0]
+"""perf_counter of the latest fork of this process (0: none yet)."""
+
+#: An ``after_read`` thread's outputs step starts once the analysis has forked its workers and
+#: no fork came for this long [s] (the parent then waits for them without the GIL), or when
+#: the thread is joined.
+FORK_QUIET_S = 0.05
+
+
+def _release_step() -> None:
+    _STEP.release()
+
+
+def _forked() -> None:
+    _FORKS[0] = time.perf_counter()
+    _STEP.release()
+
+
+os.register_at_fork(before=_STEP.acquire, after_in_parent=_forked,
+                    after_in_child=_release_step)
 
 #: The synthetic log the kernels are loaded on: samples and their rate [Hz].
 SAMPLES, RATE = 1500, 500.0
@@ -74,33 +114,49 @@ def _stage_warmers(step: str) -> None:
 class Warmup:
     """The background thread; ``build_task`` and ``config`` are the fit's own.
 
+    ``after_read``: the thread waits for :meth:`read_done` (a long log, :data:`AFTER_READ`).
+
     Attributes:
         seconds: time the thread spent on each step [s].
         errors: the exception of a step that failed, by step (the stage then does the work).
     """
 
-    def __init__(self, config: Any, build_task: Callable[[], Any], *, views: bool) -> None:
+    def __init__(self, config: Any, build_task: Callable[[], Any], *, views: bool,
+                 after_read: bool = False) -> None:
         self.config = config
+        self.after_read = after_read
         self.build_task = build_task
         self.views = views
         self.seconds: dict[str, float] = {}
         self.errors: dict[str, BaseException] = {}
         self._done = {s: threading.Event() for s in STEPS}
+        self._read_done = threading.Event()
+        self._joining = threading.Event()
+        self._cancelled = False
+        self._t_start = time.perf_counter()
         self._streams: Any = None
         self._thread = threading.Thread(target=self._run, name="dsreplay-warmup", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        if self.after_read:
+            self._read_done.wait()
         for step in STEPS:
-            t0 = time.perf_counter()
-            try:
-                _stage_warmers(step)
-                getattr(self, f"_{step}", lambda: None)()
-            except Exception as exc:  # best effort: the stage itself imports what it needs
-                self.errors[step] = exc
-            finally:
-                self.seconds[step] = time.perf_counter() - t0
+            if self.after_read and step == "outputs":
+                self._after_forks()
+            if self._cancelled or (self.after_read and step in MAIN_LOADS):
                 self._done[step].set()
+                continue
+            with _STEP:
+                t0 = time.perf_counter()
+                try:
+                    _stage_warmers(step)
+                    getattr(self, f"_{step}", lambda: None)()
+                except Exception as exc:  # best effort: the stage imports what it needs
+                    self.errors[step] = exc
+                finally:
+                    self.seconds[step] = time.perf_counter() - t0
+                    self._done[step].set()
 
     def _velocity(self) -> None:
         from dataclasses import replace
@@ -138,6 +194,18 @@ class Warmup:
         if self.views:
             import rerun  # noqa: F401
 
+    def _after_forks(self) -> None:
+        """Wait until the analysis's workers are forked (:data:`FORK_QUIET_S`) or a join."""
+        while not self._joining.is_set():
+            last = _FORKS[0]
+            if last > self._t_start and time.perf_counter() - last >= FORK_QUIET_S:
+                return
+            self._joining.wait(FORK_QUIET_S / 2 if last > self._t_start else 0.5)
+
+    def read_done(self) -> None:
+        """The log is read: an ``after_read`` thread begins (see :data:`AFTER_READ`)."""
+        self._read_done.set()
+
     def ready(self, step: str) -> float:
         """Wait until ``step``'s imports are done; the seconds waited."""
         t0 = time.perf_counter()
@@ -145,14 +213,18 @@ class Warmup:
         return time.perf_counter() - t0
 
     def before_analysis(self, samples: int) -> float:
-        """:meth:`ready` for the analysis, or the whole thread joined for a log of at least
-        :data:`JOIN_BEFORE_ANALYSIS` samples; the seconds waited."""
-        if samples < JOIN_BEFORE_ANALYSIS:
-            return self.ready("analysis")
-        t0 = time.perf_counter()
-        self.join()
-        return time.perf_counter() - t0
+        """:meth:`ready` for the analysis (``samples``: kept for the callers; a fork of the
+        analysis waits for the step under way by itself); the seconds waited."""
+        del samples
+        return self.ready("analysis")
+
+    def cancel(self) -> None:
+        """The fit failed: the steps not begun are skipped; wait briefly for the thread."""
+        self._cancelled = True
+        self.join(timeout=5.0)
 
     def join(self, timeout: float | None = None) -> None:
         """Wait for the thread to end (all steps)."""
+        self._read_done.set()
+        self._joining.set()
         self._thread.join(timeout)
