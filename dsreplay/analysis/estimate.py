@@ -16,11 +16,13 @@ the friction direction v/|v| come from Savitzky-Golay filters of the velocity ov
 ``accel_window`` seconds (symmetric: no lag of their own; wide: the acceleration is the
 motion's, not the response to the human's force noise, which the residual also contains and
 which would bias tau towards 0). Theta* (the adapted parameters of the modes active in the
-segment), alpha and the lag terms are found by bounded nonlinear least squares (scipy,
-trust-region reflective with LSMR steps; exact Jacobian columns for the linear terms) on every
-k-th sample, at most ``max_samples``. The first and last ``edge`` seconds (the human's onset and
-release, where the blend is ramping and which look like a lag) are left out, and so are
-samples whose Eq. 8 residual is an outlier (``outlier_sigma`` robust standard deviations).
+segment), alpha and the lag terms are found by bounded nonlinear least squares (a small
+Levenberg-Marquardt solver, :func:`dsreplay.analysis._lsq.bounded_lm`, with scipy's
+trust-region reflective as its reference and fallback; exact Jacobian columns for the linear
+terms) on every k-th sample, at most ``max_samples``. The first and last ``edge`` seconds
+(the human's onset and release, where the blend is ramping and which look like a lag) are
+left out, and so are samples whose Eq. 8 residual is an outlier (``outlier_sigma`` robust
+standard deviations).
 
 Model choice (``model="auto"``): the lag model is used when its lag and friction terms
 (tau, the anisotropy, c) are jointly significant: a Wald test with the HAC covariance below
@@ -83,6 +85,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from dsreplay.analysis._lsq import LSQResult, bounded_lm
 from dsreplay.ds.base import Task
 from dsreplay.ds.params import Parameters
 from dsreplay.errors import ConfigError, DataError
@@ -109,6 +112,10 @@ K_H_RANGE = (1.0, 1e5)
 #: logs the one-step statistic was at least 0.2 times the fitted model's, and at least 0.21
 #: times the quantile wherever the fitted model's exceeded it.
 LAG_PRETEST = 0.1
+#: The fits' solver: ``"lm"`` (:func:`dsreplay.analysis._lsq.bounded_lm`, scipy's
+#: ``least_squares`` where it does not converge) or ``"scipy"`` (``least_squares``, trust-region
+#: reflective, dense steps: the reference).
+SOLVER = {"name": "lm"}
 
 
 @dataclass(frozen=True)
@@ -220,8 +227,9 @@ def one_blas_thread() -> Iterator[None]:
         yield
         return
     # the limit reaches the BLAS libraries loaded when it is set: scipy's own OpenBLAS comes
-    # with scipy.optimize, which the fits import anyway
-    import scipy.optimize  # noqa: F401
+    # with scipy.linalg (which the velocity stage's gains import anyway; the fits' solver is
+    # numpy's, scipy.optimize only its fallback)
+    import scipy.linalg  # noqa: F401
 
     _ONE_THREAD["on"] = True
     try:
@@ -229,6 +237,28 @@ def one_blas_thread() -> Iterator[None]:
             yield
     finally:
         _ONE_THREAD["on"] = False
+
+
+def solve_bounded(resid: Any, jac: Any, z0: FloatArray, lo: FloatArray, hi: FloatArray,
+                  nc: int) -> LSQResult:
+    """min 1/2 ||resid(z)||^2 over lo <= z <= hi with :data:`SOLVER`'s solver. The first
+    ``nc`` parameters are Theta*'s: where the Levenberg-Marquardt solver stops with one of
+    them on a bound (a local minimum a Gauss-Newton step can jump to from a poor start, where
+    trust-region reflective reflects off the bound; or the intent outside the bounds) or does
+    not converge, scipy's solver decides from z0."""
+    if SOLVER["name"] == "lm":
+        res = bounded_lm(resid, jac, z0, lo, hi)
+        width = np.where(np.isfinite(hi[:nc] - lo[:nc]), hi[:nc] - lo[:nc], 1.0)
+        near = np.minimum(res.x[:nc] - lo[:nc], hi[:nc] - res.x[:nc]) <= 1e-3 * width
+        if res.success and not np.any(near):
+            return res
+    from scipy.optimize import least_squares  # here: importing scipy.optimize costs 0.3 s
+
+    sp = least_squares(resid, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                       tr_solver="exact")
+    return LSQResult(np.asarray(sp.x, dtype=np.float64), np.asarray(sp.fun, dtype=np.float64),
+                     np.asarray(sp.jac, dtype=np.float64), bool(sp.success), str(sp.message),
+                     int(sp.nfev), int(sp.njev or 0))
 
 
 # --------------------------------------------------------------------------- covariance
@@ -566,10 +596,7 @@ def _force_fit(task: Task, x: FloatArray, vsm: FloatArray, xddot: FloatArray, vh
     lo = np.concatenate(((lower - offset) / span, [K_H_RANGE[0]], np.full(m + 2, -np.inf)))
     hi = np.concatenate(((upper - offset) / span, [K_H_RANGE[1]], np.full(m + 2, np.inf)))
     z0 = np.clip(np.concatenate((z_kin, [k0], lin[1:])), lo, hi)
-    from scipy.optimize import least_squares  # here: importing scipy.optimize costs 0.3 s
-
-    res = least_squares(resid, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
-                        tr_solver="lsmr")
+    res = solve_bounded(resid, jac, z0, lo, hi, nc)
     cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
     fit = _Fit(np.asarray(res.x, dtype=np.float64), np.asarray(res.fun, dtype=np.float64),
                np.asarray(res.jac, dtype=np.float64), bool(res.success), str(res.message),
@@ -764,10 +791,7 @@ def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
             k = min(start.size, nc + int(fit_alpha))
             z0[:k] = start[:k]
         z0 = np.clip(z0, lo, hi)
-        from scipy.optimize import least_squares  # here: importing scipy.optimize costs 0.3 s
-
-        res = least_squares(resid, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
-                            tr_solver="lsmr")
+        res = solve_bounded(resid, jac, z0, lo, hi, nc)
         cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
         return _Fit(np.asarray(res.x, dtype=np.float64), np.asarray(res.fun, dtype=np.float64),
                     np.asarray(res.jac, dtype=np.float64), bool(res.success), str(res.message),
