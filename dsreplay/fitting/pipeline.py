@@ -314,9 +314,9 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
     (:mod:`dsreplay.fitting.warmup`; ``views``: rerun's too); the result's ``warmup`` is to be
     joined before the outputs. ``timings["read"]`` covers opening the log, its embedded
     configuration resolved and the streams loaded."""
+    t0 = time.perf_counter()  # read: with the stream stage's imports (numba, its kernels)
     from dsreplay.streams.load import StreamConfig
 
-    t0 = time.perf_counter()
     opened = _open_once(path)  # H7: one open for the metadata and the streams
     meta = opened.log.metadata
     embedded = _record_json(meta, CONFIG_RECORD) or {}

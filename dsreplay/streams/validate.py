@@ -36,15 +36,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsreplay.errors import ConfigError, DataError
-from dsreplay.streams._kernels import (
-    magnitude_flags,
-    out_of_range_rows,
-    pose_flags,
-    spikes,
-    wrench_flags,
-)
 from dsreplay.streams.series import Streams
 from dsreplay.validation import Interval, Table, check, check_keys
+
+# the compiled passes (dsreplay.streams._kernels, numba) are imported where they run: the
+# configuration needs Limits at start-up, long before the streams are validated
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -140,6 +136,8 @@ def _spikes(t: FloatArray, x: FloatArray, limits: Limits) -> BoolArray:
     n = t.shape[0]
     if n < 5:
         return np.zeros(n, dtype=bool)
+    from dsreplay.streams._kernels import spikes
+
     return np.asarray(spikes(_f64(t), _f64(x), limits.jump, limits.speed), dtype=bool)
 
 
@@ -209,6 +207,13 @@ def validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None
         DataError: a stream with too little left (fewer than ``min_samples`` pose samples,
             or more than ``max_rejected`` of a stream rejected).
     """
+    from dsreplay.streams._kernels import (
+        magnitude_flags,
+        out_of_range_rows,
+        pose_flags,
+        wrench_flags,
+    )
+
     lim = Limits.from_mapping(limits)
     n0 = streams.n
     t = np.asarray(streams.t, dtype=np.float64)

@@ -31,15 +31,8 @@ from dsreplay.readers import Series
 
 if TYPE_CHECKING:  # scipy.spatial is imported where it is used (0.2 s of every start-up)
     from scipy.spatial.transform import Rotation
-from dsreplay.streams._kernels import (
-    block_medians,
-    block_spread,
-    masked_medians,
-    medians_of,
-    near_rows,
-    same_near_rows,
-)
-from dsreplay.streams.tf import TfTree
+
+    from dsreplay.streams.tf import TfTree  # numba's kernels: imported when a tf is read
 from dsreplay.validation import Interval, NoneValue, Options, Table, Vector, check
 
 FloatArray = NDArray[np.float64]
@@ -99,6 +92,16 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float, *, torque: bool =
                ) -> tuple[FloatArray, int]:
     """Bias (6,) estimated from the quiet periods of ``wrench`` (N, 6) and how many samples
     it rests on (torque NaN where the wrench has none, or with ``torque=False``)."""
+    # compiled passes (numba) imported here: the configuration imports this module at start-up
+    from dsreplay.streams._kernels import (
+        block_medians,
+        block_spread,
+        masked_medians,
+        medians_of,
+        near_rows,
+        same_near_rows,
+    )
+
     n = wrench.shape[0]
     f = wrench[:, :3]
     if n < 4:
