@@ -574,21 +574,30 @@ def _force_fit(task: Task, x: FloatArray, vsm: FloatArray, xddot: FloatArray, vh
     lin, *_ = np.linalg.lstsq(design, force.ravel(), rcond=None)
     k0 = float(np.clip(lin[0], K_H_RANGE[0] * 2, K_H_RANGE[1] / 2))
 
+    last: list[tuple[FloatArray, FloatArray]] = []  # (z, f*) of the latest residual
+
+    def f_star_at(z: FloatArray, th: FloatArray) -> FloatArray:
+        """f(x; Theta*(z)): the residual's, reused by the Jacobian at the same z."""
+        if last and np.array_equal(last[0][0], z):
+            return last[0][1]
+        f = task.velocity_modes(x, th, modes)
+        last[:] = [(z.copy(), f)]
+        return f
+
     def resid(z: FloatArray) -> FloatArray:
-        fs = task.velocity_modes(x, theta_of(z), modes)
+        fs = f_star_at(z, theta_of(z))
         return np.asarray((z[nc] * (fs - vsm)).ravel() + const @ z[nc + 1:] - force.ravel(),
                           dtype=np.float64)
 
     def jac(z: FloatArray) -> FloatArray:
         th = theta_of(z)
-        fs = task.velocity_modes(x, th, modes)
+        fs = f_star_at(z, th)
         out = np.empty((nk * m, z.size))
         dz = 1.5e-8 * np.maximum(1.0, np.abs(z[:nc]))
         moved = np.tile(th, (nc, 1))
         moved[np.arange(nc), cols] += dz * span
         f_moved = velocity_batch(task, x, moved, modes)
-        for j in range(nc):
-            out[:, j] = (z[nc] * (f_moved[j] - fs)).ravel() / dz[j]
+        out[:, :nc] = ((z[nc] * (f_moved - fs)).reshape(nc, -1) / dz[:, None]).T
         out[:, nc] = (fs - vsm).ravel()
         out[:, nc + 1:] = const
         return out
@@ -767,8 +776,7 @@ def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
             moved = np.tile(th, (nc, 1))
             moved[np.arange(nc), cols] += dz * span[cols]
             f_moved = velocity_batch(task, xk, moved, mk)
-            for j in range(nc):
-                out[:, j] = (a * (f_moved[j] - f_star)).ravel() / dz[j]
+            out[:, :nc] = ((a * (f_moved - f_star)).reshape(nc, -1) / dz[:, None]).T
             if fit_alpha:
                 out[:, nc] = (f_star - frk).ravel()
             if lin is not None:
