@@ -64,14 +64,17 @@ def workspace(task: Task, x: FloatArray) -> list[str]:
     Polishing: the motion's centre must lie in the centre's bounds and its half-extent within
     radius * max semi-axis. Attractor tasks: each adapted target's box of bounds must come
     within 5 cm of the positions the robot visits."""
-    if not np.isfinite(x).all():  # the copy only where a row has a gap
-        x = x[np.all(np.isfinite(x), axis=1)]
     if x.shape[0] < 2:
         return []
+    lo_x, hi_x = x.min(axis=0), x.max(axis=0)  # NaN (or inf) where a row has a gap
+    if not (np.isfinite(lo_x).all() and np.isfinite(hi_x).all()):
+        x = x[np.all(np.isfinite(x), axis=1)]  # the copy only where a row has a gap
+        if x.shape[0] < 2:
+            return []
+        lo_x, hi_x = x.min(axis=0), x.max(axis=0)
     p = task.parameters
     names = list(p.names)
     out: list[str] = []
-    lo_x, hi_x = x.min(axis=0), x.max(axis=0)
     if task.settings.get("ds") == "polishing":
         centre = 0.5 * (lo_x + hi_x)
         half = 0.5 * float(np.max(hi_x - lo_x))
@@ -137,11 +140,14 @@ def wrench_bias(analysis: Analysis, streams: Streams, threshold: float,
     f = f[np.all(np.isfinite(f), axis=1)]
     if f.shape[0] < 10:
         return []
+    floor = max(1.0, 0.2 * threshold)
+    # a bias is there all the time: even the quietest tenth of the samples carries it (the
+    # cheaper test first: it settles the usual log, whose quiet force is near zero)
+    if float(np.quantile(np.linalg.norm(f, axis=1), 0.1)) <= floor:
+        return []
     med = np.median(f, axis=0)
     norm = float(np.linalg.norm(med))
-    floor = max(1.0, 0.2 * threshold)
-    # a bias is there all the time: even the quietest tenth of the samples carries it
-    if norm <= floor or float(np.quantile(np.linalg.norm(f, axis=1), 0.1)) <= floor:
+    if norm <= floor:
         return []
     fix = (f"set {key} (the sensor's offset)" if key else
            "subtract the sensor's offset from the wrench before fitting")
