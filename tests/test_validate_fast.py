@@ -805,6 +805,18 @@ def test_quiet_bias_is_bit_identical(n: int, rate: float) -> None:
         assert nq == ref_nq and (np.isnan(b[3:]).all() or n < 4)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_pair_distances_are_cdists_bit_for_bit(seed: int) -> None:
+    """quiet_bias's distances between calm blocks without scipy.spatial: cdist's values."""
+    rng = np.random.default_rng(seed)
+    for n, cols in ((1, 3), (2, 3), (57, 3), (400, 3), (90, 1), (90, 6)):
+        scale = 10.0 ** rng.uniform(-8, 8)
+        m = rng.standard_normal((n, cols)) * scale + rng.standard_normal(cols) * scale * 50
+        if seed % 2:
+            m = np.round(m, 2)  # ties: equal rows, distances exactly zero
+        assert np.array_equal(new_wrench.pair_distances(m), cdist(m, m))
+
+
 def test_gap_stats_is_bit_identical() -> None:
     rng = np.random.default_rng(4)
     for n in (1, 2, 3, 4, 5, 100, 101, 5000):

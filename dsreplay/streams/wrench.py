@@ -88,6 +88,18 @@ def check_options(frame: Any = "auto", bias: Any = "none", tool_mass: Any = None
     return frame, b, m, com
 
 
+def pair_distances(m: FloatArray) -> FloatArray:
+    """Euclidean distances between the rows of ``m`` (k, c): scipy's ``cdist(m, m)`` bit for
+    bit (the squares summed column after column, then the root), without importing
+    scipy.spatial (0.2 s of every fit) for it; tests/test_validate_fast.py holds both equal."""
+    d = m[:, 0, None] - m[None, :, 0]
+    s: FloatArray = d * d
+    for j in range(1, m.shape[1]):
+        d = m[:, j, None] - m[None, :, j]
+        s += d * d
+    return np.sqrt(s, out=s)
+
+
 def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float, *, torque: bool = True
                ) -> tuple[FloatArray, int]:
     """Bias (6,) estimated from the quiet periods of ``wrench`` (N, 6) and how many samples
@@ -120,10 +132,8 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float, *, torque: bool =
     m = m[np.isfinite(m).all(axis=1)]
     if m.shape[0] == 0:
         return np.full(6, np.nan), 0
-    from scipy.spatial.distance import cdist
-
     radius = 0.25 * max(gate, 1e-6)
-    near = cdist(m, m) <= radius
+    near = pair_distances(m) <= radius
     # Of the clusters of calm blocks with enough support, the one of least force: a human
     # who holds a steady push for most of the log forms a dense cluster too, but nobody
     # touching the robot is the calm state nearest zero (a bias shifts every state alike).
