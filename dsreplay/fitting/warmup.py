@@ -1,14 +1,15 @@
 """Start-up work of ``dsreplay fit`` done in a background thread while the log is read.
 
 A fit needs numba's compiled kernels (velocity, replay; loaded from numba's on-disk cache),
-scipy.linalg (the steady-state Kalman gains), scipy.optimize (the batch estimate), pyarrow and
-rerun (the outputs). Imported on the main thread when each stage first needs it they add up to
-about a second before the first result; here one daemon thread imports them, stage by stage,
-while the main thread reads the log (decompression, file reads and numpy decoding release the
-GIL, and a second core is there). The kernels are loaded by running the real velocity filter
-and replay on a three-second synthetic log, so exactly the signatures the fit uses are loaded
-(nothing compiles unless numba's cache is cold); the stream and output stages' kernels by
-their modules' own ``warm()`` (:data:`STAGE_WARMERS`).
+scipy.linalg (the steady-state Kalman gains), scipy.special (the batch estimate's
+intervals), pyarrow and rerun (the outputs). Imported on the main thread when each stage
+first needs it they add up to about a second before the first result; here one daemon
+thread imports them, stage by stage, while the main thread reads the log (decompression,
+file reads and numpy decoding release the GIL, and a second core is there). The kernels are
+loaded by running the real velocity filter and replay on a three-second synthetic log, so
+exactly the signatures the fit uses are loaded (nothing compiles unless numba's cache is
+cold); the stream and output stages' kernels by their modules' own ``warm()``
+(:data:`STAGE_WARMERS`).
 
 The main thread calls :meth:`Warmup.ready` before a stage: it waits until the thread has
 finished that stage's imports, so the two threads never import the same module at the same
@@ -181,13 +182,16 @@ class Warmup:
             replay(task, self._streams, self.config.hyper, task.parameters)
 
     def _analysis(self) -> None:
-        import scipy.optimize  # noqa: F401  (the batch estimate)
+        # the batch estimate's intervals and tests; its solver is numpy's (scipy.optimize, 0.4 s
+        # with the scipy.spatial it imports, only where a fit stops on a bound: not here)
+        import scipy.special  # noqa: F401
 
     def _outputs(self) -> None:
         import pyarrow as pa
         import pyarrow.parquet
 
-        pa.array(np.zeros(1))  # pyarrow's own lazy imports (its pandas shim)
+        if self.views:  # pyarrow's own lazy imports (its pandas shim, 0.2-0.4 s): the views'
+            pa.array(np.zeros(1))  # recording imports pandas; the tables alone do not
         from dsreplay.fitting.pipeline import package_versions
 
         package_versions()
