@@ -170,3 +170,32 @@ def test_long_log_warmup_waits_for_the_read_and_forks_wait_for_a_step() -> None:
     assert got["steps"] == ["analysis", "outputs"]
     assert got["errors"] == []
     assert got["order"] == ["step", "fork"]
+
+
+def imported_modules(*args: str, code: str | None = None) -> set[str]:
+    """Every module (full dotted name) imported by ``python -m dsreplay ARGS`` or ``-c CODE``."""
+    cmd = [sys.executable, "-X", "importtime",
+           *(["-c", code] if code is not None else ["-m", "dsreplay", *args])]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "NO_COLOR": "1"}, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return {line.rsplit("|", 1)[1].strip() for line in proc.stderr.splitlines()
+            if line.startswith("import time:") and "|" in line}
+
+
+def test_the_configuration_imports_no_compiler() -> None:
+    """What the command imports before the fit begins (the configuration, with the stream
+    stage's Limits and wrench options) leaves numba to the stages that run kernels."""
+    got = imported_modules(code="import dsreplay.cli.main\n"
+                                "from dsreplay.fitting import parse_set, resolve\n"
+                                "resolve([], 'polishing', parse_set(['adaptation.epsilon=0.1']))")
+    assert not {m.split(".")[0] for m in got} & {"numba", "llvmlite", "scipy"}
+
+
+def test_a_fit_of_the_sample_imports_no_optimiser(tmp_path: Path) -> None:
+    """The batch estimate's solver is numpy's and the wrench's quiet clusters are found with
+    numpy: a fit whose estimates stay inside their bounds imports neither scipy.optimize nor
+    scipy.spatial (0.4 s together)."""
+    got = imported_modules("fit", str(SAMPLE), "--out", str(tmp_path / "a"), "-q")
+    assert not got & {"scipy.optimize", "scipy.spatial"}, sorted(got & {"scipy.optimize",
+                                                                        "scipy.spatial"})
