@@ -143,3 +143,75 @@ def test_existing_file_is_replaced_atomically(polishing_fit: FitResult, tmp_path
     _write(polishing_fit, tmp_path)
     assert target.read_bytes()[:3] != b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["recording.rrd"]
+
+
+def _content(path: Path) -> list[tuple[str, bool, list[str], Any]]:
+    """Every chunk's entity, static flag, columns and values, in the order of the file; row
+    ids, log_time and the stream's start time left out (rerun draws them from the clock)."""
+    out = []
+    for ch in RrdReader(path).stream():
+        rb = ch.to_record_batch()
+        keep = [n for n in rb.schema.names if "RowId" not in n
+                and n not in ("RecordingInfo:start_time", "log_time")]  # rerun's clock
+        out.append((ch.entity_path, ch.is_static, keep,
+                    [rb.column(n).to_pylist() for n in keep]))
+    return out
+
+
+def test_pipe_sink_writes_the_stream_sinks_recording(polishing_fit: FitResult,
+                                                     tmp_path: Path) -> None:
+    """rerun's file sink into a pipe (the fast path) gives the recording the in-memory
+    binary stream gives (the reference): the same chunks, columns and values, a footer, the
+    blueprint."""
+    import warnings
+
+    from dsreplay.outputs import rerun_rec
+
+    fr = polishing_fit
+    args = (fr.task, fr.streams, fr.replay, fr.analysis, fr.results)
+    assert rerun_rec._pipe_available()
+    ref = write_recording(*args, tmp_path / "stream.rrd", sink="stream")
+    fast = write_recording(*args, tmp_path / "pipe.rrd", sink="pipe")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a file without its footer warns
+        a, b = _content(ref), _content(fast)
+        assert RrdReader(fast).blueprints()
+    assert [c[:3] for c in a] == [c[:3] for c in b]
+    assert a == b
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe.rrd", "stream.rrd"]
+
+
+def test_pipe_sink_full_disk_is_an_oserror(polishing_fit: FitResult, tmp_path: Path) -> None:
+    """A file that cannot grow (RLIMIT_FSIZE, as a full disk) is an OSError of the call, the
+    old file stays, no temporary is left, and rerun neither hangs nor writes to stderr."""
+    import pickle
+    import subprocess
+    import sys
+
+    fr = polishing_fit
+    data = tmp_path / "fit.pkl"
+    data.write_bytes(pickle.dumps((fr.task, fr.streams, fr.replay, fr.analysis, fr.results)))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "recording.rrd").write_bytes(b"old")
+    code = (
+        "import pickle, resource, signal, sys\n"
+        "from pathlib import Path\n"
+        "import rerun\n"
+        "from dsreplay.outputs.rerun_rec import write_recording\n"
+        f"args = pickle.loads(Path({str(data)!r}).read_bytes())\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))\n"
+        "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+        "try:\n"
+        f"    write_recording(*args, Path({str(out)!r}), sink='pipe')\n"
+        "except OSError as err:\n"
+        "    print('OSError', err.errno)\n"
+        "    sys.exit(0)\n"
+        "sys.exit(3)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, check=False)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("OSError 27"), r.stdout
+    assert r.stderr == "", r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["recording.rrd"]
+    assert (out / "recording.rrd").read_bytes() == b"old"

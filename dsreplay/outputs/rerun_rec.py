@@ -39,7 +39,9 @@ own (``Streams.t0``), not the time of the fit.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import threading
 import uuid
 from collections.abc import Sequence
@@ -72,6 +74,15 @@ ROBOT_POINT_RATE = 25.0
 TRAJECTORY_POINTS = 20000
 #: Rows per chunk sent: smaller chunks let the file sink encode while we send.
 CHUNK_ROWS = 100_000
+#: How the encoded recording reaches its file: ``"pipe"``, rerun's file sink writing into a
+#: pipe that a Python thread copies to the file (rerun encodes as the rows arrive, and a full
+#: disk is a Python OSError; Linux, where ``/proc/self/fd`` reopens the pipe); ``"stream"``,
+#: rerun's in-memory binary stream, read whole once every row is sent (the reference, and
+#: where there is no ``/proc``). Both give the same recording (tests/test_rerun.py).
+SINK = "pipe"
+#: Pipe buffer asked for (Linux caps it at /proc/sys/fs/pipe-max-size, 1 MiB by default):
+#: fewer wake-ups of the copying thread.
+PIPE_BYTES = 1 << 20
 
 COLORS = {
     "real": (31, 119, 180), "desired": (255, 127, 14), "raw": (160, 160, 160),
@@ -319,22 +330,95 @@ def _send_snapshots(rec: Any, task: Task, snaps: list[DSSnapshot], bounds: Float
 
 def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
                     results: dict[str, Any], path: str | Path, *,
-                    xdot_d: FloatArray | None = None) -> Path:
+                    xdot_d: FloatArray | None = None, sink: str = SINK) -> Path:
     """Write the rerun recording of a fit to ``path`` (a ``.rrd`` file, or a folder: then
     ``path/recording.rrd``), atomically. Returns the file's path. ``xdot_d``: the
-    :func:`~dsreplay.outputs.html_report.desired_velocity` if it is computed already."""
+    :func:`~dsreplay.outputs.html_report.desired_velocity` if it is computed already;
+    ``sink``: :data:`SINK`."""
     return start_recording(task, streams, result, analysis, results, path,
-                           xdot_d=xdot_d).result()
+                           xdot_d=xdot_d, sink=sink).result()
+
+
+def _pipe_available() -> bool:
+    return hasattr(os, "pipe") and Path("/proc/self/fd").is_dir()
+
+
+class _PipeCopy:
+    """The read end of a pipe copied to ``target`` (atomically) in a thread. The pipe is read
+    to its end whatever happens to the file, so rerun's writer never blocks nor fails (a
+    failing rerun file sink logs to stderr and its flush hangs); the file's error is raised
+    by :meth:`wait`."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = target
+        self.read_fd, self.write_fd = os.pipe()
+        with contextlib.suppress(OSError, AttributeError):
+            import fcntl
+
+            fcntl.fcntl(self.write_fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+        self.aborted = False
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="dsreplay-rrd-copy",
+                                         daemon=True)
+        self._thread.start()
+
+    @property
+    def path(self) -> str:
+        """The pipe's write end as a path rerun's file sink can open."""
+        return f"/proc/self/fd/{self.write_fd}"
+
+    def close_write(self) -> None:
+        """Our own copy of the write end closed (rerun has its own once ``save`` returned):
+        the copy ends when rerun closes its file."""
+        if self.write_fd >= 0:
+            os.close(self.write_fd)
+            self.write_fd = -1
+
+    def _copy(self, tmp: Path) -> None:
+        failed: BaseException | None = None
+        with open(tmp, "wb", buffering=0) as dst:
+            while True:
+                chunk = os.read(self.read_fd, PIPE_BYTES)
+                if not chunk:
+                    break
+                if failed is None:
+                    try:
+                        dst.write(chunk)
+                    except OSError as err:  # keep draining: rerun must reach its end
+                        failed = err
+        if failed is not None:
+            raise failed
+        if self.aborted:
+            raise RuntimeError("the recording was not finished")
+
+    def _run(self) -> None:
+        try:
+            write_atomic(self.target, self._copy)
+        except BaseException as err:  # handed to wait()
+            self._error = err
+            with contextlib.suppress(OSError):
+                while os.read(self.read_fd, PIPE_BYTES):
+                    pass
+        finally:
+            os.close(self.read_fd)
+
+    def wait(self) -> None:
+        self.close_write()
+        self._thread.join()
+        if self._error is not None and not self.aborted:
+            raise self._error
 
 
 class PendingRecording:
     """A recording whose rows are all sent: rerun encodes them (without the GIL) and the file
     is written, in a thread, while the caller goes on; :meth:`result` waits for it."""
 
-    def __init__(self, target: Path, rec: Any, stream: Any) -> None:
+    def __init__(self, target: Path, rec: Any, stream: Any,
+                 copy: _PipeCopy | None = None) -> None:
         self.target = target
         self._rec: Any = rec
         self._stream: Any = stream
+        self._copy = copy
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._finish, name="dsreplay-rrd", daemon=True)
         self._thread.start()
@@ -342,6 +426,10 @@ class PendingRecording:
     def _finish(self) -> None:
         try:
             self._rec.flush()
+            if self._copy is not None:  # rerun's file sink: its file closed, then copied out
+                self._rec.disconnect()
+                self._copy.wait()
+                return
             data = self._stream.read(flush=True) or b""
             self._rec.disconnect()  # its rows are encoded: rerun may free them now
             # encoded in memory and written by Python (H8): a full disk is an OSError, not
@@ -368,9 +456,9 @@ class PendingRecording:
 
 def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
                     results: dict[str, Any], path: str | Path, *,
-                    xdot_d: FloatArray | None = None) -> PendingRecording:
+                    xdot_d: FloatArray | None = None, sink: str = SINK) -> PendingRecording:
     """:func:`write_recording` up to the encoding: every row sent, the encoding and the atomic
-    write under way in a thread (:class:`PendingRecording`)."""
+    write under way in a thread (:class:`PendingRecording`). ``sink``: :data:`SINK`."""
     import rerun as rr
 
     target = Path(path)
@@ -398,7 +486,22 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
     has_pe = bool(analysis.pe_series) and np.size(analysis.pe_series.get("t", [])) > 0
 
     rec = rr.RecordingStream("dsreplay", recording_id=rec_id)
-    stream = rr.binary_stream(recording=rec)
+    copy: _PipeCopy | None = None
+    stream: Any = None
+    if sink == "pipe" and _pipe_available():
+        copy = _PipeCopy(target)
+        try:
+            rec.save(copy.path)  # rerun opens its own end of the pipe here
+        except BaseException:
+            copy.aborted = True
+            copy.wait()
+            rec.disconnect()
+            del rec
+            _sweep_recordings()
+            raise
+        copy.close_write()
+    else:
+        stream = rr.binary_stream(recording=rec)
     try:
         rec.send_blueprint(_blueprint(task, has_pe), make_active=False, make_default=True)
         start = float(streams.t0) + (float(streams.t[0]) if streams.n else 0.0)
@@ -497,11 +600,15 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
                              positions=x[robot]))
         _send_snapshots(rec, task, snaps, bounds)
     except BaseException:
+        if copy is not None:
+            copy.aborted = True
         rec.disconnect()
+        if copy is not None:
+            copy.wait()
         del stream, rec
         _sweep_recordings()
         raise
-    return PendingRecording(target, rec, stream)
+    return PendingRecording(target, rec, stream, copy)
 
 
 def _sweep_recordings() -> None:
