@@ -15,7 +15,10 @@ threads) and the load average beside them (the outputs use threads: on a loaded 
 the wall time is the CPU time the others leave), then each step alone, one after another.
 
     .venv/bin/python benchmarks/bench_outputs.py [outputs] [recording] [html] [sweep]
-        [--cache /tmp/dsreplay-bench]
+        [--cache /tmp/dsreplay-bench] [--sink pipe|stream]
+
+``--sink stream``: the recording through rerun's in-memory binary stream, as before the
+pipe sink (``dsreplay.outputs.rerun_rec.SINK``), to time both in the same minute.
 """
 
 from __future__ import annotations
@@ -221,6 +224,12 @@ def main(argv: list[str]) -> None:
     if "--cache" in argv:
         i = argv.index("--cache")
         cache = Path(argv[i + 1])
+        argv = argv[:i] + argv[i + 2:]
+    if "--sink" in argv:  # the recording's sink (rerun_rec.SINK): pipe, or stream (before)
+        i = argv.index("--sink")
+        from dsreplay.outputs import rerun_rec
+
+        rerun_rec.SINK = argv[i + 1]
         argv = argv[:i] + argv[i + 2:]
     which = argv or ["outputs", "recording", "html", "sweep"]
     if "outputs" in which:

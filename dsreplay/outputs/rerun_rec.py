@@ -330,11 +330,11 @@ def _send_snapshots(rec: Any, task: Task, snaps: list[DSSnapshot], bounds: Float
 
 def write_recording(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
                     results: dict[str, Any], path: str | Path, *,
-                    xdot_d: FloatArray | None = None, sink: str = SINK) -> Path:
+                    xdot_d: FloatArray | None = None, sink: str | None = None) -> Path:
     """Write the rerun recording of a fit to ``path`` (a ``.rrd`` file, or a folder: then
     ``path/recording.rrd``), atomically. Returns the file's path. ``xdot_d``: the
     :func:`~dsreplay.outputs.html_report.desired_velocity` if it is computed already;
-    ``sink``: :data:`SINK`."""
+    ``sink``: :data:`SINK` if None."""
     return start_recording(task, streams, result, analysis, results, path,
                            xdot_d=xdot_d, sink=sink).result()
 
@@ -456,9 +456,10 @@ class PendingRecording:
 
 def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis: Analysis,
                     results: dict[str, Any], path: str | Path, *,
-                    xdot_d: FloatArray | None = None, sink: str = SINK) -> PendingRecording:
+                    xdot_d: FloatArray | None = None, sink: str | None = None
+                    ) -> PendingRecording:
     """:func:`write_recording` up to the encoding: every row sent, the encoding and the atomic
-    write under way in a thread (:class:`PendingRecording`). ``sink``: :data:`SINK`."""
+    write under way in a thread (:class:`PendingRecording`). ``sink``: :data:`SINK` if None."""
     import rerun as rr
 
     target = Path(path)
@@ -488,7 +489,7 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
     rec = rr.RecordingStream("dsreplay", recording_id=rec_id)
     copy: _PipeCopy | None = None
     stream: Any = None
-    if sink == "pipe" and _pipe_available():
+    if (SINK if sink is None else sink) == "pipe" and _pipe_available():
         copy = _PipeCopy(target)
         try:
             rec.save(copy.path)  # rerun opens its own end of the pipe here
