@@ -284,10 +284,12 @@ class _Opened:
     digest: Any
 
     def load(self, config: Any, *, limits: Any = None) -> tuple[Streams, Any]:
-        from dsreplay.streams.load import load_log
+        from dsreplay.streams.load import prepare_streams, read_streams
 
-        try:
-            return load_log(self.log, config, sha256=self.digest.result(), limits=limits)
+        try:  # load_log's two stages, the digest awaited only once the readers are done
+            read = read_streams(self.log, config)
+            return prepare_streams(self.log, config, read, sha256=self.digest.result(),
+                                   limits=limits)
         finally:
             self.log.close()
 
