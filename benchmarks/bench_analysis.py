@@ -8,7 +8,9 @@ once, then :func:`dsreplay.analysis.analyze` followed by
 :func:`dsreplay.analysis.diagnostics.diagnose` is timed with ``workers=1`` and ``workers=2``
 (two forked processes; the default ``workers=0`` picks 2 where the work pays and a core is
 idle), alternating, wall and CPU (this process and its reaped children). The batch
-estimates of both runs are compared: the workers must not change a single number.
+estimates of both runs are compared: the workers must not change a single number. Then the
+analysis once with scipy's ``least_squares`` (the estimate's reference solver) and once with
+its Levenberg-Marquardt solver: CPU of both and the largest difference of Theta*.
 
     .venv/bin/python benchmarks/bench_analysis.py [--cache /tmp/dsreplay-bench] [--repeat 2]
 """
@@ -110,6 +112,25 @@ def main() -> None:
               f"per segment (target <= {TARGET_S:.1f} s: "
               f"{'OK' if wall <= TARGET_S else 'MISSED'}; ratio {wall / TARGET_S:.2f})")
     print(f"  the workers change no estimate: {'OK' if same else 'MISSED'}")
+    # the estimate's Levenberg-Marquardt solver against its reference, scipy's least_squares
+    from dsreplay.analysis import estimate as est
+
+    cfg = replace(captured["cfg"], workers=1)
+    solved: dict[str, tuple[float, float, list[Any]]] = {}
+    for name in ("scipy", "lm"):
+        est.SOLVER["name"] = name
+        c0, t0 = _cpu(), time.perf_counter()
+        an = analyze(captured["task"], captured["streams"], captured["result"], cfg)
+        solved[name] = (time.perf_counter() - t0, _cpu() - c0, [s.estimate for s in an.segments])
+    est.SOLVER["name"] = "lm"
+    worst = max((float(np.nanmax(np.abs(a.theta_star - b.theta_star) / a.theta_star_ci))
+                 for a, b in zip(solved["scipy"][2], solved["lm"][2], strict=True)
+                 if a is not None and b is not None), default=0.0)
+    print(f"  analyze with scipy's least_squares (the reference) {solved['scipy'][0]:.2f} s wall, "
+          f"{solved['scipy'][1]:.2f} s CPU; with the Levenberg-Marquardt solver "
+          f"{solved['lm'][0]:.2f} s wall, {solved['lm'][1]:.2f} s CPU (ratio "
+          f"{solved['scipy'][1] / max(solved['lm'][1], 1e-9):.2f}); Theta* within "
+          f"{worst:.4f} of its half-width (<= 0.05: {'OK' if worst <= 0.05 else 'MISSED'})")
     print(f"(load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
           f"{os.cpu_count()} CPUs; the target is for a quiet machine)")
 
