@@ -53,3 +53,29 @@ def test_slices_select_what_the_masks_did() -> None:
     expect = {k for k, rep in enumerate(analysis.segments) if rep.estimate is not None
               and rep.estimate.rms_residual > POOR_FIT * rms[k]}
     assert flagged == expect
+
+
+def test_column_by_column_reductions_equal_numpys() -> None:
+    """The workspace check's extremes and the bias check's force norm, column by column,
+    are numpy's own x.min/max(axis=0) and np.linalg.norm(axis=1), to the bit (gaps too)."""
+    from dsreplay.analysis.diagnostics import _column_extremes, workspace
+    from dsreplay.ds.registry import make_task
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(5000, 2)) * rng.lognormal(0.0, 3.0, (5000, 2))
+    lo, hi = _column_extremes(x)
+    assert np.array_equal(lo, x.min(axis=0)) and np.array_equal(hi, x.max(axis=0))
+    x[17, 1] = np.nan
+    lo, hi = _column_extremes(x)
+    assert np.isnan(lo[1]) and np.isnan(hi[1]) and lo[0] == x[:, 0].min()
+    f = rng.normal(size=(5000, 3)) * rng.lognormal(0.0, 3.0, (5000, 3))
+    sq = f[:, 0] * f[:, 0]
+    for k in (1, 2):
+        sq = sq + f[:, k] * f[:, k]
+    assert np.array_equal(np.sqrt(sq), np.linalg.norm(f, axis=1))
+    # a motion far outside the centre's bounds is named, with or without a gap row
+    task = make_task("polishing", {}, ("x", "y"))
+    far = np.column_stack((np.full(100, 5.0), np.zeros(100)))
+    assert any("cx" in w for w in workspace(task, far))
+    far[3] = np.nan
+    assert any("cx" in w for w in workspace(task, far))
