@@ -37,6 +37,8 @@ def test_slices_select_what_the_masks_did() -> None:
     # a bias of 6 N on x wherever nobody pushes (under the gate)
     biased = streams.wrench.copy()
     biased[streams.force_norm <= threshold, 0] += 6.0
+    quiet_rows = np.flatnonzero(streams.force_norm <= threshold)
+    biased[quiet_rows[:40:7], 1] = np.nan  # gaps in the quiet wrench: left out by both
     streams = replace(streams, wrench=biased)
     analysis = replace(analysis, segments=[
         replace(rep, estimate=replace(rep.estimate, rms_residual=10.0))

@@ -146,9 +146,12 @@ def wrench_bias(analysis: Analysis, streams: Streams, threshold: float,
             quiet &= ~sel
     w = streams.wrench
     ncol = min(3, w.shape[1])
-    for k in range(ncol):  # the finite rows, column by column (one gather below, not two)
-        quiet &= np.isfinite(w[:, k])
-    f = w[quiet, :ncol]
+    f = w.take(np.flatnonzero(quiet), axis=0)[:, :ncol]  # take: 2x faster than w[quiet]
+    finite = np.isfinite(f[:, 0])
+    for k in range(1, ncol):  # the finite rows, column by column
+        finite &= np.isfinite(f[:, k])
+    if not finite.all():  # the second copy only where the wrench has a gap
+        f = f[finite]
     if f.shape[0] < 10:
         return []
     floor = max(1.0, 0.2 * threshold)
