@@ -72,8 +72,10 @@ TIMELINE = "time"
 ROBOT_POINT_RATE = 25.0
 #: Points of the static whole-trajectory line.
 TRAJECTORY_POINTS = 20000
-#: Rows per chunk sent: smaller chunks let the file sink encode while we send.
-CHUNK_ROWS = 100_000
+#: Rows per chunk sent: smaller chunks let the file sink encode while we send (1 h at 500 Hz:
+#: 25 000 leaves 0.09 s of encoding after the last row, 100 000 0.12-0.15 s; the file 0.1 %
+#: larger).
+CHUNK_ROWS = 25_000
 #: How the encoded recording reaches its file: ``"pipe"``, rerun's file sink writing into a
 #: pipe that a Python thread copies to the file (rerun encodes as the rows arrive, and a full
 #: disk is a Python OSError; Linux, where ``/proc/self/fd`` reopens the pipe); ``"stream"``,
