@@ -215,3 +215,24 @@ def test_pipe_sink_full_disk_is_an_oserror(polishing_fit: FitResult, tmp_path: P
     assert r.stderr == "", r.stderr
     assert sorted(p.name for p in out.iterdir()) == ["recording.rrd"]
     assert (out / "recording.rrd").read_bytes() == b"old"
+
+
+def test_pipe_sink_error_while_sending_leaves_the_old_file(polishing_fit: FitResult,
+                                                           tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    """An error while the rows are sent is raised as it is; the pipe's copy ends (no hang),
+    no temporary is left and the old recording stays."""
+    from dsreplay.outputs import rerun_rec
+
+    def broken(*_: Any) -> None:
+        raise ValueError("a snapshot cannot be drawn")
+
+    monkeypatch.setattr(rerun_rec, "_send_snapshots", broken)
+    fr = polishing_fit
+    (tmp_path / "recording.rrd").write_bytes(b"old")
+    with pytest.raises(ValueError, match="snapshot"):
+        write_recording(fr.task, fr.streams, fr.replay, fr.analysis, fr.results, tmp_path,
+                        sink="pipe")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["recording.rrd"]
+    assert (tmp_path / "recording.rrd").read_bytes() == b"old"
