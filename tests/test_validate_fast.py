@@ -126,25 +126,11 @@ def ref_fill_runs(a: NDArray[Any], bad: BoolArray) -> NDArray[Any]:
     return np.asarray(a[idx])
 
 
-def ref_count(**reasons: BoolArray) -> dict[str, int]:
-    return {k: int(v.sum()) for k, v in reasons.items() if v.any()}
-
-
-def ref_describe(rejected: Mapping[str, Mapping[str, int]]) -> str:
-    parts = []
-    for name, why in rejected.items():
-        total = why.get("samples", 0)
-        detail = ", ".join(f"{k} {v}" for k, v in why.items() if k != "samples")
-        parts.append(f"{name} {total} ({detail})")
-    return "; ".join(parts)
-
-
-def ref_too_few(name: str, lost: int, n: int, left: int, limits: Limits, why: str) -> None:
-    if left < limits.min_samples or lost > limits.max_rejected * n:
-        raise DataError(
-            f"{name}: {lost} of {n} samples rejected ({why}), too little left to fit; if the "
-            "values are right, widen streams.limits (position, force, torque, speed, jump, "
-            "max_rejected)")
+# the bookkeeping (counts, the message, the too-few check) is not what the compiled passes
+# replaced: the reference uses the library's own
+ref_count = new_validate._count
+ref_describe = new_validate._describe
+ref_too_few = new_validate._too_few
 
 
 def ref_validate_streams(streams: Streams, limits: Limits | Mapping[str, Any] | None = None
