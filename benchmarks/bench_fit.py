@@ -53,8 +53,14 @@ def log_path(cache: Path, fmt: str) -> Path:
 def ensure_log(cache: Path, fmt: str) -> Path:
     """The hour log of ``fmt``, written once (bench_replay's ellipse, a push every minute)."""
     path = log_path(cache, fmt)
-    if path.exists():
-        return path
+    if not path.exists():
+        write_hour(path, format=fmt)
+    return path
+
+
+def write_hour(path: Path, **write_options: Any) -> None:
+    """bench_replay's hour (pose + wrench at 500 Hz) written to ``path`` (``write_log``'s
+    options: ``format``, ``mcap_compression``, ...)."""
     from bench_replay import hour_log
 
     from dsreplay.writers import TopicData, write_log
@@ -66,8 +72,7 @@ def ensure_log(cache: Path, fmt: str) -> Path:
                   "lwr_base"),
         TopicData(WRENCH, "geometry_msgs/msg/WrenchStamped", t,
                   {"force": s.wrench[:, :3], "torque": s.wrench[:, 3:]}, "lwr_base"),
-    ], format=fmt)  # type: ignore[arg-type]
-    return path
+    ], **write_options)
 
 
 def run_fit(log: Path, out: Path, extra: list[str] | None = None) -> dict[str, Any]:

@@ -51,22 +51,11 @@ def ensure(cache: Path, fmt: str) -> Path:
     path = log_path(cache, fmt)
     if path.exists():
         return path
-    from bench_fit import ensure_log
+    from bench_fit import ensure_log, write_hour
 
     if fmt != "mcap-lz4":
         return Path(ensure_log(cache, fmt))
-    from bench_replay import hour_log
-
-    from dsreplay.writers import TopicData, write_log
-
-    s = hour_log()
-    t = 1_700_000_000.0 + s.t
-    write_log(path, [
-        TopicData(POSE, "geometry_msgs/msg/PoseStamped", t, {"position": s.position},
-                  "lwr_base"),
-        TopicData(WRENCH, "geometry_msgs/msg/WrenchStamped", t,
-                  {"force": s.wrench[:, :3], "torque": s.wrench[:, 3:]}, "lwr_base"),
-    ], format="mcap", mcap_compression="lz4")
+    write_hour(path, format="mcap", mcap_compression="lz4")
     return path
 
 
