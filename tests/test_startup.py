@@ -172,6 +172,28 @@ def test_long_log_warmup_waits_for_the_read_and_forks_wait_for_a_step() -> None:
     assert got["order"] == ["step", "fork"]
 
 
+NO_READ_DONE_CHECK = """
+from dsreplay.fitting import resolve
+from dsreplay.fitting import warmup as W
+cfg = resolve([], "polishing", {"adaptation": {"epsilon": 0.1}})
+w = W.Warmup(cfg, lambda: cfg.build_task(("x", "y")), views=False, after_read=True)
+w.ready("velocity")
+w.ready("analysis")
+w.join()
+print(sorted(w.seconds))
+"""
+
+
+def test_a_stage_that_never_said_read_done_does_not_hang() -> None:
+    """A caller that skips :meth:`Warmup.read_done` (e.g. a stage run on streams it loaded
+    itself) is past the read when it asks for a stage: the thread goes on, nothing waits
+    forever (a full-suite run once hung there)."""
+    proc = subprocess.run([sys.executable, "-c", NO_READ_DONE_CHECK], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().splitlines()[-1] == "['analysis', 'outputs']"
+
+
 def imported_modules(*args: str, code: str | None = None) -> set[str]:
     """Every module (full dotted name) imported by ``python -m dsreplay ARGS`` or ``-c CODE``."""
     cmd = [sys.executable, "-X", "importtime",

@@ -211,8 +211,12 @@ class Warmup:
         self._read_done.set()
 
     def ready(self, step: str) -> float:
-        """Wait until ``step``'s imports are done; the seconds waited."""
+        """Wait until ``step``'s imports are done; the seconds waited.
+
+        A stage that asks is past the read: an ``after_read`` thread still waiting for
+        :meth:`read_done` is let go here, so a caller that never said so cannot hang."""
         t0 = time.perf_counter()
+        self._read_done.set()
         self._done[step].wait()
         return time.perf_counter() - t0
 
