@@ -32,6 +32,7 @@ from bench_fit import FORMATS, ensure_log  # noqa: E402
 
 from dsreplay.fitting.config import resolve  # noqa: E402
 from dsreplay.fitting.pipeline import CONFIG_RECORD, _record_json  # noqa: E402
+from dsreplay.fitting.pipeline import stream_config as fit_stream_config  # noqa: E402
 from dsreplay.readers import Log, open_log  # noqa: E402
 from dsreplay.streams.load import (  # noqa: E402
     ReadStage,
@@ -56,21 +57,7 @@ def stream_config(log: Log, sets: dict[str, dict[str, Any]]) -> tuple[StreamConf
     """The StreamConfig and limits ``dsreplay fit`` builds for this log."""
     embedded = _record_json(log.metadata, CONFIG_RECORD) or {}
     cfg = resolve([embedded], None, sets)
-    s = cfg.streams
-    extras = {k: v for k, v in (("theta", s.theta), ("mode", s.mode), ("xdot_d", s.xdot_d))
-              if v}
-    if not extras and embedded:
-        extras = {"theta": "/dsreplay/theta", "mode": "/dsreplay/mode",
-                  "xdot_d": "/dsreplay/xdot_d"}
-    sc = StreamConfig(pose=s.pose, twist=s.twist, wrench=s.wrench,
-                      axes=tuple(s.axes or ("x", "y")), time_source=s.time_source,
-                      child_frame=s.child_frame, pose_field=s.pose_field,
-                      twist_field=s.twist_field, wrench_field=s.wrench_field, extras=extras,
-                      pose_frame=s.pose_frame, base_frame=s.base_frame,
-                      wrench_frame=s.wrench_frame, wrench_bias=s.wrench_bias,
-                      tool_mass=s.tool_mass, tool_com=s.tool_com,
-                      force_threshold=cfg.hyper.force_threshold)
-    return sc, cfg.streams.limits
+    return fit_stream_config(cfg, embedded), cfg.streams.limits
 
 
 def _stage(log: Log, sc: StreamConfig, read: ReadStage, limits: Any) -> None:

@@ -306,6 +306,28 @@ def _open_once(path: str | Path) -> _Opened:
     return _Opened(open_log(path), digest)
 
 
+
+def stream_config(cfg: Any, embedded: Mapping[str, Any] | None) -> Any:
+    """The :class:`~dsreplay.streams.load.StreamConfig` a fit loads with, from the resolved
+    ``cfg``; a log that embeds dsreplay's configuration has its Θ/mode/ẋ_d topics read too."""
+    from dsreplay.streams.load import StreamConfig
+
+    s = cfg.streams
+    extras = {k: v for k, v in (("theta", s.theta), ("mode", s.mode), ("xdot_d", s.xdot_d))
+              if v}
+    if not extras and embedded:
+        extras = {"theta": "/dsreplay/theta", "mode": "/dsreplay/mode",
+                  "xdot_d": "/dsreplay/xdot_d"}
+    return StreamConfig(pose=s.pose, twist=s.twist, wrench=s.wrench,
+                        axes=tuple(s.axes or ("x", "y")), time_source=s.time_source,
+                        child_frame=s.child_frame, pose_field=s.pose_field,
+                        twist_field=s.twist_field, wrench_field=s.wrench_field,
+                        extras=extras, pose_frame=s.pose_frame, base_frame=s.base_frame,
+                        wrench_frame=s.wrench_frame, wrench_bias=s.wrench_bias,
+                        tool_mass=s.tool_mass, tool_com=s.tool_com,
+                        force_threshold=cfg.hyper.force_threshold)
+
+
 def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
         task: str | None = None, sets: Mapping[str, Any] | None = None,
         command: list[str] | None = None, progress: Progress | None = None,
@@ -317,8 +339,6 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
     joined before the outputs. ``timings["read"]`` covers opening the log, its embedded
     configuration resolved and the streams loaded."""
     t0 = time.perf_counter()  # read: with the stream stage's imports (numba, its kernels)
-    from dsreplay.streams.load import StreamConfig
-
     opened = _open_once(path)  # H7: one open for the metadata and the streams
     meta = opened.log.metadata
     embedded = _record_json(meta, CONFIG_RECORD) or {}
@@ -330,11 +350,6 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
         return fit_demonstrations([path], config_layers=config_layers, task=task, sets=sets,
                                   command=command, progress=progress, demonstration=False)
     s = cfg.streams
-    extras = {k: v for k, v in (("theta", s.theta), ("mode", s.mode), ("xdot_d", s.xdot_d))
-              if v}
-    if not extras and embedded:
-        extras = {"theta": "/dsreplay/theta", "mode": "/dsreplay/mode",
-                  "xdot_d": "/dsreplay/xdot_d"}
     if progress:
         progress("reading", 0.0)
     warmup = None
@@ -343,14 +358,7 @@ def fit(path: str | Path, *, config_layers: Iterable[Mapping[str, Any]] = (),
 
         warmup = Warmup(cfg, functools.partial(cfg.build_task, tuple(s.axes or ("x", "y"))),
                         views=views, after_read=opened.log.message_count >= AFTER_READ)
-    stream_cfg = StreamConfig(pose=s.pose, twist=s.twist, wrench=s.wrench,
-                              axes=tuple(s.axes or ("x", "y")), time_source=s.time_source,
-                              child_frame=s.child_frame, pose_field=s.pose_field,
-                              twist_field=s.twist_field, wrench_field=s.wrench_field,
-                              extras=extras, pose_frame=s.pose_frame, base_frame=s.base_frame,
-                              wrench_frame=s.wrench_frame, wrench_bias=s.wrench_bias,
-                              tool_mass=s.tool_mass, tool_com=s.tool_com,
-                              force_threshold=cfg.hyper.force_threshold)
+    stream_cfg = stream_config(cfg, embedded)
     try:
         streams, report = opened.load(stream_cfg, limits=cfg.streams.limits)
         if warmup is not None:
