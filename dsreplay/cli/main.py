@@ -1008,9 +1008,18 @@ def app_for(args: list[str]) -> typer.Typer:
 def main() -> None:
     """``python -m dsreplay``: the app (:func:`app_for`), then :func:`fast_exit`.
 
-    ``dsreplay fit`` runs without Python's cyclic garbage collector (:data:`NO_GC`)."""
+    ``dsreplay fit`` runs without Python's cyclic garbage collector (:data:`NO_GC`) and
+    with glibc's heap reusing its freed arrays
+    (:data:`~dsreplay.fitting.fleet.FIT_MMAP_THRESHOLD`)."""
     if sys.argv[1:2] == ["fit"]:
         no_gc()
+        from dsreplay.fitting.fleet import (
+            FIT_MMAP_THRESHOLD,
+            FIT_TRIM_THRESHOLD,
+            malloc_thresholds,
+        )
+
+        malloc_thresholds(FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD)
     try:
         app_for(sys.argv[1:])()
     except SystemExit as exc:

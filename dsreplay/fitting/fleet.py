@@ -282,6 +282,13 @@ M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
 FLEET_MMAP_THRESHOLD, FLEET_TRIM_THRESHOLD = 4 << 20, 8 << 20
 _GLIBC_MMAP_THRESHOLD = 128 << 10
 """glibc's initial mmap threshold, fixed once any threshold is set (as Dask's is)."""
+FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD = 64 << 20, 128 << 20
+"""The thresholds of a ``dsreplay fit`` process (set by the command line): arrays up to
+64 MiB from the heap, trimmed past 128 MiB free. glibc's own rule maps every block above
+its dynamic threshold (at most 32 MiB) anew and unmaps it on free, so each of the hour
+log's many 14-43 MB temporaries is a fresh, zeroed mapping: 225-255 k page faults and
+1.4-2.7 s of system time per fit, against 138-147 k and 0.6-0.8 s with these, for 90-140 MB
+more peak RSS (1.28-1.33 GB). Blocks above 64 MiB (an 8 h log's arrays) are mapped as before."""
 
 
 def malloc_thresholds(mmap_threshold: int, trim_threshold: int) -> bool:
