@@ -59,12 +59,14 @@ def _profiler(dask_worker: Any) -> list[bool]:
             if name in ("profile", "profile-cycle")]
 
 
-def _warm_state(plugin_name: str, dask_worker: Any) -> dict[str, Any]:
-    plugin = dask_worker.plugins.get(plugin_name)
+def _warm_state(prefix: str, dask_worker: Any) -> dict[str, Any]:
+    plugins = [p for name, p in dask_worker.plugins.items() if name.startswith(prefix)]
+    tuning = fleet._TUNED.get(id(dask_worker))
     return {"warmed": dict(fleet._WARMED), "profiler": _profiler(dask_worker),
             "numba": "numba" in sys.modules, "pyarrow": "pyarrow.parquet" in sys.modules,
-            "plugin_seconds": getattr(plugin, "seconds", None),
-            "trim": getattr(plugin, "trim", None),
+            "plugins": len(plugins),
+            "plugin_seconds": getattr(plugins[0], "seconds", None) if plugins else None,
+            "trim": getattr(tuning, "trim", None),
             "env_trim": os.environ.get("MALLOC_TRIM_THRESHOLD_")}
 
 
@@ -102,7 +104,7 @@ def test_plugin_warms_each_worker_and_resumes_its_profiler(cluster: Any, logs: P
         assert ("dsreplay.outputs.results", "fleet_job", False) in state["warmed"]
         assert state["numba"] and state["pyarrow"]
         assert state["profiler"] == [False, False]
-        assert state["plugin_seconds"] is not None
+        assert state["plugins"] == 1 and state["plugin_seconds"] is not None
         if sys.platform.startswith("linux") and (state["env_trim"] or "").isdigit():
             # the nanny's MALLOC_TRIM_THRESHOLD_ (Dask's default): glibc's thresholds replaced
             assert state["trim"] == int(state["env_trim"])
@@ -113,6 +115,23 @@ def test_plugin_warms_each_worker_and_resumes_its_profiler(cluster: Any, logs: P
     for name in ("a", "b"):
         got = json.loads((tmp_path / name / "results.json").read_text())
         assert got["segments"] and abs(got["segments"][0]["theta_star"][0] - STAR[0]) < 0.03
+
+
+def test_two_runs_on_one_cluster_keep_the_profiler_paused_until_both_end(
+        cluster: Any) -> None:
+    """Two fleet runs' plugins (two names) on the same workers: the first to end leaves the
+    profiler paused for the other; the last one restores it."""
+    with distributed.Client(cluster) as client:
+        assert all(v == [True, True] for v in client.run(_profiler).values())
+        names = [f"{fleet.PLUGIN_NAME}-test-{i}" for i in range(2)]
+        for name in names:
+            client.register_plugin(fleet.worker_plugin(fleet_job, FleetOptions(report=False)),
+                                   name=name)
+        assert all(v == [False, False] for v in client.run(_profiler).values())
+        client.unregister_worker_plugin(names[0])
+        assert all(v == [False, False] for v in client.run(_profiler).values())
+        client.unregister_worker_plugin(names[1])
+        assert all(v == [True, True] for v in client.run(_profiler).values())
 
 
 def test_cli_on_a_scheduler_address(cluster: Any, logs: Path, tmp_path: Path) -> None:

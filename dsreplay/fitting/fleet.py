@@ -20,6 +20,7 @@ import sys
 import tempfile
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -180,10 +181,11 @@ def run_fleet(paths: Sequence[Path], out_root: str | Path, job: Job,
         plugin = None
         try:
             if tune:  # every worker (and any that joins later), before the first log
+                name = f"{PLUGIN_NAME}-{uuid.uuid4().hex[:12]}"  # one per run: see tune_worker
                 with contextlib.suppress(Exception):  # best effort: the logs run without it
                     client.register_plugin(  # type: ignore[no-untyped-call]
-                        worker_plugin(job, opts, warm=warm), name=PLUGIN_NAME)
-                    plugin = PLUGIN_NAME
+                        worker_plugin(job, opts, warm=warm), name=name)
+                    plugin = name
             futures = [client.submit(json_job, job, log, out, opts,
                                      key=f"dsreplay-fit-{i}-{out}", pure=False)
                        for i, (log, out) in enumerate(todo)]
@@ -197,7 +199,7 @@ def run_fleet(paths: Sequence[Path], out_root: str | Path, job: Job,
         finally:
             if plugin is not None:  # the workers' profiler back on (a shared cluster's)
                 with contextlib.suppress(Exception):
-                    client.unregister_worker_plugin(PLUGIN_NAME)  # type: ignore[no-untyped-call]
+                    client.unregister_worker_plugin(plugin)  # type: ignore[no-untyped-call]
             if not isinstance(scheduler, Client):
                 client.close()  # type: ignore[no-untyped-call]
     elif executor == "local":
@@ -220,8 +222,9 @@ def run_fleet(paths: Sequence[Path], out_root: str | Path, job: Job,
                         for r, t in zip(results, todo, strict=True)])
 
 
-#: The name the fleet's worker plugin is registered under (one per cluster: a second run
-#: replaces it, its warm-up then a no-op in a worker already warmed).
+#: The prefix of the names the fleet's worker plugin is registered under (one name per run,
+#: so that two runs on one cluster do not remove each other's plugin; a second run's warm-up
+#: is a no-op in a worker already warmed).
 PLUGIN_NAME = "dsreplay-fleet"
 
 #: The synthetic log a worker's warm-up fits: seconds and rate [Hz].
@@ -328,8 +331,6 @@ def worker_plugin(job: Job, options: FleetOptions | None = None, *, warm: bool =
 
         def __init__(self) -> None:
             self.job, self.options, self.warm = job, options, warm
-            self.paused: list[str] = []
-            self.trim: int | None = None
             self.seconds = 0.0
 
         def __reduce__(self) -> Any:  # sent to the workers as its arguments
@@ -338,31 +339,65 @@ def worker_plugin(job: Job, options: FleetOptions | None = None, *, warm: bool =
         async def setup(self, worker: Any) -> None:
             import asyncio
 
-            for name in ("profile", "profile-cycle"):
-                pc = worker.periodic_callbacks.get(name)
-                if pc is not None and pc.is_running():
-                    pc.stop()
-                    self.paused.append(name)
-            trim = os.environ.get("MALLOC_TRIM_THRESHOLD_", "")
-            if trim.isdigit() and malloc_thresholds(FLEET_MMAP_THRESHOLD,
-                                                     FLEET_TRIM_THRESHOLD):
-                self.trim = int(trim)
+            tune_worker(worker)
             if self.warm:
                 loop = asyncio.get_running_loop()
                 self.seconds = await loop.run_in_executor(None, warm_worker, self.job,
                                                           self.options)
 
         def teardown(self, worker: Any) -> None:
-            for name in self.paused:
-                pc = worker.periodic_callbacks.get(name)
-                if pc is not None and not pc.is_running():
-                    pc.start()
-            self.paused.clear()
-            if self.trim is not None:
-                malloc_thresholds(_GLIBC_MMAP_THRESHOLD, self.trim)
-                self.trim = None
+            untune_worker(worker)
 
     return FleetPlugin()
+
+
+@dataclass
+class _Tuning:
+    """What :func:`tune_worker` changed in one worker, and how many fleet runs hold it."""
+
+    runs: int = 0
+    paused: list[str] = field(default_factory=list)
+    trim: int | None = None
+
+
+_TUNED: dict[int, _Tuning] = {}
+"""Per worker (``id`` of the Dask ``Worker``) of this process: its tuning's holders."""
+
+
+def tune_worker(worker: Any) -> None:
+    """Pause ``worker``'s profiler and set its malloc thresholds (see :func:`worker_plugin`)
+    for one more fleet run: the first run to hold the worker changes it, later ones count."""
+    state = _TUNED.setdefault(id(worker), _Tuning())
+    state.runs += 1
+    if state.runs > 1:
+        return
+    for name in ("profile", "profile-cycle"):
+        pc = worker.periodic_callbacks.get(name)
+        if pc is not None and pc.is_running():
+            pc.stop()
+            state.paused.append(name)
+    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_", "")
+    if trim.isdigit() and malloc_thresholds(FLEET_MMAP_THRESHOLD, FLEET_TRIM_THRESHOLD):
+        state.trim = int(trim)
+
+
+def untune_worker(worker: Any) -> None:
+    """One fleet run lets go of ``worker``: the last one restores what
+    :func:`tune_worker` changed (two runs on one cluster: the profiler stays paused until
+    both are done)."""
+    state = _TUNED.get(id(worker))
+    if state is None:
+        return
+    state.runs -= 1
+    if state.runs > 0:
+        return
+    del _TUNED[id(worker)]
+    for name in state.paused:
+        pc = worker.periodic_callbacks.get(name)
+        if pc is not None and not pc.is_running():
+            pc.start()
+    if state.trim is not None:
+        malloc_thresholds(_GLIBC_MMAP_THRESHOLD, state.trim)
 
 
 def json_job(job: Job, log: str, out_dir: str, options: FleetOptions) -> str:
