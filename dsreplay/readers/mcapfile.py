@@ -17,7 +17,6 @@ import contextlib
 import mmap
 import os
 import struct
-import zlib
 from collections import deque
 from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -59,6 +58,32 @@ _MSG_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_ti
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed_size, crc
 
 _INDEX_DTYPE = np.dtype([("t", "<u8"), ("o", "<u8")])
+
+try:  # ISA-L's CRC-32: zlib's checksum (tests/test_read_crc.py holds them equal), by vector
+    # carry-less multiplies, 10-20x faster; both release the GIL on large buffers
+    from isal.isal_zlib import crc32
+except ImportError:  # pragma: no cover - isal is a dependency; zlib's is the reference
+    from zlib import crc32
+
+_CRC_BLOCK = 1 << 20
+"""Bytes of the data section checked at a time (:func:`file_crc`)."""
+
+
+def file_crc(fd: int, end: int) -> int:
+    """CRC-32 of bytes ``0 .. end`` of the open file ``fd`` (an MCAP data section), read
+    through one reused buffer: no copy of the data section in fresh memory and no mapped
+    pages left in this process's RSS; a file shorter than ``end`` gives the CRC of what
+    there is (which then differs)."""
+    buf = bytearray(min(max(end, 0), _CRC_BLOCK))
+    view = memoryview(buf)
+    value, at = 0, 0
+    while at < end:
+        got = os.preadv(fd, [view[: min(len(buf), end - at)]], at)
+        if got <= 0:
+            break
+        value = crc32(view[:got], value)
+        at += got
+    return value
 
 
 class _MalformedError(Exception):
@@ -440,7 +465,7 @@ class McapFile:
                     self.attachments += 1
                 elif op == OP_DATA_END:
                     crc = _Buf(mm, body, end).u32()
-                    if crc and zlib.crc32(mm[:pos]) != crc:
+                    if crc and file_crc(self._fd, pos) != crc:
                         self.damage.add(f"{self.path.name}: the data section (bytes 0..{pos}) "
                                         "fails its CRC check: a record in it is damaged", 0)
                 elif op == OP_FOOTER:
@@ -501,7 +526,7 @@ class McapFile:
         raw = os.pread(self._fd, chunk.avail, chunk.rec_start)
         try:
             data = decompress(chunk.compression, raw, chunk.usize, partial=chunk.truncated)
-            if chunk.crc and not chunk.truncated and zlib.crc32(data) != chunk.crc:
+            if chunk.crc and not chunk.truncated and crc32(data) != chunk.crc:
                 return None, (f"{self.path.name}: chunk at byte {chunk.pos} fails its CRC check "
                               "(damaged); its messages are dropped"), chunk.avail
             return data, "", 0
@@ -769,4 +794,5 @@ def _schema_text(schema: McapSchema | None) -> str:
         return ""
 
 
-__all__ = ["MAGIC", "McapFile", "McapSource", "decompress", "gather", "walk_chunk"]
+__all__ = ["MAGIC", "McapFile", "McapSource", "crc32", "decompress", "file_crc", "gather",
+           "walk_chunk"]
