@@ -8,10 +8,15 @@
 
 ``--fit`` times the read stage as ``dsreplay fit`` runs it instead (``timing_s["read"]``:
 the open, the configuration, the streams read and prepared, with the background start-up
-loading numba meanwhile): :func:`dsreplay.fitting.fit` with ``warm=True`` in a fresh process,
-stopped by its progress callback where the velocity stage begins; wall, CPU of every thread
-and CPU of the main thread (the median of ``--repeat`` runs: a fit is not best-of), against
-``FIT_TARGET_S``.
+loading numba meanwhile): :func:`dsreplay.fitting.fit` with ``warm=True`` in a fresh process
+set up as the command line sets up a fit (OpenBLAS on one thread, no cyclic garbage
+collector, glibc's heap thresholds: :func:`cli_environment`), stopped by its progress
+callback where the velocity stage begins; wall, CPU of every thread and CPU of the main
+thread (the median of ``--repeat`` runs: a fit is not best-of), against ``FIT_TARGET_S``.
+``--prewarm`` loads the stream stage's compiled kernels (and numba) before the timed part:
+the read's own share, apart from numba's start-up.
+
+    .venv/bin/python benchmarks/bench_read.py --fit --prewarm --format ros1 --repeat 5
 
 The logs are ``--cache``/fit_hour_500Hz_<format> (bench_fit's; written once if absent, never
 rewritten). Each run is a fresh subprocess (so its peak RSS is the read's own); the figures
@@ -43,8 +48,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
 FORMATS = ("mcap", "ros2-mcap", "ros1", "ros2-sqlite3")
 TARGET_S = 0.8
-FIT_TARGET_S = 1.1
-"""The hour MCAP fit's read stage (issue 10 round 3; it was 1.7-2.0 s in bench_fit)."""
+FIT_TARGET_S = 1.0
+"""The hour fit's read stage in every format (issue 10 round 4; 1.55-2.06 s in the MCAP fit,
+1.1 s was round 3's target)."""
 BASELINE_CPU_S = {"mcap": 1.95, "ros2-mcap": 0.86, "ros1": 0.91, "ros2-sqlite3": 7.26}
 """CPU seconds of the same read before this benchmark's targets (2026-12-15, this machine)."""
 
@@ -109,6 +115,26 @@ def one(path: Path, decoder: str, container: str) -> dict[str, Any]:
             "decoders": sorted({s.stats.decoder for s in out}), "source": source}
 
 
+def cli_environment() -> None:
+    """This process as ``dsreplay fit`` runs (:func:`dsreplay.cli.main.main`): no cyclic
+    garbage collector, glibc's heap thresholds of a fit (OpenBLAS' single thread is set by
+    :func:`run` in the environment, before numpy is imported)."""
+    import gc
+
+    from dsreplay.fitting.fleet import FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD, malloc_thresholds
+
+    gc.disable()
+    malloc_thresholds(FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD)
+
+
+def prewarm() -> None:
+    """The stream stage's compiled kernels loaded (numba started), as the fit's first
+    warm-up step does (:data:`dsreplay.fitting.warmup.STAGE_WARMERS`)."""
+    from dsreplay.fitting.warmup import _stage_warmers
+
+    _stage_warmers("read")
+
+
 class _StopError(Exception):
     """Raised by the progress callback where the fit's read stage is over."""
 
@@ -133,11 +159,16 @@ def one_fit(path: Path) -> dict[str, Any]:
 
 
 def run(path: Path, decoder: str = "auto", container: str = "bulk",
-        fit_stage: bool = False) -> dict[str, Any]:
-    """:func:`one` (or :func:`one_fit`) in a subprocess, with its peak RSS [MB]."""
+        fit_stage: bool = False, warm: bool = False) -> dict[str, Any]:
+    """:func:`one` (or :func:`one_fit`, after :func:`prewarm` with ``warm``) in a
+    subprocess, with its peak RSS [MB]."""
     cmd = [sys.executable, __file__, "--one", str(path), "--decoder", decoder,
-           "--container", container, *(["--fit"] if fit_stage else [])]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+           "--container", container, *(["--fit"] if fit_stage else []),
+           *(["--prewarm"] if warm else [])]
+    env = dict(os.environ)
+    if fit_stage:  # as the command line sets it (dsreplay/cli/__init__.py)
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     _pid, status, usage = os.wait4(proc.pid, 0)
     out = proc.stdout.read().decode() if proc.stdout else ""
     if os.waitstatus_to_exitcode(status):
@@ -160,11 +191,17 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="also write the figures here")
     ap.add_argument("--fit", action="store_true",
                     help="time the read stage inside dsreplay fit (see the module's text)")
+    ap.add_argument("--prewarm", action="store_true",
+                    help="with --fit: the stream kernels (numba) loaded before the timing")
     ap.add_argument("--one", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--decoder", default="auto", help=argparse.SUPPRESS)
     ap.add_argument("--container", default="bulk", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
+        if args.fit:
+            cli_environment()
+            if args.prewarm:
+                prewarm()
         print(json.dumps(one_fit(args.one) if args.fit
                          else one(args.one, args.decoder, args.container)))
         return
@@ -215,11 +252,13 @@ def main() -> None:
 def fit_stage(args: argparse.Namespace, formats: list[str]) -> None:
     """``--fit``: the read stage inside the fit, per format (medians of ``--repeat``)."""
     results: dict[str, Any] = {"cpus": os.cpu_count(), "target_s": FIT_TARGET_S}
-    print(f"the read stage of dsreplay fit on 1 h at 500 Hz; target {FIT_TARGET_S} s wall")
+    print(f"the read stage of dsreplay fit on 1 h at 500 Hz; target {FIT_TARGET_S} s wall"
+          + (" (numba and the stream kernels loaded before)" if args.prewarm else ""))
     for fmt in formats:
         path = ensure(args.cache, fmt)
         load0 = os.getloadavg()[0]
-        runs = [run(path, fit_stage=True) for _ in range(max(1, args.repeat))]
+        runs = [run(path, fit_stage=True, warm=args.prewarm)
+                for _ in range(max(1, args.repeat))]
         med = {k: sorted(r[k] for r in runs)[len(runs) // 2]
                for k in ("wall_s", "cpu_s", "main_cpu_s")}
         r = {**med, "min_wall_s": min(x["wall_s"] for x in runs), "load": load0,
