@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,10 @@ import pytest
 from dsreplay.adaptation import Hyperparameters
 from dsreplay.ds import make_task
 from dsreplay.sim.kinematic import KinematicConfig, KinematicLog, interactions, simulate_kinematic
+
+# the suite runs numba's JIT kernels (tests/test_aot.py and tests/test_startup.py turn the
+# kernels compiled ahead of time on where they test them: dsreplay.aot)
+os.environ.setdefault("DSREPLAY_AOT", "0")
 
 EXTERNAL = Path(__file__).resolve().parent.parent.parent / "shared" / "external"
 

@@ -13,8 +13,8 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 
+from dsreplay.aot import Kernels
 from dsreplay.ds._kernels import (
     ATTRACTOR,
     FASTMATH,
@@ -26,7 +26,10 @@ from dsreplay.ds._kernels import (
     switches,
 )
 
-register_jitables()  # before the kernels below are compiled (or loaded from numba's cache)
+#: numba.njit, the DS formulas registered first (before the kernels below are compiled or loaded
+#: from numba's cache), or the kernels compiled ahead of time (dsreplay.aot)
+KERNELS = Kernels(__name__, before=register_jitables)
+njit = KERNELS.jit
 
 __all__ = ["ATTRACTOR", "POLISHING", "kernel_constants", "replay_kernel", "windows_kernel"]
 

@@ -9,7 +9,8 @@ file reads and numpy decoding release the GIL, and a second core is there). The 
 loaded by running the real velocity filter and replay on a three-second synthetic log, so
 exactly the signatures the fit uses are loaded (nothing compiles unless numba's cache is
 cold); the stream and output stages' kernels by their modules' own ``warm()``
-(:data:`STAGE_WARMERS`).
+(:data:`STAGE_WARMERS`). With the kernels compiled ahead of time (:mod:`dsreplay.aot`) there is
+nothing to load and no numba to import: the steps import the stages' modules only.
 
 The first step (numba and the stream stage's kernels) needs no configuration: ``fit``
 begins it on a thread of its own before it opens the log (:class:`ReadStep`), and the
@@ -119,6 +120,14 @@ def logs_a_twist(log: Any) -> bool:
     from dsreplay.readers.model import TWIST_TYPES
 
     return any(t.msgtype in TWIST_TYPES and t.count for t in log.topics)
+
+
+def compiled_ahead() -> bool:
+    """Whether the kernels run compiled ahead of time (:mod:`dsreplay.aot`): then no numba is
+    imported and no kernel needs loading, only the stages' modules."""
+    from dsreplay.aot import enabled
+
+    return enabled()
 
 
 def _stage_warmers(step: str) -> None:
@@ -238,6 +247,10 @@ class Warmup:
         velocity = self.config.velocity
         if not velocity.fast:  # filterpy's loop: nothing compiled to load, only slow
             return
+        if compiled_ahead():  # nothing to load (the synthetic log's types may not be exported)
+            import dsreplay.velocity._loops
+            import dsreplay.velocity.steady  # noqa: F401
+            return
         task = self.build_task()
         # the compiled path only (a noise estimate's optimiser is imported where it runs)
         streams = synthetic_streams(tuple(task.axes), measured=self.measured)
@@ -246,6 +259,9 @@ class Warmup:
     def _replay(self) -> None:
         from dsreplay.adaptation.replay import replay
 
+        if compiled_ahead():
+            import dsreplay.adaptation._fast  # noqa: F401
+            return
         task = self.build_task()
         if self._streams is not None and task.kernel is not None:  # the compiled replay
             replay(task, self._streams, self.config.hyper, task.parameters)

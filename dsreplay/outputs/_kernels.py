@@ -14,15 +14,18 @@ from __future__ import annotations
 
 from typing import Any
 
-import numba
 import numpy as np
 
+from dsreplay.aot import Kernels
 from dsreplay.ds._kernels import POLISHING, attractor, eq3, register_jitables, speed_scale
 
-register_jitables()  # the DS formulas, called by held_velocity below
+#: numba.njit (the DS formulas, called by held_velocity below, registered first), or the
+#: kernels compiled ahead of time (dsreplay.aot)
+KERNELS = Kernels(__name__, before=register_jitables)
+njit = KERNELS.jit
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def fixed_bucket_envelope(v: Any, k: int) -> tuple[Any, bool]:
     """Per bucket of ``k`` rows of ``v`` (n, c) and per column, its minimum and its maximum
     in their order of time (NaN ignored; an all-NaN bucket gives its first row): rows 2b and
@@ -53,7 +56,7 @@ def fixed_bucket_envelope(v: Any, k: int) -> tuple[Any, bool]:
     return out, acc == 0.0
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def edge_bucket_envelope(y: Any, edges: Any) -> Any:
     """Per bucket ``edges[b]:edges[b + 1]`` of ``y`` (n,), the indices of its minimum and of
     its maximum over the finite values (none: the bucket's first index twice), in their order:
@@ -80,7 +83,7 @@ def edge_bucket_envelope(y: Any, edges: Any) -> Any:
     return order
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def edge_bucket_envelope_block(v: Any, edges: Any) -> Any:
     """:func:`edge_bucket_envelope` of each column of ``v`` (n, c) in one pass over it (a
     strided column alone reads the whole array): row j of the (c, 2 nb) result is column
@@ -115,7 +118,7 @@ def edge_bucket_envelope_block(v: Any, edges: Any) -> Any:
     return order
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def nan_extremes(v: Any) -> tuple[Any, Any]:
     """Per column of ``v`` (n, c): its minimum and maximum ignoring NaN (``np.nanmin`` and
     ``np.nanmax`` over axis 0, in one pass; a column of NaN only: NaN)."""
@@ -137,7 +140,7 @@ def nan_extremes(v: Any) -> tuple[Any, Any]:
     return lo, hi
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def float32_scan(v: Any, step: int) -> tuple[Any, Any, Any, Any, Any]:
     """One pass over ``v`` (n, c), row by row, for :func:`dsreplay.outputs.results.
     float32_precise` of each column: the columns as float32 (c, n), the min and max of each
@@ -178,7 +181,7 @@ def float32_scan(v: Any, step: int) -> tuple[Any, Any, Any, Any, Any]:
     return f32, lo, hi, finite, d2
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")  # type: ignore[misc]
+@njit(cache=True, nogil=True, error_model="numpy")  # type: ignore[misc]
 def held_velocity(kind: int, consts: Any, x: Any, full: Any, ts: Any, tu: Any, modes: Any,
                   mode_index: Any, a: int, b: int, out: Any) -> None:
     """xdot_d = f(x; Theta) at the samples ``a:b`` of ``x`` (n, m) into ``out``, Theta held
@@ -235,8 +238,20 @@ def warm() -> None:
     """Load every kernel above from numba's cache with the arrays the outputs pass them
     (contiguous or strided, writable or read-only: each a signature of its own), and make
     pyarrow's first fixed-size-list array (rerun's ranges and points): called by the fit's
-    background warm-up (:mod:`dsreplay.fitting.warmup`) while the log is read."""
+    background warm-up (:mod:`dsreplay.fitting.warmup`) while the log is read. Compiled ahead
+    of time (:mod:`dsreplay.aot`) the kernels need no loading: only pyarrow's array is made."""
     import pyarrow as pa
+
+    if not KERNELS.compiled:
+        _warm_kernels()
+    pa.FixedSizeListArray.from_arrays(pa.array(np.zeros(2)), 2)
+    import dsreplay.outputs.folder
+    import dsreplay.outputs.html_report  # noqa: F401
+
+
+def _warm_kernels() -> None:
+    """Every kernel above, on a few rows, with each signature the outputs pass (numba's JIT
+    path: loaded from its cache)."""
 
     def variants(a: Any) -> list[Any]:
         frozen = a.view()
@@ -261,6 +276,3 @@ def warm() -> None:
     for x in variants(np.zeros((64, 2))):  # the streams' x: read-only (Streams.x) or not
         held_velocity(POLISHING, np.ones(4), x, full, ts, np.array([10.0]), two,
                       np.arange(5, dtype=np.int64)[None, :], 0, 64, np.empty((64, 2)))
-    pa.FixedSizeListArray.from_arrays(pa.array(np.zeros(2)), 2)
-    import dsreplay.outputs.folder
-    import dsreplay.outputs.html_report  # noqa: F401

@@ -13,8 +13,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from dsreplay.aot import Kernels
+
+KERNELS = Kernels(__name__)
+njit = KERNELS.jit  # numba.njit, or the kernels compiled ahead of time (dsreplay.aot)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -368,7 +372,10 @@ def interp_rows(src_ns: Any, values: FloatArray, dst_ns: Any, origin: int) -> Fl
 def warm() -> None:
     """Load (or, on a cold numba cache, compile) every kernel above with the argument types
     the stream stage passes, on a few rows: a fit can do this in a background thread while
-    the log is read, so that none of it falls on the stage itself."""
+    the log is read, so that none of it falls on the stage itself. Compiled ahead of time
+    (:mod:`dsreplay.aot`) they need no loading: nothing to do."""
+    if KERNELS.compiled:
+        return
     n = 8
     rows = np.linspace(0.0, 1.0, 7 * n).reshape(n, 7)  # a pose as the readers hand it over
     w = np.ascontiguousarray(rows[:, :6])

@@ -20,13 +20,17 @@ from __future__ import annotations
 
 from typing import Any
 
-import numba
 import numpy as np
+
+from dsreplay.aot import Kernels
+
+KERNELS = Kernels(__name__)
+njit = KERNELS.jit  # numba.njit, or the kernels compiled ahead of time (dsreplay.aot)
 
 _FACT = np.array([1.0, 1.0, 2.0, 6.0, 24.0, 120.0, 720.0, 5040.0])
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def _fill_fq(F: Any, Q: Any, n: int, dt: float, q: float) -> None:
     for i in range(n):
         for j in range(n):
@@ -35,7 +39,7 @@ def _fill_fq(F: Any, Q: Any, n: int, dt: float, q: float) -> None:
             Q[i, j] = q * dt**p / (_FACT[n - 1 - i] * _FACT[n - 1 - j] * p)
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def _fill_f(F: Any, n: int, dt: float) -> None:
     """F(dt) alone, entry for entry as :func:`_fill_fq` computes it."""
     for i in range(n):
@@ -43,7 +47,7 @@ def _fill_f(F: Any, n: int, dt: float) -> None:
             F[i, j] = dt ** (j - i) / _FACT[j - i] if j >= i else 0.0
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def _solve_into(A: Any, B: Any, X: Any, n: int, M: Any, R: Any) -> None:
     """X = A^-1 B (n x n), Gaussian elimination with partial pivoting on copies of A and B in
     the work arrays M and R (n x n, allocated once by the caller)."""
@@ -74,7 +78,7 @@ def _solve_into(A: Any, B: Any, X: Any, n: int, M: Any, R: Any) -> None:
             X[c, j] = s / M[c, c]
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,
                want_gain: bool) -> Any:
     """Time-varying Kalman filter over z (N,), predict -> update at every sample.
@@ -154,7 +158,7 @@ def kf_forward(dt: Any, z: Any, n: int, q: float, r: float, x0: Any, P0: Any,
     return xf, G, loglik, P
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,
                  stop: int) -> Any:
     """RTS backward pass ``xs_k = xf_k + G_k (xs_{k+1} - F(dt[k+1]) xf_k)``.
@@ -182,7 +186,7 @@ def rts_backward(dt: Any, xf: Any, G: Any, n: int, x_end: Any,
     return xs
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,
                    P_ss: Any, tol: float, max_steps: int) -> int:
     """Steps of the (data-free) covariance recursion until the prior equals the DARE solution.
@@ -231,7 +235,7 @@ def riccati_settle(dt: float, n: int, q: float, r: float, P0: Any,
     return max_steps
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def lfilter_iir(b: Any, a: Any, x: Any, zi: Any) -> Any:
     """``scipy.signal.lfilter(b, a, x, zi=zi)[0]`` for float64 (N,) x: scipy's direct form II
     transposed (``DOUBLE_filt``), the same operations in the same order, so bit-equal.
@@ -286,7 +290,7 @@ def lfilter_iir(b: Any, a: Any, x: Any, zi: Any) -> Any:
     return y
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def observe_states(z: Any, y: Any, one_minus_k0: float, c: Any, O_inv: Any, xs: Any,
                    Lm: int) -> None:
     """States from measurements and innovations (:func:`~dsreplay.velocity.steady.
@@ -310,7 +314,7 @@ def observe_states(z: Any, y: Any, one_minus_k0: float, c: Any, O_inv: Any, xs: 
             xs[i, k] = r
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def steady_velocity(z: Any, start: int, c: float, y: Any, a: Any, zi: Any,
                     one_minus_k0: float, cj: Any, O_inv: Any, out: Any, Lm: int,
                     xf_ends: Any, state: int) -> None:
@@ -405,7 +409,7 @@ def steady_velocity(z: Any, start: int, c: float, y: Any, a: Any, zi: Any,
         out[k] = r
 
 
-@numba.njit(cache=True, nogil=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def steady_velocity_back(y: Any, num: Any, at: Any, out: Any, xf_first: Any,
                          xs_first: Any, scale: float, state: int, shift: float) -> None:
     """The backward half of :func:`steady_velocity`: ``out[k] = (out[k] - lfilter(num[s],
