@@ -437,11 +437,13 @@ class Ros1IndexSource(SourceState):
             raise IndexUnusableError(f"the chunk at byte {c.pos} is cut")
         return np.frombuffer(inflate(c.compression, raw, c.size), dtype=np.uint8)
 
-    def _fetch(self, c: _Chunk) -> np.ndarray | Exception:
-        """The chunk decompressed, or the error (a worker thread: bz2/lz4 and pread release
-        the GIL, so the next chunks inflate while the caller decodes this one)."""
+    def _fetch(self, c: _Chunk, mine: list[int]) -> list[tuple[int, RawPiece]] | Exception:
+        """The chunk decompressed and the messages of ``mine`` located in it, or the error
+        (a worker thread: bz2/lz4, pread and the numpy gathers release the GIL, so the next
+        chunks are read while the caller decodes this one; :meth:`_piece` is pure)."""
         try:
-            return self._decompress(c)
+            buf = self._decompress(c)
+            return [(k, self._piece(buf, c.entries[k])) for k in mine]
         except Exception as err:  # bz2/lz4 errors, IndexUnusableError: a damaged chunk
             return err
 
@@ -451,35 +453,33 @@ class Ros1IndexSource(SourceState):
         todo = [(c, [k for k in sorted(c.entries) if k in want]) for c in self._chunks]
         todo = [(c, mine) for c, mine in todo if mine]
         with ThreadPoolExecutor(max_workers=1) as pool:
-            ahead: deque[tuple[_Chunk, list[int], Future[np.ndarray | Exception]]] = deque()
+            ahead: deque[tuple[_Chunk, list[int],
+                               Future[list[tuple[int, RawPiece]] | Exception]]] = deque()
             it = iter(todo)
             for c, mine in itertools.islice(it, 2):
-                ahead.append((c, mine, pool.submit(self._fetch, c)))
+                ahead.append((c, mine, pool.submit(self._fetch, c, mine)))
             try:
                 while ahead:
                     c, mine, fut = ahead.popleft()
                     nxt = next(it, None)
                     if nxt is not None:
-                        ahead.append((nxt[0], nxt[1], pool.submit(self._fetch, nxt[0])))
+                        ahead.append((nxt[0], nxt[1], pool.submit(self._fetch, *nxt)))
                     yield from self._chunk_pieces(c, mine, fut.result())
             finally:
                 for _c, _m, f in ahead:
                     f.cancel()
 
-    def _chunk_pieces(self, c: _Chunk, mine: list[int], buf: np.ndarray | Exception
+    def _chunk_pieces(self, c: _Chunk, mine: list[int],
+                      got: list[tuple[int, RawPiece]] | Exception
                       ) -> Iterator[tuple[int, RawPiece]]:
-        try:
-            if isinstance(buf, Exception):
-                raise buf
-            got = [(k, self._piece(buf, c.entries[k])) for k in mine]
-        except Exception as err:  # bz2/lz4 errors, IndexUnusableError: a damaged chunk
+        if isinstance(got, Exception):  # bz2/lz4 errors, IndexUnusableError: damaged
             n = 0
             for k in mine:
                 n += int(c.entries[k].shape[0])
                 self.damage.messages_lost[k] = (self.damage.messages_lost.get(k, 0)
                                                 + int(c.entries[k].shape[0]))
             self.damage.add(f"{self.path.name}: the chunk at byte {c.pos} is damaged "
-                            f"({type(err).__name__}: {str(err)[:120]}); its {n} messages "
+                            f"({type(got).__name__}: {str(got)[:120]}); its {n} messages "
                             "are lost", c.data_len)
             return
         yield from got
