@@ -12,19 +12,22 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	@touch $(STAMP)
 
+# the numba kernels compiled ahead of time (a no-op when current; without a C compiler the
+# kernels stay on numba's JIT path): python -m dsreplay.aot build
 install: $(STAMP)
+	$(PY) -m dsreplay.aot build -q
 
-demo: $(STAMP)
+demo: install
 	$(PY) -m dsreplay fit datasets/polishing.mcap --out reports/polishing
 
-lint: $(STAMP)
+lint: install
 	$(VENV)/bin/ruff check dsreplay tests benchmarks
 	$(VENV)/bin/mypy
 
 test: lint
 	$(VENV)/bin/pytest -q
 
-bench: $(STAMP)
+bench: install
 	$(PY) benchmarks/run_all.py
 
 clean:

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_aot import extension  # noqa: F401  (the fixture: the extension, built if need be)
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "datasets" / "polishing.mcap"
@@ -24,12 +25,13 @@ HEAVY = ("scipy", "numba", "llvmlite", "rerun", "pandas", "pyarrow", "filterpy",
 STAGES = ("startup", "read", "prepare", "velocity", "replay", "analysis", "outputs")
 
 
-def imported(*args: str, code: str | None = None) -> set[str]:
+def imported(*args: str, code: str | None = None, env: dict[str, str] | None = None
+             ) -> set[str]:
     """Top-level packages imported by ``python -m dsreplay ARGS`` (or ``python -c CODE``)."""
     cmd = [sys.executable, "-X", "importtime",
            *(["-c", code] if code is not None else ["-m", "dsreplay", *args])]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "NO_COLOR": "1"}, check=False)
+                          env={**os.environ, "NO_COLOR": "1", **(env or {})}, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     names = set()
     for line in proc.stderr.splitlines():
@@ -338,3 +340,17 @@ def test_the_command_line_runs_blas_on_one_thread_unless_told_otherwise() -> Non
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     assert _blas_threads(env) == 1
     assert _blas_threads({**env, "OPENBLAS_NUM_THREADS": "2"}) == 2
+
+
+@pytest.mark.usefixtures("extension")
+def test_a_fit_with_the_kernels_compiled_ahead_of_time_imports_no_numba(tmp_path: Path
+                                                                         ) -> None:
+    """With the extension of dsreplay.aot built and current, the whole fit of the sample (all
+    outputs, the background start-up, the analysis) imports neither numba nor llvmlite, even
+    to load a kernel; the results are the JIT's (tests/test_aot.py compares them byte for
+    byte)."""
+    got = imported("fit", str(SAMPLE), "--out", str(tmp_path / "out"), "-q",
+                   env={"DSREPLAY_AOT": "1"})
+    assert not got & {"numba", "llvmlite"}
+    assert {"dsreplay", "numpy"} <= got
+    assert (tmp_path / "out" / "report.html").is_file()

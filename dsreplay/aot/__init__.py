@@ -55,8 +55,8 @@ _LOCK = threading.RLock()
 _STATE: dict[str, Any] = {}
 
 
-#: Whether the extension is used when ``DSREPLAY_AOT`` is not set.
-DEFAULT_ON = False
+#: Whether the extension is used when ``DSREPLAY_AOT`` is not set (it is, when current).
+DEFAULT_ON = True
 
 
 def _off() -> bool:
