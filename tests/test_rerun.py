@@ -303,3 +303,53 @@ def test_pipe_sink_error_while_sending_leaves_the_old_file(polishing_fit: FitRes
                         sink="pipe")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["recording.rrd"]
     assert (tmp_path / "recording.rrd").read_bytes() == b"old"
+
+
+@pytest.mark.parametrize("splice", [True, False])
+def test_pipe_copy_moves_every_byte(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                    splice: bool) -> None:
+    """The pipe's copy to the file, by ``os.splice`` (the fast path) or read and written
+    (the reference), gives the file every byte a writer put into the pipe, in order."""
+    import os
+    import threading
+
+    from dsreplay.outputs import rerun_rec
+
+    monkeypatch.setattr(rerun_rec, "SPLICE", splice)
+    data = np.random.default_rng(0).integers(0, 256, (3 << 20) + 12345, np.uint8).tobytes()
+    copy = rerun_rec._PipeCopy(tmp_path / "out.rrd")
+    fd = os.open(copy.path, os.O_WRONLY)  # the write end opened by path, as rerun's sink does
+    copy.close_write()
+
+    def writer() -> None:
+        with os.fdopen(fd, "wb") as f:
+            for a in range(0, len(data), 100_000):  # many writes, a partial last one
+                f.write(data[a:a + 100_000])
+
+    thread = threading.Thread(target=writer)
+    thread.start()
+    copy.wait()
+    thread.join()
+    assert (tmp_path / "out.rrd").read_bytes() == data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.rrd"]
+
+
+def test_splice_refused_by_the_file_moves_nothing(tmp_path: Path) -> None:
+    """A file that takes no splice (opened to append: Linux refuses it with EINVAL) leaves
+    the pipe as it was, for the read-and-write copy."""
+    import os
+
+    from dsreplay.outputs import rerun_rec
+
+    r, w = os.pipe()
+    os.write(w, b"rrd bytes")
+    os.close(w)
+    fd = os.open(tmp_path / "append", os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    copy = object.__new__(rerun_rec._PipeCopy)
+    copy.read_fd = r
+    try:
+        assert copy._splice(fd) is False
+        assert os.read(r, 100) == b"rrd bytes"
+    finally:
+        os.close(fd)
+        os.close(r)

@@ -40,6 +40,7 @@ own (``Streams.t0``), not the time of the fit.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import threading
 import uuid
@@ -85,6 +86,10 @@ SINK = "pipe"
 #: Pipe buffer asked for (Linux caps it at /proc/sys/fs/pipe-max-size, 1 MiB by default):
 #: fewer wake-ups of the copying thread.
 PIPE_BYTES = 1 << 20
+#: The pipe's bytes go to the file by ``os.splice`` (Linux: the kernel moves the pipe's pages
+#: into the file's, no copy through Python; 1 h: 0.12-0.15 s of system time less than
+#: ``os.read`` + ``write``); False, or where the file refuses it (EINVAL), read and written.
+SPLICE = True
 
 COLORS = {
     "real": (31, 119, 180), "desired": (255, 127, 14), "raw": (160, 160, 160),
@@ -454,7 +459,13 @@ class _PipeCopy:
     def _copy(self, tmp: Path) -> None:
         failed: BaseException | None = None
         with open(tmp, "wb", buffering=0) as dst:
-            while True:
+            done = False
+            if SPLICE and hasattr(os, "splice"):
+                try:
+                    done = self._splice(dst.fileno())
+                except OSError as err:  # keep draining (below): rerun must reach its end
+                    failed = err
+            while not done:
                 chunk = os.read(self.read_fd, PIPE_BYTES)
                 if not chunk:
                     break
@@ -467,6 +478,22 @@ class _PipeCopy:
             raise failed
         if self.aborted:
             raise RuntimeError("the recording was not finished")
+
+    def _splice(self, fd: int) -> bool:
+        """The pipe moved into the file ``fd`` by ``os.splice``: True once rerun closed it;
+        False if the file takes no splice (nothing of the pipe moved: it is read and written
+        instead); the file's OSError is raised (what is left in the pipe is then drained)."""
+        moved = 0
+        while True:
+            try:
+                n = os.splice(self.read_fd, fd, PIPE_BYTES)
+            except OSError as err:
+                if moved == 0 and err.errno in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+                    return False
+                raise
+            if n == 0:
+                return True
+            moved += n
 
     def _run(self) -> None:
         try:
