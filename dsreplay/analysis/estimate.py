@@ -67,7 +67,13 @@ freedom, n_eff = n var_iid / var_hac per parameter (with a handful of effective 
 variance estimate is itself uncertain). ``ci_method="iid"`` gives the classical
 s^2 (J^T J)^-1 for comparison (``theta_star_ci_iid`` always holds it). Where alpha is not
 identifiable (its interval spans more than ``alpha_max_ci``) it is fixed at ``alpha_fallback``
-(1: the human's motion fully expresses the intent) and the fit repeated.
+(1: the human's motion fully expresses the intent). Eq. 8 sees alpha only through
+f(x; Theta*) - f(x; Theta_r(t)): once the robot's Theta is near the intent that column
+vanishes (52 of the 60 segments of bench_fit's hour). So the fit with alpha fixed comes
+first, and alpha is fitted jointly only where one Gauss-Newton step of the joint model from
+there gives it a half-width within ``ALPHA_PRETEST`` times ``alpha_max_ci``
+(:func:`_alpha_pretest`); the joint fit starts where it always did, so a kept alpha gives the
+same estimate bit for bit.
 
 Residual diagnostics report the structure the intervals had to absorb: the lag-1
 autocorrelation, the Ljung-Box Q statistic and its p-value, the effective sample size and the
@@ -112,6 +118,14 @@ K_H_RANGE = (1.0, 1e5)
 #: logs the one-step statistic was at least 0.2 times the fitted model's, and at least 0.21
 #: times the quantile wherever the fitted model's exceeded it.
 LAG_PRETEST = 0.1
+#: alpha's joint fit is skipped where the one-step 95 % half-width of alpha
+#: (:func:`_alpha_pretest`, from the fit with alpha fixed) exceeds this multiple of
+#: ``alpha_max_ci`` (None: alpha always fitted jointly first, the reference path). Wherever
+#: the joint fit kept alpha (79 fits: the 70 coverage logs, the sample, the hour's 8), the
+#: one-step half-width was at most 0.74 (0.56-3.7 times the fit's own, near 1 mostly): 3
+#: (a threshold of 1.5 at the default 0.5) leaves twice that. On the hour it skips 50 of
+#: the 52 joint fits alpha would not keep.
+ALPHA_PRETEST: dict[str, float | None] = {"factor": 3.0}
 #: The fits' solver: ``"lm"`` (:func:`dsreplay.analysis._lsq.bounded_lm`, scipy's
 #: ``least_squares`` where it does not converge) or ``"scipy"`` (``least_squares``, trust-region
 #: reflective, dense steps: the reference).
@@ -446,22 +460,38 @@ def savgol_at(xdot: FloatArray, dt: float, window: float,
         half = w // 2
         start = np.clip(idx - half, 0, n - w)
         k0 = idx - start - half  # < 0 in the first half window, > 0 in the last, else 0
-        windows = np.lib.stride_tricks.sliding_window_view(xdot, w, axis=0)[start]  # (., m, w)
+        view = np.lib.stride_tricks.sliding_window_view(xdot, w, axis=0)  # (n - w + 1, m, w)
         inner = np.flatnonzero(k0 == 0)  # contiguous: one weight vector for all of them
         a, b = (int(inner[0]), int(inner[-1]) + 1) if inner.size else (0, 0)
         edge = np.r_[0:a, b:idx.size]
         centre = np.stack([savgol_weights(w, filters[i][1], filters[i][0], dt,
                                           np.zeros(1, dtype=np.int64))[0] for i in members],
                           axis=1)  # (w, filters)
-        mid = windows[a:b] @ centre  # (inner, m, filters)
+        mid = _windows_at(view, start[a:b], GATHER["on"]) @ centre  # (inner, m, filters)
         for j, i in enumerate(members):
             res = np.empty((idx.size, xdot.shape[1]))
             res[a:b] = mid[:, :, j]
             if edge.size:
-                res[edge] = np.einsum("imw,iw->im", windows[edge], savgol_weights(
+                res[edge] = np.einsum("imw,iw->im", view[start[edge]], savgol_weights(
                     w, filters[i][1], filters[i][0], dt, k0[edge]))
             out[i] = res
     return [o for o in out if o is not None]
+
+
+#: ``{"on": True}``: :func:`savgol_at` gathers its windows into a copy (the reference path)
+#: instead of reading them through a strided view where their starts are evenly spaced.
+GATHER = {"on": False}
+
+
+def _windows_at(view: FloatArray, start: NDArray[np.int64], gather: bool) -> FloatArray:
+    """The windows ``view[start]`` (k, m, w): a strided view where ``start`` is an arithmetic
+    progression (the fit's every stride-th sample: no copy of k w m values, the same numbers
+    in the products; tested), else (or with ``gather``) the gathered copy."""
+    if not gather and start.size > 1:
+        step = int(start[1] - start[0])
+        if step > 0 and bool(np.all(np.diff(start) == step)):
+            return view[int(start[0]):int(start[-1]) + 1:step]
+    return np.asarray(view[start], dtype=np.float64)
 
 
 def traceless_basis(m: int) -> FloatArray:
@@ -527,6 +557,7 @@ class _Fit:
     fit_lag: bool
     alpha: float
     m: int
+    alpha_column: FloatArray | None = None  # f(x; Theta*) - f(x; Theta_r) (n*m,), see run
 
     def half(self, cov: FloatArray | None = None) -> FloatArray:
         """95 % half-widths: Student t with the effective sample size's degrees of freedom
@@ -635,6 +666,41 @@ def _lag_pretest(base: _Fit, xddot: FloatArray, vhat: FloatArray, aniso: FloatAr
     i0 = base.jac.shape[1]
     idx = np.r_[i0, i0 + 1, np.arange(i0 + 2 + m, jac.shape[1])]
     return lag_wald(step[idx], cov[np.ix_(idx, idx)])
+
+
+def _one_step(jac: FloatArray, fun: FloatArray, m: int, index: int,
+              method: CIMethod) -> tuple[float, float]:
+    """One Gauss-Newton step from a point with residual ``fun`` (n*m,) and Jacobian ``jac``
+    (n*m, q): parameter ``index``'s step and its 95 % half-width there (the fits'
+    :func:`sandwich_cov` at the stepped residual, and :meth:`_Fit.half`)."""
+    step = np.asarray(np.linalg.lstsq(jac, -fun, rcond=None)[0], dtype=np.float64)
+    resid = fun + jac @ step
+    cov, cov_iid, bw = sandwich_cov(jac, resid, m, method)
+    moved = _Fit(step, resid, jac, True, "", cov, cov_iid, bw, True, False, 1.0, m)
+    return float(step[index]), float(moved.half()[index])
+
+
+def _alpha_pretest(fixed: _Fit, method: CIMethod) -> float:
+    """alpha's 95 % half-width after one Gauss-Newton step of the joint model (Theta*, alpha)
+    from the fit ``fixed`` with alpha held at a: a cheap stand-in for the joint fit's own
+    (``inf`` where ``fixed`` has no alpha column).
+
+    Eq. 8 identifies alpha only through its column f(x; Theta*) - f(x; Theta_r(t)), the
+    robot's field against the intent's: where the robot's Theta is already near Theta* the
+    column vanishes and alpha's interval is wide whatever the noise. The step is the
+    least-squares fit of ``fixed``'s residual on that column beside its Jacobian, the
+    covariance the same HAC sandwich (and Student t) as the fit's. At a, Theta*'s field
+    absorbs the blend: a f(Theta*_a) ~ alpha f(Theta*) + (a - alpha) f(Theta_r), so the
+    column is alpha / a times the joint model's and the half-width a / alpha times its; it is
+    scaled back by the one-step alpha (clipped to alpha's bounds)."""
+    col = fixed.alpha_column
+    if col is None:
+        return float("inf")
+    jac = np.concatenate((fixed.jac, col[:, None]), axis=1)
+    step, half = _one_step(jac, fixed.fun, fixed.m, jac.shape[1] - 1, method)
+    a = fixed.alpha
+    alpha1 = float(np.clip(a + step, 1e-3, 1.0))
+    return half * alpha1 / a if a > 0 else float("inf")
 
 
 def fit_stride(n: int, max_samples: int) -> int:
@@ -823,11 +889,35 @@ def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
         z0 = np.clip(z0, lo, hi)
         res = solve_bounded(resid, jac, z0, lo, hi, nc)
         cov, cov_iid, bw = sandwich_cov(res.jac, res.fun, m, method)
+        # alpha's column of Eq. 8 at the solution, f(x; Theta*) - f(x; Theta_r), for the
+        # pretest of a fit with alpha fixed (the residual's DS call, reused where cached)
+        col = (None if fit_alpha or factor is None else
+               (f_star_at(res.x, theta_of(res.x)) - frk).ravel())
         return _Fit(np.asarray(res.x, dtype=np.float64), np.asarray(res.fun, dtype=np.float64),
                     np.asarray(res.jac, dtype=np.float64), bool(res.success), str(res.message),
-                    cov, cov_iid, bw, fit_alpha, fit_lag, alpha_value, m)
+                    cov, cov_iid, bw, fit_alpha, fit_lag, alpha_value, m, col)
+
+    factor = ALPHA_PRETEST["factor"] if want_alpha else None
+
+    kept: list[bool] = []  # alpha kept by the fits so far
 
     def fit_model(fit_lag: bool, start: FloatArray | None = None) -> _Fit:
+        f = _fit_model(fit_lag, start)
+        kept.append(f.fit_alpha)
+        return f
+
+    def _fit_model(fit_lag: bool, start: FloatArray | None) -> _Fit:
+        if factor is not None and not (kept and kept[-1]):
+            # alpha fixed first (unless the fit before kept alpha), then fitted jointly only
+            # where one Gauss-Newton step from there says its interval may be narrow enough
+            # to keep (_alpha_pretest)
+            fixed = run(False, alpha_fallback, fit_lag, start)
+            if not _alpha_pretest(fixed, method) <= factor * alpha_max_ci:
+                return fixed
+            # the joint fit from the same start as the reference path's (from the one-step
+            # point it may settle in another local minimum: a/b swapped, 1e3 half-widths)
+            f = run(True, a_val, fit_lag, start)
+            return f if f.half()[nc] <= alpha_max_ci else fixed
         f = run(want_alpha, a_val, fit_lag, start)
         if want_alpha and not f.half()[nc] <= alpha_max_ci:
             # alpha fixed, from the fit with alpha's Theta* (10 % fewer evaluations on the
