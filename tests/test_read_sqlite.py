@@ -104,6 +104,58 @@ def test_pages_return_what_sqlite_returns(tmp_path: Path, page_size: int,
     assert _rows_by_pages(path) == want
 
 
+@pytest.mark.parametrize("span", [0.0, 1.5, 100.0])
+def test_leaves_read_whole_spans_or_run_by_run_alike(tmp_path: Path, span: float,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """A table whose leaves interleave with a timestamp index's pages (as rosbag2 writes
+    it), with rows deleted and re-inserted (leaves out of file order): every batch read
+    run by run (``span`` 0), in one read of its span where that is at most 1.5 or 100 times
+    its pages, gives the rows SQLite returns; the span reads take one call per batch."""
+    monkeypatch.setattr(sqlitepages, "BATCH_PAGES", 7)
+    monkeypatch.setattr(sqlitepages, "SPAN_PAGES", span)
+    path = tmp_path / "t.db3"
+    db = sqlite3.connect(path)
+    db.execute("PRAGMA page_size=512")
+    db.execute(SCHEMA)
+    db.execute("CREATE INDEX timestamp_idx ON messages (timestamp ASC)")
+    rng = np.random.default_rng(11)
+    for i in range(3000):
+        db.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (?, ?, ?)",
+                   (i % 3, 1_000 + i, rng.bytes(int(rng.integers(20, 120)))))
+    db.execute("DELETE FROM messages WHERE id % 5 = 0 AND id > 1500")
+    for i in range(200):  # reuse freed pages: some leaves now lie before earlier ones
+        db.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (?, ?, ?)",
+                   (1, 9_000 + i, rng.bytes(60)))
+    db.commit()
+    want = [(t, ts, bytes(d)) for t, ts, d in
+            db.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY rowid")]
+    db.close()
+    calls = [0]
+    preadv = os.preadv
+
+    def counted(fd: int, buffers: Any, offset: int) -> int:
+        calls[0] += 1
+        return preadv(fd, buffers, offset)
+
+    monkeypatch.setattr(os, "preadv", counted)
+    assert _rows_by_pages(path) == want
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        ((root,),) = sqlite3.connect(path).execute(
+            "SELECT rootpage FROM sqlite_master WHERE name='messages'")
+        leaves = Pages(fd, int(root)).leaves
+    finally:
+        os.close(fd)
+    runs = [leaves[a : a + 7] for a in range(0, leaves.shape[0], 7)]
+    breaks = sum(int((np.diff(r) != 1).sum()) + 1 for r in runs)
+    spans = sum(1 if bool((np.diff(r) > 0).all()) and int(r[-1] - r[0] + 1)
+                <= span * r.shape[0] else int((np.diff(r) != 1).sum()) + 1 for r in runs)
+    assert breaks > 1.5 * len(runs)  # the index's pages do interleave
+    assert calls[0] == spans  # one read a batch where its span is short enough
+    if span == 100.0:
+        assert spans < breaks
+
+
 def _containers_agree(path: Path) -> int:
     """Every topic of ``path`` through the bulk source and through rosbags: same topics,
     counts, time ranges, metadata and series (both decoders)."""

@@ -41,6 +41,11 @@ T = TypeVar("T")
 BATCH_PAGES = 2048
 """Leaf pages per batch (8 MiB of 4 KiB pages)."""
 
+SPAN_PAGES = 1.5
+"""A batch's leaves are read in one call with the pages between them (the timestamp index's
+leaves interleave with the table's as both trees grow: an hour's bag has a break every 5
+leaves, 17 k reads of 44 KiB) when their span is at most this many times their number."""
+
 _TABLE = re.compile(
     r"^\s*CREATE\s+TABLE\s+\"?messages\"?\s*\(\s*id\s+INTEGER\s+PRIMARY\s+KEY\s*,\s*"
     r"topic_id\s+INTEGER(\s+NOT\s+NULL)?\s*,\s*timestamp\s+INTEGER(\s+NOT\s+NULL)?\s*,\s*"
@@ -195,29 +200,40 @@ class Pages:
             self.last_rowid = batch.last_rowid
         return batch
 
-    def _read(self, pages: I64, reuse: U8 | None = None) -> U8:
+    def _read(self, pages: I64, reuse: U8 | None = None) -> tuple[U8, I64]:
+        """The leaf ``pages`` in a buffer (``reuse`` if it is large enough) and where each
+        begins in it: the whole span of the file they cover in one read when they ascend
+        and it holds at most :data:`SPAN_PAGES` times as many pages, else run by run."""
         ps = self.page_size
         n = int(pages.shape[0])
         if int(pages.min()) < 1 or int(pages.max()) > self.npages:
             raise PagesUnusableError("a leaf page lies outside the file")
-        if reuse is not None and reuse.shape[0] >= n * ps + 128:
-            buf = reuse[: n * ps + 128]
-        else:
-            buf = np.empty(n * ps + 128, dtype=np.uint8)
-        buf[n * ps :] = 0
-        breaks = np.flatnonzero(np.diff(pages) != 1) + 1
+        step = np.diff(pages)
+        p0 = int(pages[0])
+        span = int(pages[-1]) - p0 + 1
+        whole = span <= SPAN_PAGES * n and bool((step > 0).all())
+        size = (span if whole else n) * ps
+        if reuse is not None and reuse.shape[0] >= size + 128:
+            buf = reuse
+        else:  # room for any batch of as many pages, read either way: reused by the next
+            buf = np.empty(max(size, int(SPAN_PAGES * n) * ps) + 128, dtype=np.uint8)
+        buf[size : size + 128] = 0
+        if whole:
+            got = os.preadv(self.fd, [memoryview(buf[:size])], (p0 - 1) * ps)  # type: ignore[arg-type]
+            if got != size:
+                raise PagesUnusableError("a leaf page is cut")
+            return buf, (pages - p0) * ps
+        breaks = np.flatnonzero(step != 1) + 1
         for a, b in zip(np.r_[0, breaks].tolist(), np.r_[breaks, n].tolist(), strict=True):
             view = memoryview(buf[a * ps : b * ps])  # type: ignore[arg-type]
             got = os.preadv(self.fd, [view], (int(pages[a]) - 1) * ps)
             if got != (b - a) * ps:
                 raise PagesUnusableError("a leaf page is cut")
-        return buf
+        return buf, np.arange(n, dtype=np.int64) * ps
 
     def _batch(self, pages: I64, reuse: U8 | None = None) -> Batch:
-        ps, usable = self.page_size, self.usable
-        buf = self._read(pages, reuse)
-        n = int(pages.shape[0])
-        base = np.arange(n, dtype=np.int64) * ps
+        usable = self.usable
+        buf, base = self._read(pages, reuse)
         if not bool((buf[base] == 0x0D).all()):
             raise PagesUnusableError("a page among the leaves is not a table leaf")
         ncell = (buf[base + 3].astype(np.int64) << 8) | buf[base + 4]
