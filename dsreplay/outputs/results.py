@@ -257,6 +257,44 @@ def write_stored(columns: Mapping[str, np.ndarray], path: str | Path,
                    write_statistics=stats)
 
 
+def arrow_without_pandas() -> bool:
+    """pyarrow's conversions told that pandas is not installed, if pandas is not imported yet:
+    True if so. For a process that writes a fit's outputs and ends (``dsreplay fit``).
+
+    pyarrow's first conversion of a numpy array or a list (``pa.array``: the Parquet tables'
+    columns, every rerun component) imports pandas to ask whether the value is a pandas
+    object: 0.2-0.4 s of CPU holding the GIL, though no output needs pandas. Here that first
+    check is made with pandas' import refused to this thread (a finder of its own at the
+    head of ``sys.meta_path``; another thread importing pandas meanwhile gets it, and then
+    pyarrow sees it): pyarrow then converts numpy arrays and lists without looking for
+    pandas, into the same arrays and files. What asks pyarrow for pandas itself
+    (``Table.from_pandas``, ``to_pandas``) imports it then as usual; until one of those has
+    run, ``pa.array`` of a pandas Series would take it for a plain sequence, hence a process
+    of its own."""
+    import importlib.abc
+    import sys
+    import threading
+
+    if "pandas" in sys.modules:
+        return False
+    import pyarrow as pa
+
+    me = threading.get_ident()
+
+    class _Refuse(importlib.abc.MetaPathFinder):
+        def find_spec(self, fullname: str, path: Any = None, target: Any = None) -> None:
+            if threading.get_ident() == me and fullname.partition(".")[0] == "pandas":
+                raise ModuleNotFoundError("pandas: not needed by the outputs", name=fullname)
+
+    finder = _Refuse()
+    sys.meta_path.insert(0, finder)
+    try:
+        pa.array([])  # pyarrow's first (and only) try of pandas, refused
+    finally:
+        sys.meta_path.remove(finder)
+    return "pandas" not in sys.modules
+
+
 def results_json(results: dict[str, Any], *, indent: int | None = 2) -> str:
     """results.json's text: ``schema_version`` first (:mod:`dsreplay.outputs.contract`);
     ``indent=None``: the same values on one line (json's C encoder: for a read-back)."""
