@@ -396,3 +396,30 @@ print("ok")
     proc = subprocess.run([sys.executable, "-c", code], env={**os.environ, "DSREPLAY_AOT": "1"},
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]
+
+
+BLOCK_PYCC = """
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name == "numba.pycc":
+            raise ImportError("numba.pycc blocked by the test")
+sys.meta_path.insert(0, Block())
+"""
+
+
+def test_a_build_that_cannot_compile_says_so_and_leaves_the_jit_path(tmp_path: Path) -> None:
+    """No numba.pycc (deprecated upstream) in the build's child: the build prints why, exits
+    0 (make install goes on), writes nothing, and the kernels stay on numba's JIT."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(BLOCK_PYCC)
+    before = sorted(p.name for p in aot.PACKAGE_DIR.iterdir())
+    env = {**os.environ, "PYTHONPATH": str(site), "DSREPLAY_AOT": "1"}
+    code = ("from dsreplay.aot import build as b; import sys; "
+            "b.current = lambda: None; sys.exit(0 if b.build() is None else 3)")
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "not built" in proc.stderr and "numba.pycc blocked" in proc.stderr
+    assert sorted(p.name for p in aot.PACKAGE_DIR.iterdir()) == before
