@@ -354,3 +354,24 @@ def test_a_fit_with_the_kernels_compiled_ahead_of_time_imports_no_numba(tmp_path
     assert not got & {"numba", "llvmlite"}
     assert {"dsreplay", "numpy"} <= got
     assert (tmp_path / "out" / "report.html").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("extension")
+@pytest.mark.parametrize(("fmt", "task"), [("mcap", "pickplace"), ("ros1", "polishing"),
+                                           ("ros2-sqlite3", "polishing"),
+                                           ("ros2-mcap", "polishing")])
+def test_fits_of_every_format_find_every_kernel_compiled(tmp_path: Path, fmt: str, task: str
+                                                          ) -> None:
+    """Logs as ``dsreplay simulate`` writes them (six topics, a measured twist among them), in
+    each format: the fit's kernels are all exported for the arrays its readers hand over
+    (a call of another type would import numba for the JIT)."""
+    log = tmp_path / ("log.bag" if fmt == "ros1" else "log.mcap" if fmt == "mcap" else "log")
+    proc = subprocess.run([sys.executable, "-m", "dsreplay", "simulate", "-o", str(log),
+                           "--format", fmt, "--task", task, "--duration", "12", "--engine",
+                           "kinematic", "--interactions", "2-9", "-q"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = imported("fit", str(log), "--out", str(tmp_path / "out"), "-q",
+                   env={"DSREPLAY_AOT": "1"})
+    assert not got & {"numba", "llvmlite"}
