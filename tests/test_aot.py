@@ -423,3 +423,19 @@ def test_a_build_that_cannot_compile_says_so_and_leaves_the_jit_path(tmp_path: P
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "not built" in proc.stderr and "numba.pycc blocked" in proc.stderr
     assert sorted(p.name for p in aot.PACKAGE_DIR.iterdir()) == before
+
+
+def test_the_listed_signatures_cover_what_a_fit_calls() -> None:
+    """``python -m dsreplay.aot harvest`` (the fit of the sample on numba's JIT, every kernel
+    call from Python recorded): each signature it finds is listed, each export it lists is
+    what a harvest writes back (a kernel whose arguments changed needs a harvest)."""
+    from dsreplay.aot import harvest
+
+    found = harvest.harvest([str(SAMPLE)], [])
+    assert {"dsreplay.streams._kernels.spikes", "dsreplay.velocity._loops.steady_velocity",
+            "dsreplay.adaptation._fast.replay_kernel"} <= set(found)
+    listed = {q: {tuple(s) for s in sigs} for q, sigs in SIGNATURES.items()}
+    missing = {q: s - listed.get(q, set()) for q, s in found.items() if s - listed.get(q, set())}
+    assert not missing, f"run python -m dsreplay.aot harvest ... --write: {missing}"
+    assert harvest.render(harvest.merged(found)) == (
+        Path(aot.PACKAGE_DIR) / "signatures.py").read_text()
