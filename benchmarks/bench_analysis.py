@@ -11,7 +11,10 @@ once, then :func:`dsreplay.analysis.analyze` followed by
 (this process and its reaped children). The batch estimates of both runs are compared: the
 workers must not change a single number. Then the
 analysis once with scipy's ``least_squares`` (the estimate's reference solver) and once with
-its Levenberg-Marquardt solver: CPU of both and the largest difference of Theta*.
+its Levenberg-Marquardt solver: CPU of both and the largest difference of Theta*. Then the
+serial analysis with alpha's pretest off (``ALPHA_PRETEST["factor"] = None``: alpha always
+fitted jointly first, the reference path) and on, alternating: CPU of both, the joint fits
+skipped, and the largest difference of Theta* (in its half-widths) and of the verdicts.
 
     .venv/bin/python benchmarks/bench_analysis.py [--cache /tmp/dsreplay-bench] [--repeat 2]
 """
@@ -132,6 +135,35 @@ def main() -> None:
           f"{solved['lm'][0]:.2f} s wall, {solved['lm'][1]:.2f} s CPU (ratio "
           f"{solved['scipy'][1] / max(solved['lm'][1], 1e-9):.2f}); Theta* within "
           f"{worst:.4f} of its half-width (<= 0.05: {'OK' if worst <= 0.05 else 'MISSED'})")
+    # alpha's pretest against the reference path (alpha always fitted jointly first)
+    factor = est.ALPHA_PRETEST["factor"]
+    cpus: dict[object, list[float]] = {None: [], factor: []}
+    reports: dict[object, list[Any]] = {}
+    for _ in range(max(args.repeat, 2)):
+        for f in (None, factor):
+            est.ALPHA_PRETEST["factor"] = f
+            c0 = _cpu()
+            an = analyze(captured["task"], captured["streams"], captured["result"], cfg)
+            cpus[f].append(_cpu() - c0)
+            reports[f] = an.segments
+    est.ALPHA_PRETEST["factor"] = factor
+    moved = max((float(np.nanmax(np.abs(a.estimate.theta_star - b.estimate.theta_star)
+                                 / a.estimate.theta_star_ci))
+                 for a, b in zip(reports[None], reports[factor], strict=True)
+                 if a.estimate is not None and b.estimate is not None), default=0.0)
+    same_verdicts = all(
+        (a.convergence.status, [p["status"] for p in a.convergence.parameters],
+         a.pe.satisfied, a.estimate is not None and a.estimate.alpha_fitted)
+        == (b.convergence.status, [p["status"] for p in b.convergence.parameters],
+            b.pe.satisfied, b.estimate is not None and b.estimate.alpha_fitted)
+        for a, b in zip(reports[None], reports[factor], strict=True))
+    kept = sum(bool(r.estimate is not None and r.estimate.alpha_fitted)
+               for r in reports[factor])
+    print(f"  alpha's pretest (factor {factor}): serial analyze {min(cpus[factor]):.2f} s CPU "
+          f"against {min(cpus[None]):.2f} s with alpha always fitted jointly first (ratio "
+          f"{min(cpus[None]) / max(min(cpus[factor]), 1e-9):.2f}); alpha kept in {kept} of "
+          f"{n_seg} segments; Theta* within {moved:.1e} of its half-width, verdicts "
+          f"{'the same' if same_verdicts else 'DIFFERENT'}")
     print(f"(load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
           f"{os.cpu_count()} CPUs; the target is for a quiet machine)")
 
