@@ -92,11 +92,13 @@ def pair_distances(m: FloatArray) -> FloatArray:
     """Euclidean distances between the rows of ``m`` (k, c): scipy's ``cdist(m, m)`` bit for
     bit (the squares summed column after column, then the root), without importing
     scipy.spatial (0.2 s of every fit) for it; tests/test_validate_fast.py holds both equal."""
-    d = m[:, 0, None] - m[None, :, 0]
-    s: FloatArray = d * d
+    s: FloatArray = np.subtract.outer(m[:, 0], m[:, 0])
+    np.multiply(s, s, out=s)
+    d = np.empty_like(s)  # one (k, k) buffer for every further column: no temporaries
     for j in range(1, m.shape[1]):
-        d = m[:, j, None] - m[None, :, j]
-        s += d * d
+        np.subtract.outer(m[:, j], m[:, j], out=d)
+        np.multiply(d, d, out=d)
+        s += d
     return np.sqrt(s, out=s)
 
 
@@ -133,12 +135,15 @@ def quiet_bias(wrench: FloatArray, t: FloatArray, gate: float, *, torque: bool =
     if m.shape[0] == 0:
         return np.full(6, np.nan), 0
     radius = 0.25 * max(gate, 1e-6)
-    near = pair_distances(m) <= radius
+    dist = pair_distances(m)
+    near = dist <= radius
     # Of the clusters of calm blocks with enough support, the one of least force: a human
     # who holds a steady push for most of the log forms a dense cluster too, but nobody
     # touching the robot is the calm state nearest zero (a bias shifts every state alike).
     support = near.sum(axis=1)
-    centres = (near.astype(np.float64) @ m) / support[:, None]
+    np.copyto(dist, near)  # the 0/1 matrix as float64, in the distances' memory
+    centres = (dist @ m) / support[:, None]
+    del dist
     ok = support >= max(3, int(np.ceil(MIN_CLUSTER_FRACTION * m.shape[0])))
     if not ok.any():
         ok = support == support.max()
