@@ -561,7 +561,7 @@ def _segment_report(run: _Run, k: int) -> SegmentReport:
         at_bound=[n in at_bound for n in seg_names], G=Gavg, unexcited=unexc,
         rate_scale=rate_scale, epsilon=hyper.epsilon, noise_floor=noise, alpha=alpha,
         tolerance=cfg.settle_tolerance, hold=cfg.settle_hold, missing=missing)
-    rates = (direction_rates(Gavg, seg_names, tu, u - u_star[None, :], rate_scale)
+    rates = (direction_rates(Gavg, seg_names, tu, u - u_star[None, :], rate_scale, u_ci)
              if u_star is not None and tu.size else [])
     return SegmentReport(
         seg, theta_end, seg_names, conv, pe, est, pe_avg,

@@ -218,20 +218,36 @@ def worst_window(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], t0: f
                        np.asarray(G[i], dtype=np.float64), int(lo.size))
 
 
+#: A direction's observed rate is not identified where the deviation along it at the
+#: segment's start is within this many times Theta*'s half-width along it.
+RESOLVED = 2.0
+
+
 def direction_rates(G: FloatArray, names: list[str], t: FloatArray, dev: FloatArray,
-                    rate_scale: float) -> list[dict[str, Any]]:
+                    rate_scale: float, half_width: FloatArray | None = None
+                    ) -> list[dict[str, Any]]:
     """Eq. 12 per eigen-direction of ``G``: the predicted rate ``rate_scale * lambda_i`` and
     the observed decay rate of the deviation ``dev`` (U, q) = u(t) - u* projected on it.
 
-    ``ratio`` = observed / predicted (None where either is missing)."""
+    ``ratio`` = observed / predicted (None where either is missing). ``half_width`` (q,):
+    Theta*'s 95 % half-widths in u; the observed rate (and the ratio) is None, not
+    identified, in a direction whose deviation at the start is within :data:`RESOLVED`
+    times Theta*'s half-width along it (sqrt(sum_j V_ji^2 h_j^2)): the deviation then decays
+    into Theta*'s own uncertainty, and its fitted rate follows the estimate's noise (a
+    change of Theta* by 1e-5 of its half-width moved such rates by a third)."""
     if not names:
         return []
     w, V = np.linalg.eigh(0.5 * (G + G.T))
     proj = np.abs(dev @ V) if dev.size else np.zeros((0, len(names)))
+    resolved = np.ones(len(names), dtype=bool)
+    if half_width is not None and proj.shape[0]:
+        h = np.where(np.isfinite(half_width), half_width, np.inf)
+        resolved = proj[0] > RESOLVED * np.sqrt((V**2).T @ (h**2))
     out = []
     for i in range(len(names)):
         pred = float(rate_scale * max(w[i], 0.0))
-        obs = observed_decay_rate(t - t[0], proj[:, i]) if proj.shape[0] else None
+        obs = (observed_decay_rate(t - t[0], proj[:, i]) if proj.shape[0] and resolved[i]
+               else None)
         ratio = obs / pred if obs is not None and pred > 0 else None
         out.append({"label": direction_label(V[:, i], names), "eigenvalue": float(w[i]),
                     "predicted_rate": pred, "observed_rate": obs, "ratio": ratio})
