@@ -286,10 +286,10 @@ class _Opened:
     def load(self, config: Any, *, limits: Any = None) -> tuple[Streams, Any]:
         from dsreplay.streams.load import prepare_streams, read_streams
 
-        try:  # load_log's two stages, the digest awaited only once the readers are done
+        try:  # load_log's two stages, the digest awaited only once the streams are ready
             read = read_streams(self.log, config)
-            return prepare_streams(self.log, config, read, sha256=self.digest.result(),
-                                   limits=limits)
+            streams, report = prepare_streams(self.log, config, read, limits=limits)
+            return streams, replace(report, sha256=self.digest.result())
         finally:
             self.log.close()
 
