@@ -295,9 +295,10 @@ class Kernels:
             from numba import njit
 
             module = sys.modules[self.module]
-            for kernel in self.kernels.values():
-                kernel.jitted = njit(**kernel.options)(kernel.py_func)
-            for name, kernel in self.kernels.items():
+            jitted = {name: njit(**k.options)(k.py_func) for name, k in self.kernels.items()}
+            for name, kernel in self.kernels.items():  # the callees first, then the callers
                 if getattr(module, name, None) is kernel:
-                    setattr(module, name, kernel.jitted)
+                    setattr(module, name, jitted[name])
+            for name, kernel in self.kernels.items():
+                kernel.jitted = jitted[name]
             self.jitted = True
