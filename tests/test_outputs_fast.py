@@ -172,6 +172,48 @@ def test_recording_envelope_block_tells_if_all_is_finite(name: str, v: np.ndarra
 
 
 @pytest.mark.parametrize(("name", "v"), _series(), ids=[s[0] for s in _series()])
+@pytest.mark.parametrize("k", [10, 25])
+def test_recording_envelope_of_whole_buckets(name: str, v: np.ndarray, k: int) -> None:
+    """No partial last bucket (an hour at 500 Hz in 10-sample buckets): the envelope and its
+    finite flag are the definition's, a NaN in the last bucket included."""
+    from dsreplay.outputs.rerun_rec import envelope, envelope_block
+
+    v2 = v.reshape(v.shape[0], -1)[:20_000]
+    t = np.arange(v2.shape[0]) / 500.0
+    tt, out = envelope(t, v2, k)
+    want_t, want = reference_fixed_envelope(t, v2, k)
+    assert np.array_equal(tt, want_t) and tt.shape[0] == 2 * (20_000 // k)
+    assert out.shape == want.shape and np.array_equal(out, want, equal_nan=True), name
+    values, finite = envelope_block(v2, k)
+    assert np.array_equal(values, want, equal_nan=True)
+    assert finite == bool(np.isfinite(v2).all()), name
+    one = v2.copy()
+    one[-1, 0] = np.nan
+    assert not envelope_block(one, k)[1]
+
+
+def test_sample_times_of_a_clock_from_zero_are_the_clock() -> None:
+    """The views' sample times are t - t[0] bit for bit: the clock itself (read-only, no
+    copy, the streams' own array left writable) when it starts at +0.0, else subtracted
+    (-0.0 included: -0.0 - -0.0 is +0.0)."""
+    from dsreplay.outputs.html_report import sample_times
+    from dsreplay.streams.series import Streams
+
+    rng = np.random.default_rng(5)
+    for t0 in (0.0, -0.0, 12.5, -3.0):
+        t = t0 + np.cumsum(rng.uniform(1e-3, 3e-3, 1000)) - (
+            0.0 if t0 else np.cumsum(rng.uniform(1e-3, 3e-3, 1000))[0])
+        t[0] = t0
+        s = Streams(t, rng.normal(size=(1000, 3)), rng.normal(size=(1000, 6)))
+        ts = sample_times(s)
+        want = t - t[0]
+        assert ts.tobytes() == want.tobytes(), t0
+        assert not ts.flags.writeable and s.t.flags.writeable
+        assert np.shares_memory(ts, s.t) == (t0 == 0.0 and not np.signbit(t0))
+    assert sample_times(s) is sample_times(s)  # once per streams
+
+
+@pytest.mark.parametrize(("name", "v"), _series(), ids=[s[0] for s in _series()])
 @pytest.mark.parametrize("max_points", [100, 5000, 7001])
 def test_page_envelope_is_the_argmin_argmax_one(name: str, v: np.ndarray,
                                                 max_points: int) -> None:

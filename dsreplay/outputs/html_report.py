@@ -70,7 +70,11 @@ def sample_times(streams: Streams) -> FloatArray:
     """Seconds from the first sample (the replay's clock), read-only; the same array for the
     same streams while they live."""
     def make() -> FloatArray:
-        ts = np.asarray(streams.t - streams.t[0], dtype=np.float64)
+        t = np.asarray(streams.t, dtype=np.float64)
+        if t.size and t[0] == 0.0 and not np.signbit(t[0]):  # t - (+0.0) is t, bit for bit:
+            ts = t.view()  # the clock of a table read back (no copy of a log-length array)
+        else:
+            ts = np.asarray(t - t[0], dtype=np.float64)
         ts.setflags(write=False)
         return ts
 

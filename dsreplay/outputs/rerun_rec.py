@@ -151,6 +151,8 @@ def envelope_block(v: FloatArray, k: int) -> tuple[FloatArray, bool]:
         return v, bool(np.isfinite(v).all())
     head, finite = fixed_bucket_envelope(v, k)
     tail = v[nb * k:]
+    if not tail.shape[0]:  # whole buckets (1 h at 500 Hz): the kernel's array as it is
+        return head, bool(finite)
     return np.concatenate([head, tail]), bool(finite and np.isfinite(tail).all())
 
 
