@@ -683,7 +683,7 @@ def _one_step(jac: FloatArray, fun: FloatArray, m: int, index: int,
 def _alpha_pretest(fixed: _Fit, method: CIMethod) -> float:
     """alpha's 95 % half-width after one Gauss-Newton step of the joint model (Theta*, alpha)
     from the fit ``fixed`` with alpha held at a: a cheap stand-in for the joint fit's own
-    (``inf`` where ``fixed`` has no alpha column).
+    (0, i.e. fit alpha jointly, where ``fixed`` has no alpha column or a is not positive).
 
     Eq. 8 identifies alpha only through its column f(x; Theta*) - f(x; Theta_r(t)), the
     robot's field against the intent's: where the robot's Theta is already near Theta* the
@@ -694,13 +694,13 @@ def _alpha_pretest(fixed: _Fit, method: CIMethod) -> float:
     column is alpha / a times the joint model's and the half-width a / alpha times its; it is
     scaled back by the one-step alpha (clipped to alpha's bounds)."""
     col = fixed.alpha_column
-    if col is None:
-        return float("inf")
+    if col is None or not fixed.alpha > 0:
+        return 0.0
     jac = np.concatenate((fixed.jac, col[:, None]), axis=1)
     step, half = _one_step(jac, fixed.fun, fixed.m, jac.shape[1] - 1, method)
     a = fixed.alpha
     alpha1 = float(np.clip(a + step, 1e-3, 1.0))
-    return half * alpha1 / a if a > 0 else float("inf")
+    return half * alpha1 / a
 
 
 def fit_stride(n: int, max_samples: int) -> int:
