@@ -111,3 +111,48 @@ def test_report_dir_draws_the_same_page_and_recording(fitted: tuple[FitResult, P
     assert a.keys() == b.keys() and len(a) > 10
     for ent in a:
         assert a[ent] == b[ent], ent
+
+
+def test_views_of_a_force_with_holes_are_the_folders(polishing_log: KinematicLog,
+                                                     tmp_path: Path) -> None:
+    """A force with NaN holes and an inf, stored as float32: the views fit draws from its
+    lean streams (the stored float32 arrays, only what the views draw widened) are the
+    ones drawn from the folder read back (every column widened to float64)."""
+    from dataclasses import replace
+
+    from dsreplay.outputs import _kernels
+    from dsreplay.outputs.folder import views_from_tables
+
+    compiled = _kernels.KERNELS.compiled  # ahead of time: the lean arrays' layouts exported
+    fr = _fit(polishing_log, *CASES["polishing"])
+    wrench = fr.streams.wrench.copy()
+    wrench[::37, 0] = np.nan
+    wrench[500:520, 1] = np.nan
+    wrench[777, 2] = np.inf
+    wrench[900, 4] = np.nan
+    fr = replace(fr, streams=replace(fr.streams, wrench=wrench, extras=dict(fr.streams.extras)))
+    tables = stored_tables(fr)
+    assert tables["streams"][0]["fx"].dtype == np.float32  # stored as float32, holes and all
+    mem = views_from_tables(fr, {k: c for k, (c, _) in tables.items()}, tables["streams"][1])
+    assert mem.streams.wrench.dtype == np.float32  # lean: as stored
+    out = tmp_path / "fit"
+    out.mkdir()
+    t0 = time.perf_counter()
+    write_results(fr, out, json_file=False)
+    write_views(fr, out)
+    finish_results(fr, out, t0)
+    disk = load_folder(out)
+    assert disk.streams.wrench.dtype == np.float64
+    for k in ("x", "xdot", "force_norm"):
+        a, b = getattr(mem.streams, k), getattr(disk.streams, k)
+        assert a.dtype == b.dtype == np.float64 and a.flags.c_contiguous, k
+        assert a.tobytes() == b.tobytes(), k
+    again = tmp_path / "again"
+    again.mkdir()
+    write_views(disk, again)
+    assert (again / "report.html").read_bytes() == (out / "report.html").read_bytes()
+    a, b = _content(out / "recording.rrd"), _content(again / "recording.rrd")
+    assert a.keys() == b.keys()
+    for ent in a:
+        assert a[ent] == b[ent], ent
+    assert _kernels.KERNELS.compiled == compiled  # no kernel fell back to numba's JIT

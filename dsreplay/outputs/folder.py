@@ -79,13 +79,15 @@ def views_from_tables(fr: FitResult, tables: Mapping[str, Mapping[str, np.ndarra
     """:func:`views_source` without reading the files back: ``tables`` are the columns of
     streams.parquet and theta.parquet as they are stored (float32 where they are) and
     ``metadata`` streams.parquet's schema metadata; the same code then rebuilds the fit, so
-    the views are the ones ``dsreplay report DIR`` draws from the files."""
+    the views are the ones ``dsreplay report DIR`` draws from the files. The streams are the
+    views' own (:func:`_streams` ``lean``): what they draw is widened to float64, the rest
+    stays as stored."""
     from dsreplay.outputs.results import results_json
 
     res = json.loads(results_json(fr.results, indent=None))  # the values results.json has
     meta = {str(k).encode(): str(v).encode() for k, v in metadata.items()}
     back = _rebuild_from(Path(folder), res, dict(tables["streams"]), meta,
-                         dict(tables["theta"]))
+                         dict(tables["theta"]), lean=True)
     return FitResult(back.config, back.task, back.streams, back.replay, back.analysis,
                      fr.results, fr.load_report, fr.ground_truth, fr.timings)
 
@@ -108,11 +110,23 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[bytes, bytes]]:
 
 
 def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[str, ...],
-             path: Path) -> Streams:
-    def block(names: list[str]) -> np.ndarray | None:
+             path: Path, *, lean: bool = False) -> Streams:
+    """The streams of streams.parquet's columns: float64 (float32 columns widened exactly).
+
+    ``lean`` (the views of a fit, :func:`views_from_tables`): a position, velocity or wrench
+    whose columns are the rows of one float32 array (as :func:`~dsreplay.outputs.results.
+    stored_columns` keeps them) is that array transposed, no copy; what the views draw is
+    widened as the float64 streams would give it by :func:`_widen_drawn` (``x`` and
+    ``xdot``, the DS axes; ``force_norm``): a third of the float64 copies (an hour: 100 of
+    290 MB, fresh pages each)."""
+    def block(names: list[str], keep: bool = False) -> np.ndarray | None:
         if not all(n in cols for n in names):
             return None
-        return _widened_block([np.asarray(cols[n]) for n in names])
+        columns = [np.asarray(cols[n]) for n in names]
+        rows = _rows_of(columns) if lean and not keep else None
+        if rows is not None and rows.dtype == np.float32:
+            return rows.T  # (n, k) float32, as stored
+        return _widened_block(columns)
 
     position = block(["x", "y", "z"])
     wrench = block(["fx", "fy", "fz", "tx", "ty", "tz"])
@@ -121,13 +135,39 @@ def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[
     extras: dict[str, Any] = {}
     for key, names in (("velocity_raw", ["vx_raw", "vy_raw", "vz_raw"]),
                        ("xdot_d", ["vx_d", "vy_d", "vz_d"])):
-        b = block(names)
+        b = block(names, keep=True)
         if b is not None:
             extras[key] = b
     t0 = float(meta.get(b"dsreplay.t0", b"0"))
     t = np.asarray(cols["t"], dtype=np.float64)
-    return Streams(t=t, position=position, wrench=wrench, velocity=block(["vx", "vy", "vz"]),
-                   axes=axes, t0=t0, extras=extras)
+    velocity = block(["vx", "vy", "vz"])
+    return Streams(t=t, position=position, wrench=wrench, velocity=velocity, axes=axes, t0=t0,
+                   extras=extras)
+
+
+def _widen_drawn(streams: Streams) -> None:
+    """The views' float64 of a lean :class:`Streams` (its float32 blocks as stored): ``x``,
+    ``xdot`` and ``force_norm`` set to what they are for the float64 streams (Streams'
+    cached values: ``x`` and ``xdot`` the DS axes' columns, C-ordered and read-only;
+    ``force_norm`` Streams' own definition over the widened force)."""
+    from types import SimpleNamespace
+
+    idx = streams.axis_index
+    run = idx == list(range(idx[0], idx[0] + len(idx)))
+    cache = streams.__dict__  # where functools.cached_property keeps Streams' values
+    for name, a in (("x", streams.position), ("xdot", streams.velocity)):
+        if a is not None and a.dtype == np.float32:
+            axes = a[:, idx[0]:idx[0] + len(idx)] if run else a[:, idx]
+            cache[name] = _read_only(np.ascontiguousarray(axes, dtype=np.float64))
+    if streams.wrench.dtype == np.float32:
+        force = np.ascontiguousarray(streams.wrench[:, :3], dtype=np.float64)
+        norm = vars(Streams)["force_norm"].func  # Streams.force_norm's own definition
+        cache["force_norm"] = norm(SimpleNamespace(wrench=force))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def _widened_block(columns: list[np.ndarray]) -> np.ndarray:
@@ -278,13 +318,15 @@ def _rebuild(d: Path, res: dict[str, Any]) -> FitResult:
 
 
 def _rebuild_from(d: Path, res: dict[str, Any], s_cols: dict[str, np.ndarray],
-                  s_meta: dict[bytes, bytes], t_cols: dict[str, np.ndarray]) -> FitResult:
-    """The fit from results.json's dictionary and the two tables' columns."""
+                  s_meta: dict[bytes, bytes], t_cols: dict[str, np.ndarray], *,
+                  lean: bool = False) -> FitResult:
+    """The fit from results.json's dictionary and the two tables' columns (``lean``: the
+    streams as the views need them, :func:`_streams`)."""
     cfg = _config(res)
     axes = tuple(res["task"]["axes"])
     task = build_task(cfg.task_section, axes)
     hyper = Hyperparameters(**res["hyperparameters"])
-    streams = _streams(s_cols, s_meta, axes, d / "streams.parquet")
+    streams = _streams(s_cols, s_meta, axes, d / "streams.parquet", lean=lean)
     replay = _replay(t_cols, res, task, hyper)
     names = list(res["param_names"])
     pe_series = ({"t": replay.t, **{k: np.asarray(t_cols[f"pe_{k}"], dtype=np.float64) for k in
@@ -299,6 +341,8 @@ def _rebuild_from(d: Path, res: dict[str, Any], s_cols: dict[str, np.ndarray],
     streams = Streams(t=streams.t, position=streams.position, wrench=streams.wrench,
                       velocity=streams.velocity, axes=streams.axes, t0=streams.t0,
                       extras=streams.extras, info=streams_info)
+    if lean:
+        _widen_drawn(streams)
     timing = {k: float(v) for k, v in (res.get("timing_s") or {}).items()
               if isinstance(v, int | float) and math.isfinite(v)}
     return FitResult(cfg, task, streams, replay, analysis, res,

@@ -589,12 +589,17 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
         logged = axes_of(np.asarray(logged_all, dtype=np.float64), streams.axis_index)
     elif logged_all is not None and np.shape(logged_all) == (streams.n, m):
         logged = np.asarray(logged_all, dtype=np.float64)
+    # the force in float64: a view of a float64 wrench; a float32 one (as stored) widened
+    # here, C-ordered (the layouts the kernels are compiled for)
+    force = streams.wrench[:, :3]
+    if force.dtype != np.float64:
+        force = np.ascontiguousarray(force, dtype=np.float64)
     # the per-sample series' envelopes: each source array's in one pass over it, in threads
     # (nogil kernels) while the rest is sent; their rows are sent last
     bucket = bucket_size(ts)
     tt = envelope_times(ts, bucket) if bucket >= 3 else ts
     sources: dict[str, FloatArray] = {
-        "x": x, "v": v, "xd": xd, "force": streams.wrench[:, :3],
+        "x": x, "v": v, "xd": xd, "force": force,
         "norm": streams.force_norm.reshape(-1, 1),
         **({"raw": raw} if raw is not None else {}),
         **({"logged": logged} if logged is not None else {})}
@@ -695,7 +700,7 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
         # ---- per-sample time series, their envelopes found meanwhile
         found = dict(zip(keys, (f.result() for f in pending_env), strict=True))
         if not found["force"][1]:  # NaN/inf in the force: drawn as the gate counts it
-            found["force"] = envelope_block(np.nan_to_num(streams.wrench[:, :3]), bucket)
+            found["force"] = envelope_block(np.nan_to_num(force), bucket)
         env = {key: values for key, (values, _) in found.items()}
         # (entity, names, colors or None, values)
         series: list[tuple[str, list[str], list[tuple[int, int, int]] | None,
