@@ -88,19 +88,26 @@ class Twin:
         self.calls: dict[str, int] = defaultdict(int)
         self.unexported: dict[str, set[tuple[Any, ...]]] = defaultdict(set)
         self.errors: list[str] = []
+        self.relaxed: set[str] = set()
 
-    def export(self, qualname: str, args: tuple[Any, ...]) -> Any:
+    def export(self, qualname: str, args: tuple[Any, ...], *, fastmath: bool = False) -> Any:
+        """The export a call with ``args`` runs (as :class:`dsreplay.aot.Kernel` picks it)."""
         key = tuple(aot._key(a) for a in args)
-        for i, (sig, _ret) in enumerate(SIGNATURES.get(qualname, ())):
-            if tuple(sig.split()) == key:
-                modname, name = qualname.rsplit(".", 1)
-                return getattr(self.ext, aot.symbol(modname, name, i))
-        self.unexported[qualname].add(key)
-        return None
+        modname, name = qualname.rsplit(".", 1)
+        exports = [(tuple(sig.split()), getattr(self.ext, aot.symbol(modname, name, i)))
+                   for i, (sig, _ret) in enumerate(SIGNATURES.get(qualname, ()))]
+        found = aot.match(exports, key, exact_only=fastmath)
+        if found is None:
+            self.unexported[qualname].add(key)
+        elif not any(sig == key for sig, _ in exports):
+            self.relaxed.add(qualname)
+        return found
 
     def wrap(self, qualname: str, jit: Any) -> Any:
+        fastmath = bool(jit.targetoptions.get("fastmath"))
+
         def twin(*args: Any) -> Any:
-            compiled = self.export(qualname, args)
+            compiled = self.export(qualname, args, fastmath=fastmath)
             if compiled is None or self.calls[qualname] >= 6:
                 return jit(*args)
             self.calls[qualname] += 1
@@ -382,13 +389,16 @@ def test_a_call_no_export_takes_falls_back_to_numba(extension: ModuleType) -> No
     """A float32 input (no export): the module's kernels become numba's dispatchers, the
     result is the JIT's."""
     code = """
-import sys, numpy as np
+import io, logging, sys, numpy as np
+log = io.StringIO()
+logging.basicConfig(level=logging.INFO, stream=log)
 from dsreplay.streams import _kernels
 assert _kernels.KERNELS.compiled and "numba" not in sys.modules
 x = np.linspace(0, 1, 30, dtype=np.float32).reshape(10, 3)
 a = _kernels.out_of_range_rows(np.ascontiguousarray(x, dtype=np.float64), 0.5)
 b = _kernels.out_of_range_rows(x, 0.5)
 assert "numba" in sys.modules and not _kernels.KERNELS.compiled
+assert "out_of_range_rows: no export for f4:2C f8" in log.getvalue(), log.getvalue()
 assert hasattr(_kernels.out_of_range_rows, "py_func")  # the module's global: the dispatcher
 assert (a == b).all() and a.sum() > 0
 print("ok")
@@ -427,15 +437,58 @@ def test_a_build_that_cannot_compile_says_so_and_leaves_the_jit_path(tmp_path: P
 
 def test_the_listed_signatures_cover_what_a_fit_calls() -> None:
     """``python -m dsreplay.aot harvest`` (the fit of the sample on numba's JIT, every kernel
-    call from Python recorded): each signature it finds is listed, each export it lists is
-    what a harvest writes back (a kernel whose arguments changed needs a harvest)."""
+    call from Python recorded): an export takes each signature it finds (a kernel whose
+    arguments changed needs a harvest), and signatures.py is what a harvest writes."""
     from dsreplay.aot import harvest
 
     found = harvest.harvest([str(SAMPLE)], [])
     assert {"dsreplay.streams._kernels.spikes", "dsreplay.velocity._loops.steady_velocity",
             "dsreplay.adaptation._fast.replay_kernel"} <= set(found)
-    listed = {q: {tuple(s) for s in sigs} for q, sigs in SIGNATURES.items()}
-    missing = {q: s - listed.get(q, set()) for q, s in found.items() if s - listed.get(q, set())}
+    missing = {}
+    for qualname, sigs in found.items():
+        modname, name = qualname.rsplit(".", 1)
+        fastmath = bool(getattr(importlib.import_module(modname), name).targetoptions.get(
+            "fastmath"))
+        exports = [(tuple(a.split()), a) for a, _ret in SIGNATURES.get(qualname, ())]
+        for args, _ret in sigs:
+            if aot.match(exports, tuple(args.split()), exact_only=fastmath) is None:
+                missing.setdefault(qualname, []).append(args)
     assert not missing, f"run python -m dsreplay.aot harvest ... --write: {missing}"
-    assert harvest.render(harvest.merged(found)) == (
+    assert harvest.render(harvest.merged({})) == (  # the file is what harvest writes
         Path(aot.PACKAGE_DIR) / "signatures.py").read_text()
+
+
+def test_an_export_for_any_layout_takes_other_layouts_bit_for_bit(extension: ModuleType
+                                                                   ) -> None:
+    """An export compiled for 'A' (any strides) runs calls of other layouts (Fortran order,
+    negative strides, read-only), bit-equal to the JIT's specialisation for them; a fast-math
+    kernel (the replay) only runs its exact signatures."""
+    from dsreplay.outputs import _kernels as out
+
+    t = Twin(extension)
+    rng = np.random.default_rng(9)
+    base = rng.normal(size=(3000, 3))
+    base[::97, 1] = np.nan
+    frozen = np.asfortranarray(base)
+    frozen.flags.writeable = False
+    edges = np.arange(0, 3001, 250, dtype=np.int64)
+    for v in (np.asfortranarray(base), base[::-1], frozen, base[:, ::-2]):
+        for name, args in (("fixed_bucket_envelope", (v, 7)), ("nan_extremes", (v,)),
+                           ("float32_scan", (v, 3)),
+                           ("edge_bucket_envelope_block", (v, edges)),
+                           ("edge_bucket_envelope", (v[:, 0], edges))):
+            qualname = f"dsreplay.outputs._kernels.{name}"
+            t.wrap(qualname, getattr(out, name))(*args)
+            assert t.calls[qualname], (qualname, [aot._key(a) for a in args])
+    assert not t.errors, t.errors
+    assert "dsreplay.outputs._kernels.fixed_bucket_envelope" in t.relaxed
+    replay_args = SIGNATURES["dsreplay.adaptation._fast.replay_kernel"][0][0].split()
+    assert Twin(extension).export("dsreplay.adaptation._fast.replay_kernel",
+                                  tuple(np.zeros((2, 2, 2), order="F") if k == "f8:3C" else
+                                        np.zeros(2) if k == "f8:1C" else 0.0 if k == "f8" else
+                                        np.zeros(2, dtype=np.int64) if k == "i8:1C" else
+                                        np.zeros((2, 2), dtype=np.int64) if k == "i8:2C" else
+                                        np.zeros(2, dtype=np.bool_) if k == "b1:1C" else
+                                        np.zeros((2, 2)) if k == "f8:2C" else
+                                        True if k == "b1" else 0
+                                        for k in replay_args), fastmath=True) is None

@@ -342,6 +342,10 @@ def test_the_command_line_runs_blas_on_one_thread_unless_told_otherwise() -> Non
     assert _blas_threads({**env, "OPENBLAS_NUM_THREADS": "2"}) == 2
 
 
+MISSED = ("a kernel was called with types no export has: `dsreplay fit LOG -v` logs which "
+          "(dsreplay.aot); `python -m dsreplay.aot harvest LOG --write`, then `make install`")
+
+
 @pytest.mark.usefixtures("extension")
 def test_a_fit_with_the_kernels_compiled_ahead_of_time_imports_no_numba(tmp_path: Path
                                                                          ) -> None:
@@ -351,7 +355,7 @@ def test_a_fit_with_the_kernels_compiled_ahead_of_time_imports_no_numba(tmp_path
     byte)."""
     got = imported("fit", str(SAMPLE), "--out", str(tmp_path / "out"), "-q",
                    env={"DSREPLAY_AOT": "1"})
-    assert not got & {"numba", "llvmlite"}
+    assert not got & {"numba", "llvmlite"}, MISSED
     assert {"dsreplay", "numpy"} <= got
     assert (tmp_path / "out" / "report.html").is_file()
 
@@ -374,4 +378,4 @@ def test_fits_of_every_format_find_every_kernel_compiled(tmp_path: Path, fmt: st
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = imported("fit", str(log), "--out", str(tmp_path / "out"), "-q",
                    env={"DSREPLAY_AOT": "1"})
-    assert not got & {"numba", "llvmlite"}
+    assert not got & {"numba", "llvmlite"}, MISSED

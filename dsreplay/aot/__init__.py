@@ -214,10 +214,42 @@ def symbol(module: str, name: str, i: int) -> str:
     return f"{module.removeprefix('dsreplay.').replace('.', '_')}__{name}__{i}"
 
 
+def takes(spec: str, key: str) -> bool:
+    """Whether an export's argument type ``spec`` takes an argument of type ``key``: the same,
+    or an array of the same dtype and ndim where the export's layout is ``A`` (any strides) or
+    the same, and it is read-only or the argument writable. Without fast-math, code compiled for
+    ``A`` does the floating-point operations of code compiled for ``C`` or ``F`` in the same
+    order (LLVM may not reorder them): the same bits."""
+    if spec == key:
+        return True
+    if key is None or ":" not in spec or ":" not in key:
+        return False
+    code, rest = spec.split(":")
+    kcode, krest = key.split(":")
+    return (code == kcode and rest[0] == krest[0] and rest[1] in ("A", krest[1])
+            and (rest.endswith("r") or not krest.endswith("r")))
+
+
+def match(exports: list[tuple[tuple[str, ...], Callable[..., Any]]], keys: tuple[Any, ...],
+          *, exact_only: bool) -> Callable[..., Any] | None:
+    """The first export (signature, function) that takes arguments of types ``keys`` (exactly
+    those, if ``exact_only``: a fast-math kernel, whose code may differ with the layout)."""
+    for sig, fn in exports:
+        if sig == keys:
+            return fn
+    if exact_only:
+        return None
+    for sig, fn in exports:
+        if len(sig) == len(keys) and all(map(takes, sig, keys)):
+            return fn
+    return None
+
+
 class Kernel:
     """A kernel with its compiled exports: ``kernel(*args)`` runs the export whose signature
-    the arguments have, else (keywords, another type) numba's dispatcher of the same function
-    (:meth:`Kernels.to_jit`: numba imported, the module's kernels jitted)."""
+    the arguments have (or, without fast-math, one that takes them: :func:`takes`), else
+    (keywords, another type) numba's dispatcher of the same function (:meth:`Kernels.to_jit`:
+    numba imported, the module's kernels jitted)."""
 
     def __init__(self, owner: Kernels, fn: Callable[..., Any], options: dict[str, Any],
                  table: dict[tuple[str, ...], Callable[..., Any]]) -> None:
@@ -234,10 +266,21 @@ class Kernel:
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         if not kwargs:
-            compiled = self.table.get(tuple(map(_key, args)))  # type: ignore[arg-type]
+            keys = tuple(map(_key, args))
+            compiled = self.table.get(keys)  # type: ignore[arg-type]
+            if compiled is None and not self.options.get("fastmath"):
+                compiled = match(list(self.table.items()), keys, exact_only=False)
+                if compiled is not None:
+                    self.table[keys] = compiled  # type: ignore[index]
             if compiled is not None:
                 return compiled(*args)
         if self.jitted is None:
+            import logging
+
+            logging.getLogger("dsreplay.aot").info(
+                "%s.%s: no export for %s; the module's kernels on numba's JIT from here "
+                "(python -m dsreplay.aot harvest)", self.__module__, self.__name__,
+                " ".join(str(_key(a)) for a in args) + (" with keywords" if kwargs else ""))
             self.owner.to_jit()
         return self.jitted(*args, **kwargs)
 
