@@ -480,8 +480,20 @@ def test_an_export_for_any_layout_takes_other_layouts_bit_for_bit(extension: Mod
             qualname = f"dsreplay.outputs._kernels.{name}"
             t.wrap(qualname, getattr(out, name))(*args)
             assert t.calls[qualname], (qualname, [aot._key(a) for a in args])
+    from dsreplay.streams import _kernels as streams
+
+    times = np.cumsum(rng.random(3000))
+    for v in (np.asfortranarray(base), base[::-1], base[:, ::-1]):
+        for name, args in (("spikes", (times, v, 0.05, 10.0)), ("pose_flags", (v, 1.5)),
+                           ("out_of_range_rows", (v, 1.0)),
+                           ("split_pose", (np.asfortranarray(rng.normal(size=(50, 7))),
+                                           np.arange(3, dtype=np.int64), 3))):
+            qualname = f"dsreplay.streams._kernels.{name}"
+            t.wrap(qualname, getattr(streams, name))(*args)
+            assert t.calls[qualname], (qualname, [aot._key(a) for a in args])
     assert not t.errors, t.errors
-    assert "dsreplay.outputs._kernels.fixed_bucket_envelope" in t.relaxed
+    assert {"dsreplay.outputs._kernels.fixed_bucket_envelope",
+            "dsreplay.streams._kernels.spikes"} <= t.relaxed
     replay_args = SIGNATURES["dsreplay.adaptation._fast.replay_kernel"][0][0].split()
     assert Twin(extension).export("dsreplay.adaptation._fast.replay_kernel",
                                   tuple(np.zeros((2, 2, 2), order="F") if k == "f8:3C" else

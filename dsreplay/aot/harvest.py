@@ -12,8 +12,10 @@ kernel's arguments, harvest again.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -118,9 +120,36 @@ def render(signatures: dict[str, set[tuple[str, str]]]) -> str:
     return "\n".join(out) + "\n"
 
 
+def fastmath_kernels() -> set[str]:
+    """The kernels whose ``njit`` asks for fast-math (read from the sources' decorators)."""
+    out = set()
+    root = PACKAGE_DIR.parent
+    for modname in MODULES:
+        path = root / (modname.removeprefix("dsreplay.").replace(".", "/") + ".py")
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.FunctionDef) and any(
+                    isinstance(d, ast.Call) and any(k.arg == "fastmath" for k in d.keywords)
+                    for d in node.decorator_list):
+                out.add(f"{modname}.{node.name}")
+    return out
+
+
+def general(args: str) -> str:
+    """``args`` with every array of any layout (``A``), writable: an export that takes a
+    call whose arrays come in another layout than the harvested one (:func:`dsreplay.aot.
+    takes`; kernels without fast-math only)."""
+    return " ".join(re.sub(r"^(\w+):(\d)[CFA]r?$", r"\1:\2A", a) for a in args.split())
+
+
 def merged(found: dict[str, set[tuple[str, str]]]) -> dict[str, set[tuple[str, str]]]:
-    """``found`` with the signatures listed today."""
-    out = {q: set(map(tuple, sigs)) for q, sigs in SIGNATURES.items()}  # type: ignore[arg-type]
+    """``found`` with the signatures listed today, and for each kernel without fast-math
+    the :func:`general` form of each of its signatures."""
+    out: dict[str, set[tuple[str, str]]] = {
+        q: {(a, r) for a, r in sigs} for q, sigs in SIGNATURES.items()}
     for qualname, sigs in found.items():
         out.setdefault(qualname, set()).update(sigs)
-    return out  # type: ignore[return-value]
+    exact = fastmath_kernels()
+    for qualname, sigs in out.items():
+        if qualname not in exact:
+            sigs.update({(general(a), r) for a, r in sigs})
+    return out
