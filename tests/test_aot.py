@@ -504,3 +504,35 @@ def test_an_export_for_any_layout_takes_other_layouts_bit_for_bit(extension: Mod
                                         np.zeros((2, 2)) if k == "f8:2C" else
                                         True if k == "b1" else 0
                                         for k in replay_args), fastmath=True) is None
+
+
+def test_the_extension_is_found_in_the_cache_directory(extension: ModuleType, tmp_path: Path
+                                                        ) -> None:
+    """Where the package directory is not writable the build writes to the cache directory
+    (``$XDG_CACHE_HOME/dsreplay/aot``), and a fit finds the extension there."""
+    import shutil
+
+    from dsreplay.aot import build as aot_build
+
+    cache = tmp_path / "cache"
+    here = aot.candidates()[0]
+    code = f"""
+import sys
+import dsreplay.aot as aot
+from dsreplay.aot import build
+aot.PACKAGE_DIR = build.PACKAGE_DIR = aot.Path({str(tmp_path / "empty")!r})  # read-only
+build._writable = lambda d: d != aot.PACKAGE_DIR
+assert build.target_dir() == aot.cache_dir(), build.target_dir()
+from dsreplay.streams import _kernels
+assert _kernels.KERNELS.compiled and "numba" not in sys.modules
+assert aot.load().__file__.startswith({str(cache)!r})
+print("ok")
+"""
+    dest = cache / "dsreplay" / "aot"
+    dest.mkdir(parents=True)
+    shutil.copy(here, dest / here.name)
+    assert aot_build.current() == here
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, "DSREPLAY_AOT": "1", "XDG_CACHE_HOME": str(cache)},
+                          timeout=120, check=False)
+    assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]
