@@ -454,3 +454,21 @@ def test_long_tables_keep_values_and_the_time_statistics(tmp_path: Path) -> None
         assert has == {"t": True, "fx": not long, "vx": not long, "gate": True}, n
         t_stats = rg.column(names.index("t")).statistics
         assert t_stats.min == 0.0 and t_stats.max == cols["t"][rg.num_rows - 1]
+
+
+def test_streams_table_time_is_seconds_from_the_first_sample() -> None:
+    """streams.parquet's t is t - t[0] bit for bit: the streams' own clock when it starts at
+    +0.0 (a fit's), else subtracted (-0.0 and an offset clock)."""
+    from types import SimpleNamespace
+
+    from dsreplay.adaptation import Hyperparameters
+    from dsreplay.outputs.results import streams_columns
+    from dsreplay.streams.series import Streams
+
+    rng = np.random.default_rng(9)
+    base = np.cumsum(rng.uniform(1e-3, 3e-3, 500))
+    for t in (base - base[0], base - base[0] + 7.25, np.r_[-0.0, (base - base[0])[1:]]):
+        s = Streams(t, rng.normal(size=(500, 3)), rng.normal(size=(500, 6)))
+        fr = SimpleNamespace(streams=s, replay=SimpleNamespace(hyper=Hyperparameters()))
+        got = streams_columns(fr)["t"]  # type: ignore[arg-type]
+        assert got.tobytes() == (t - t[0]).tobytes()

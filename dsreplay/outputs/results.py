@@ -313,7 +313,10 @@ def streams_frame(fr: FitResult) -> pd.DataFrame:
 def streams_columns(fr: FitResult) -> dict[str, Any]:
     """The columns of streams.parquet."""
     s = fr.streams
-    cols: dict[str, Any] = {"t": s.t - s.t[0]}
+    t = np.asarray(s.t, dtype=np.float64)
+    # t - t[0]; a clock from +0.0 (a fit's: seconds from the first sample) is that already,
+    # bit for bit (no log-length copy)
+    cols: dict[str, Any] = {"t": t if t[0] == 0.0 and not np.signbit(t[0]) else t - t[0]}
     for j, a in enumerate("xyz"):
         cols[a] = s.position[:, j]
     if s.velocity is not None:
