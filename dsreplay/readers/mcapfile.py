@@ -516,8 +516,9 @@ class McapFile:
         p = b._need(size)
         if size % 16:
             raise _MalformedError("message index length is not a multiple of 16")
-        arr = np.frombuffer(self.mm[p : p + size], dtype=_INDEX_DTYPE)
-        chunk.index[cid] = (arr["t"].copy(), arr["o"].copy())
+        arr = np.frombuffer(self.mm, dtype=_INDEX_DTYPE, count=size // 16, offset=p)
+        chunk.index[cid] = (arr["t"].copy(), arr["o"].copy())  # copies: the map may close
+        del arr
         chunk.has_index = True
 
     def _decompress(self, chunk: _Chunk) -> tuple[bytes | None, str, int]:
