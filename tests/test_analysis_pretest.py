@@ -75,14 +75,23 @@ def _case(seed: int, identifiable: bool) -> truthgen.Case:
                                    lag_tau=0.05 if seed % 3 == 0 else 0.0, seed=seed)
 
 
+@pytest.mark.parametrize("fixed_first", [False, True])
 @pytest.mark.parametrize("seed", range(6))
 def test_pretest_keeps_an_identifiable_alpha_bit_for_bit(
-        seed: int, pretest: dict[str, float | None], solves: list[int]) -> None:
+        seed: int, fixed_first: bool, pretest: dict[str, float | None], solves: list[int],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The robot's Theta moves in these segments: the joint fit comes first as on the
+    reference path; with ``fixed_first`` (ALPHA_MOVED = inf) the fit with alpha fixed comes
+    first, the pretest lets the joint fit run, and it is the same fit."""
+    if fixed_first:
+        monkeypatch.setattr(est, "ALPHA_MOVED", float("inf"))
     case = _case(seed, identifiable=True)
     pretest["factor"] = None
     ref = _fit(case, solves)
+    runs = solves[0]
     pretest["factor"] = 3.0
     got = _fit(case, solves)
+    assert solves[0] - runs == runs + (1 if fixed_first else 0)  # one more: alpha fixed
     assert ref.alpha_fitted and got.alpha_fitted
     assert abs(ref.alpha - case.alpha) <= max(ref.alpha_ci, 0.02)
     for key in ("theta_star", "theta_star_ci", "theta_star_ci_iid"):

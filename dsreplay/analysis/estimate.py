@@ -69,11 +69,11 @@ s^2 (J^T J)^-1 for comparison (``theta_star_ci_iid`` always holds it). Where alp
 identifiable (its interval spans more than ``alpha_max_ci``) it is fixed at ``alpha_fallback``
 (1: the human's motion fully expresses the intent). Eq. 8 sees alpha only through
 f(x; Theta*) - f(x; Theta_r(t)): once the robot's Theta is near the intent that column
-vanishes (52 of the 60 segments of bench_fit's hour). So the fit with alpha fixed comes
-first, and alpha is fitted jointly only where one Gauss-Newton step of the joint model from
-there gives it a half-width within ``ALPHA_PRETEST`` times ``alpha_max_ci``
-(:func:`_alpha_pretest`); the joint fit starts where it always did, so a kept alpha gives the
-same estimate bit for bit.
+vanishes (52 of the 60 segments of bench_fit's hour). So where the robot's Theta barely
+moved in the segment (``ALPHA_MOVED``), the fit with alpha fixed comes first, and alpha is
+fitted jointly only where one Gauss-Newton step of the joint model from there gives it a
+half-width within ``ALPHA_PRETEST`` times ``alpha_max_ci`` (:func:`_alpha_pretest`); the
+joint fit starts where it always did, so a kept alpha gives the same estimate bit for bit.
 
 Residual diagnostics report the structure the intervals had to absorb: the lag-1
 autocorrelation, the Ljung-Box Q statistic and its p-value, the effective sample size and the
@@ -126,6 +126,12 @@ LAG_PRETEST = 0.1
 #: (a threshold of 1.5 at the default 0.5) leaves twice that. On the hour it skips 50 of
 #: the 52 joint fits alpha would not keep.
 ALPHA_PRETEST: dict[str, float | None] = {"factor": 3.0}
+#: The pretest's order: the joint fit still comes first where the robot's Theta_r(t) moved
+#: by more than this fraction of a parameter's range in the segment (f(x; Theta*) -
+#: f(x; Theta_r(t)) then changes with t and cannot vanish: alpha is mostly identifiable, as
+#: in every coverage log, the sample and the hour's first segments); only the order (and so
+#: the cost) depends on it, not which alpha is kept.
+ALPHA_MOVED = 0.01
 #: The fits' solver: ``"lm"`` (:func:`dsreplay.analysis._lsq.bounded_lm`, scipy's
 #: ``least_squares`` where it does not converge) or ``"scipy"`` (``least_squares``, trust-region
 #: reflective, dense steps: the reference).
@@ -900,6 +906,9 @@ def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
     factor = ALPHA_PRETEST["factor"] if want_alpha else None
 
     kept: list[bool] = []  # alpha kept by the fits so far
+    # how far the robot's Theta moved in the segment (a fraction of the range)
+    u_r = theta_robot[:, cols] / span[cols]
+    moved = float(np.max(np.ptp(u_r, axis=0))) if u_r.shape[0] else 0.0
 
     def fit_model(fit_lag: bool, start: FloatArray | None = None) -> _Fit:
         f = _fit_model(fit_lag, start)
@@ -907,10 +916,11 @@ def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
         return f
 
     def _fit_model(fit_lag: bool, start: FloatArray | None) -> _Fit:
-        if factor is not None and not (kept and kept[-1]):
-            # alpha fixed first (unless the fit before kept alpha), then fitted jointly only
-            # where one Gauss-Newton step from there says its interval may be narrow enough
-            # to keep (_alpha_pretest)
+        if factor is not None and (not kept[-1] if kept else moved <= ALPHA_MOVED):
+            # alpha fixed first (where the fit before did not keep alpha, or for the first
+            # fit, where the robot's Theta barely moved: ALPHA_MOVED), then fitted jointly
+            # only where one Gauss-Newton step from there says its interval may be narrow
+            # enough to keep (_alpha_pretest)
             fixed = run(False, alpha_fallback, fit_lag, start)
             if not _alpha_pretest(fixed, method) <= factor * alpha_max_ci:
                 return fixed
