@@ -91,3 +91,17 @@ def test_column_by_column_reductions_equal_numpys() -> None:
     assert any("cx" in w for w in workspace(task, far))
     far[3] = np.nan
     assert any("cx" in w for w in workspace(task, far))
+
+
+def test_quantile_at_most_is_numpys_quantile_test() -> None:
+    """The bias check's count-based test against np.quantile itself: ties at the bound,
+    values rounded to few digits (many equal), every q, sizes from 1."""
+    from dsreplay.analysis.diagnostics import quantile_at_most
+
+    rng = np.random.default_rng(3)
+    for _ in range(5000):
+        n = int(rng.integers(1, 80))
+        v = np.round(rng.exponential(size=n) * rng.choice([1.0, 10.0]), int(rng.integers(0, 3)))
+        q = float(rng.choice([0.1, 0.5, rng.uniform()]))
+        bound = float(rng.choice([np.sort(v)[int(rng.integers(0, n))], rng.uniform(0.0, 3.0)]))
+        assert quantile_at_most(v, q, bound) == (float(np.quantile(v, q)) <= bound)

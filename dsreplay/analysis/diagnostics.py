@@ -131,6 +131,25 @@ def poor_fit(analysis: Analysis, streams: Streams) -> list[str]:
     return out
 
 
+def quantile_at_most(v: FloatArray, q: float, bound: float) -> bool:
+    """``np.quantile(v, q) <= bound`` (linear interpolation; ``v`` finite, not empty) from a
+    count of the values at most ``bound`` (one pass instead of a partition): the quantile
+    lies between the sorted values k and k + 1, k = floor(q (n - 1)), and numpy's
+    interpolation stays between them; only where exactly k + 1 values are at most
+    ``bound``, or q (n - 1) is within rounding of an integer (numpy's own index may fall on
+    either side), does it take np.quantile itself."""
+    h = q * (v.size - 1)
+    if abs(h - round(h)) < 1e-9:
+        return float(np.quantile(v, q)) <= bound
+    k = int(np.floor(h))
+    count = int(np.count_nonzero(v <= bound))
+    if count >= k + 2:  # sorted v[k] <= v[k + 1] <= bound
+        return True
+    if count <= k:  # bound < sorted v[k]
+        return False
+    return float(np.quantile(v, q)) <= bound
+
+
 def wrench_bias(analysis: Analysis, streams: Streams, threshold: float,
                 key: str | None) -> list[str]:
     """A quiet-period force (outside every segment and under the gate) far from zero: its
@@ -164,7 +183,7 @@ def wrench_bias(analysis: Analysis, streams: Streams, threshold: float,
     for k in range(1, ncol):
         sq = sq + f[k] * f[k]
     norm_f = np.sqrt(sq)
-    if float(np.quantile(norm_f, 0.1)) <= floor:
+    if quantile_at_most(norm_f, 0.1, floor):
         return []
     med = np.array([np.median(c) for c in f])  # np.median(axis=0)'s values, per column
     norm = float(np.linalg.norm(med))
