@@ -38,8 +38,10 @@ I64 = NDArray[np.int64]
 U8 = NDArray[np.uint8]
 T = TypeVar("T")
 
-BATCH_PAGES = 2048
-"""Leaf pages per batch (8 MiB of 4 KiB pages)."""
+BATCH_PAGES = 512
+"""Leaf pages per batch (2 MiB of 4 KiB pages): a batch's cells stay in the caches through
+the numpy passes over them (an hour's bag: 8 MiB batches took 0.65 s of CPU to parse and
+1.04 s to read, 2 MiB ones 0.55 and 0.81 s; 1 MiB ones more again, for the calls)."""
 
 SPAN_PAGES = 1.5
 """A batch's leaves are read in one call with the pages between them (the timestamp index's
