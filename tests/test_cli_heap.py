@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -38,11 +39,39 @@ main()
 """
 
 
-def _where(*args: str) -> str:
+# At exit: is a small block a new thread allocates inside the [heap] mapping (the main
+# arena), and is pandas imported?
+THREAD_PROBE = """
+import atexit, ctypes, sys, threading
+def probe():
+    libc = ctypes.CDLL(None)
+    libc.malloc.restype = ctypes.c_void_p
+    got = []
+    t = threading.Thread(target=lambda: got.append(libc.malloc(4096)))
+    t.start(); t.join()
+    for line in open("/proc/self/maps"):
+        if line.rstrip().endswith("[heap]"):
+            lo, hi = (int(x, 16) for x in line.split()[0].split("-"))
+            print("MAIN-ARENA" if lo <= got[0] < hi else "THREAD-ARENA")
+    print("pandas" if "pandas" in sys.modules else "no-pandas")
+atexit.register(probe)
+sys.argv = ["dsreplay"] + sys.argv[1:]
+from dsreplay.cli.main import main
+main()
+"""
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _run(probe: str, *args: str) -> list[str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
-    out = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True,
-                         text=True, env=env, timeout=120, check=True).stdout
-    return out.strip().splitlines()[-1]
+    out = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True,
+                         text=True, env=env, timeout=300, check=True).stdout
+    return out.strip().splitlines()
+
+
+def _where(*args: str) -> str:
+    return _run(PROBE, *args)[-1]
 
 
 def test_a_fit_takes_big_arrays_from_the_heap() -> None:
@@ -59,3 +88,27 @@ def test_malloc_thresholds_reports_success() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True).stdout.strip()
     assert out == "True"
+
+
+def test_a_fit_runs_its_threads_in_one_arena_and_never_imports_pandas(tmp_path: Path) -> None:
+    """One arena (the thresholds' heap for every thread); pyarrow told pandas is not there
+    before its first conversion (:func:`dsreplay.outputs.results.arrow_without_pandas`): the
+    sample's fit with all outputs imports no pandas, and writes what a library fit writes."""
+    out = tmp_path / "cli"
+    arena, pandas = _run(THREAD_PROBE, "fit", str(ROOT / "datasets" / "polishing.mcap"),
+                         "--out", str(out), "-q")[-2:]
+    assert arena == "MAIN-ARENA"
+    assert pandas == "no-pandas"
+    assert (out / "report.html").stat().st_size > 0 and (out / "recording.rrd").exists()
+    from dsreplay.fitting import fit
+    from dsreplay.outputs.results import write_results
+
+    ref = tmp_path / "lib"
+    ref.mkdir()
+    write_results(fit(ROOT / "datasets" / "polishing.mcap"), ref)
+    for name in ("streams.parquet", "theta.parquet"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+
+
+def test_other_commands_keep_glibcs_arenas() -> None:
+    assert _run(THREAD_PROBE, "schema")[-2] == "THREAD-ARENA"

@@ -465,6 +465,11 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
                                 command=["dsreplay", *sys.argv[1:]], progress=progress,
                                 demonstration=demonstration)
     else:
+        if NO_GC["off"]:  # this process: one fit, its outputs, its end (main())
+            from dsreplay.fitting.warmup import BEFORE_TABLES
+            from dsreplay.outputs.results import arrow_without_pandas
+
+            BEFORE_TABLES.append(arrow_without_pandas)
         fr = run_fit(log, config_layers=_layers(config), task=task,
                      sets=_sets(set_, pose_topic, twist_topic, wrench_topic, flags),
                      command=["dsreplay", *sys.argv[1:]], progress=progress,
@@ -1019,7 +1024,7 @@ def main() -> None:
             malloc_thresholds,
         )
 
-        malloc_thresholds(FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD)
+        malloc_thresholds(FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD, arenas=1)
     try:
         app_for(sys.argv[1:])()
     except SystemExit as exc:

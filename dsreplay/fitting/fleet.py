@@ -281,7 +281,7 @@ def warm_worker(job: Job, options: FleetOptions | None = None) -> float:
 
 #: glibc's mallopt parameters, and the thresholds a fleet's Dask worker runs with: arrays
 #: up to 4 MiB from the heap, which is trimmed past 8 MiB free at its top.
-M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8
 FLEET_MMAP_THRESHOLD, FLEET_TRIM_THRESHOLD = 4 << 20, 8 << 20
 _GLIBC_MMAP_THRESHOLD = 128 << 10
 """glibc's initial mmap threshold, fixed once any threshold is set (as Dask's is)."""
@@ -294,9 +294,13 @@ log's many 14-43 MB temporaries is a fresh, zeroed mapping: 225-255 k page fault
 more peak RSS (1.28-1.33 GB). Blocks above 64 MiB (an 8 h log's arrays) are mapped as before."""
 
 
-def malloc_thresholds(mmap_threshold: int, trim_threshold: int) -> bool:
+def malloc_thresholds(mmap_threshold: int, trim_threshold: int, *, arenas: int = 0) -> bool:
     """Set glibc's ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` (mallopt(3)) in this
-    process; False where there is no glibc mallopt or it refused."""
+    process, and with ``arenas`` > 0 ``M_ARENA_MAX``; False where there is no glibc mallopt
+    or it refused. One arena (a fit: its threads' tables, envelopes and Parquet buffers
+    from the one heap the thresholds keep, not fresh arenas of their own): peak RSS on the
+    hour 1.01-1.03 -> 0.91 GB, page faults 127-130 k -> 95-107 k, system time 0.1-0.2 s
+    less, user time the same (H28, interleaved)."""
     if not sys.platform.startswith("linux"):
         return False
     try:
@@ -305,8 +309,9 @@ def malloc_thresholds(mmap_threshold: int, trim_threshold: int) -> bool:
         mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):
         return False
-    return bool(mallopt(M_MMAP_THRESHOLD, mmap_threshold)) and bool(
+    ok = bool(mallopt(M_MMAP_THRESHOLD, mmap_threshold)) and bool(
         mallopt(M_TRIM_THRESHOLD, trim_threshold))
+    return ok and (arenas <= 0 or bool(mallopt(M_ARENA_MAX, arenas)))
 
 
 def worker_plugin(job: Job, options: FleetOptions | None = None, *, warm: bool = False

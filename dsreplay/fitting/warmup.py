@@ -130,6 +130,12 @@ def compiled_ahead() -> bool:
     return enabled()
 
 
+BEFORE_TABLES: list[Callable[[], object]] = []
+"""Run first in the tables step, by the warm-up's thread: ``dsreplay fit``'s process (one fit,
+its outputs, its end) adds :func:`dsreplay.outputs.results.arrow_without_pandas` (pyarrow's
+first conversion without pandas' 0.2-0.4 s import)."""
+
+
 def _stage_warmers(step: str) -> None:
     """Each ``warm()`` of :data:`STAGE_WARMERS` for ``step`` that exists."""
     import importlib
@@ -229,6 +235,9 @@ class Warmup:
             with _STEP:
                 t0 = time.perf_counter()
                 try:
+                    if step == "tables":
+                        for hook in BEFORE_TABLES:
+                            hook()
                     _stage_warmers(step)
                     getattr(self, f"_{step}", lambda: None)()
                 except Exception as exc:  # best effort: the stage imports what it needs
