@@ -313,12 +313,14 @@ def _worker(conn: Any) -> None:
     conn.close()
 
 
-def _reports(run: _Run, workers: int, meanwhile: Callable[[], None]) -> list[SegmentReport]:
+def _reports(run: _Run, workers: int, meanwhile: Callable[[], None],
+             on_plan: Callable[[int], None] | None = None) -> list[SegmentReport]:
     """Every segment's report, in ``workers`` processes (this one and ``workers - 1``
     forked ones; 0: 2 where the cores and the amount of work pay for it; 1: this one), and
     ``meanwhile()`` in this process (in a thread beside the serial reports). The processes
     take the segments one by one, the longest first, this one after ``meanwhile()``. Each
-    report is the same computation either way: identical results."""
+    report is the same computation either way: identical results. ``on_plan(n)`` is told
+    the number of processes once decided, before any fork."""
     import multiprocessing as mp
     import os
 
@@ -333,8 +335,11 @@ def _reports(run: _Run, workers: int, meanwhile: Callable[[], None]) -> list[Seg
     workers = min(workers, len(segs))
     out: dict[int, SegmentReport] = {}
     done = False
-    if (workers > 1 and "fork" in mp.get_all_start_methods()
-            and not mp.current_process().daemon):
+    forks = (workers > 1 and "fork" in mp.get_all_start_methods()
+             and not mp.current_process().daemon)
+    if on_plan is not None:
+        on_plan(workers if forks else 1)
+    if forks:
         ctx = mp.get_context("fork")
         # the longest segments first, so that the processes finish together; the shortest
         # here first, so that what scipy and numba load and initialise on a first fit is
@@ -426,21 +431,25 @@ def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float,
 def analyze(task: Task, streams: Streams, result: ReplayResult,
             config: AnalysisConfig | None = None, *,
             segments: list[Segment] | None = None,
-            references: Sequence[tuple[float, float, ArrayLike]] | None = None) -> Analysis:
+            references: Sequence[tuple[float, float, ArrayLike]] | None = None,
+            on_plan: Callable[[int], None] | None = None) -> Analysis:
     """Segments, convergence, batch Theta* and PE for a replay over ``streams``.
 
     ``segments`` (seconds from the first sample), if given, replace the force-gate segments.
     ``references``: (t_start, t_end, Theta*) to judge convergence against where there is no
     batch estimate (``analysis.estimate = false``, e.g. a sweep with a known truth); the one
     overlapping a segment most is used, with the tolerance ``settle_tolerance``.
+    ``on_plan(n)``: told how many processes make the segments' reports (``analysis.workers``)
+    before any is forked (a caller's background imports wait for a fork, or for 1).
     """
     with one_blas_thread():  # small matrices: BLAS' threads cost more than they give
-        return _analyze(task, streams, result, config, segments, references)
+        return _analyze(task, streams, result, config, segments, references, on_plan)
 
 
 def _analyze(task: Task, streams: Streams, result: ReplayResult,
              config: AnalysisConfig | None, segments: list[Segment] | None,
-             references: Sequence[tuple[float, float, ArrayLike]] | None) -> Analysis:
+             references: Sequence[tuple[float, float, ArrayLike]] | None,
+             on_plan: Callable[[int], None] | None = None) -> Analysis:
     cfg = config or AnalysisConfig()
     hyper = result.hyper
     params = result.parameters
@@ -467,7 +476,7 @@ def _analyze(task: Task, streams: Streams, result: ReplayResult,
             series.update(sliding_pe(result.t, info, np.flatnonzero(params.adapt), pe_T,
                                      cfg.pe_rel_tol))
 
-    reports = _reports(run, cfg.workers, pe_series)
+    reports = _reports(run, cfg.workers, pe_series, on_plan)
     return Analysis(reports, series, source)
 
 

@@ -261,7 +261,8 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
     t0 = time.perf_counter()
     if warmup is not None:
         warmup.before_analysis(streams.n)
-    analysis = analyze(task, streams, result, config.analysis)
+    analysis = analyze(task, streams, result, config.analysis,
+                       on_plan=warmup.analysis_plan if warmup is not None else None)
     results = build_results(config, task, streams, result, analysis, load_info or {}, truth,
                             command)
     results["timing_s"] = timings
