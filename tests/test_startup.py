@@ -229,45 +229,6 @@ def test_the_tables_after_a_serial_analysis_do_not_wait_for_a_fork() -> None:
     assert proc.stdout.strip().splitlines()[-1] == "True"
 
 
-SERIAL_PLAN_CHECK = """
-from dsreplay.fitting import resolve
-from dsreplay.fitting import warmup as W
-cfg = resolve([], "polishing", {"adaptation": {"epsilon": 0.1}})
-w = W.Warmup(cfg, lambda: cfg.build_task(("x", "y")), views=False, after_read=True)
-w.read_done()
-w.before_analysis(1)
-w.analysis_plan(1)  # the analysis says: one process, no fork
-print(w._done["tables"].wait(60))  # the tables' step ran, nobody asked for it
-"""
-
-
-def test_a_serial_analysis_lets_the_tables_step_run_beside_it() -> None:
-    """The analysis tells the warm-up it makes its reports in this process alone: a long
-    log's tables and outputs steps (pyarrow, rerun) then run beside the analysis, not after
-    it, when the outputs ask (the hour on a busy machine: the outputs waited 0.4 s for
-    rerun's import)."""
-    proc = subprocess.run([sys.executable, "-c", SERIAL_PLAN_CHECK], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120, check=False)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.strip().splitlines()[-1] == "True"
-
-
-def test_the_analysis_tells_its_plan_before_any_fork() -> None:
-    """``analyze(..., on_plan=)`` is told the number of processes: 1 where
-    ``analysis.workers = 1``, 2 with two (a fork of this process)."""
-    from dsreplay.adaptation import replay
-    from dsreplay.analysis import AnalysisConfig, analyze
-    from dsreplay.fitting import fit
-
-    fr = fit(SAMPLE, views=False)
-    for workers in (1, 2):
-        told: list[int] = []
-        analyze(fr.task, fr.streams, replay(fr.task, fr.streams, fr.replay.hyper,
-                                            fr.task.parameters),
-                AnalysisConfig(workers=workers), on_plan=told.append)
-        assert told == [min(workers, len(fr.analysis.segments))]
-
-
 READ_STEP_CHECK = """
 import json, sys, threading
 class Who:

@@ -313,14 +313,12 @@ def _worker(conn: Any) -> None:
     conn.close()
 
 
-def _reports(run: _Run, workers: int, meanwhile: Callable[[], None],
-             on_plan: Callable[[int], None] | None = None) -> list[SegmentReport]:
+def _reports(run: _Run, workers: int, meanwhile: Callable[[], None]) -> list[SegmentReport]:
     """Every segment's report, in ``workers`` processes (this one and ``workers - 1``
     forked ones; 0: 2 where the cores and the amount of work pay for it; 1: this one), and
     ``meanwhile()`` in this process (in a thread beside the serial reports). The processes
     take the segments one by one, the longest first, this one after ``meanwhile()``. Each
-    report is the same computation either way: identical results. ``on_plan(n)`` is told
-    the number of processes once decided, before any fork."""
+    report is the same computation either way: identical results."""
     import multiprocessing as mp
     import os
 
@@ -335,11 +333,8 @@ def _reports(run: _Run, workers: int, meanwhile: Callable[[], None],
     workers = min(workers, len(segs))
     out: dict[int, SegmentReport] = {}
     done = False
-    forks = (workers > 1 and "fork" in mp.get_all_start_methods()
-             and not mp.current_process().daemon)
-    if on_plan is not None:
-        on_plan(workers if forks else 1)
-    if forks:
+    if (workers > 1 and "fork" in mp.get_all_start_methods()
+            and not mp.current_process().daemon):
         ctx = mp.get_context("fork")
         # the longest segments first, so that the processes finish together; the shortest
         # here first, so that what scipy and numba load and initialise on a first fit is
@@ -431,25 +426,21 @@ def _at_bound(est: BatchEstimate | None, params: Parameters, frac: float,
 def analyze(task: Task, streams: Streams, result: ReplayResult,
             config: AnalysisConfig | None = None, *,
             segments: list[Segment] | None = None,
-            references: Sequence[tuple[float, float, ArrayLike]] | None = None,
-            on_plan: Callable[[int], None] | None = None) -> Analysis:
+            references: Sequence[tuple[float, float, ArrayLike]] | None = None) -> Analysis:
     """Segments, convergence, batch Theta* and PE for a replay over ``streams``.
 
     ``segments`` (seconds from the first sample), if given, replace the force-gate segments.
     ``references``: (t_start, t_end, Theta*) to judge convergence against where there is no
     batch estimate (``analysis.estimate = false``, e.g. a sweep with a known truth); the one
     overlapping a segment most is used, with the tolerance ``settle_tolerance``.
-    ``on_plan(n)``: told how many processes make the segments' reports (``analysis.workers``)
-    before any is forked (a caller's background imports wait for a fork, or for 1).
     """
     with one_blas_thread():  # small matrices: BLAS' threads cost more than they give
-        return _analyze(task, streams, result, config, segments, references, on_plan)
+        return _analyze(task, streams, result, config, segments, references)
 
 
 def _analyze(task: Task, streams: Streams, result: ReplayResult,
              config: AnalysisConfig | None, segments: list[Segment] | None,
-             references: Sequence[tuple[float, float, ArrayLike]] | None,
-             on_plan: Callable[[int], None] | None = None) -> Analysis:
+             references: Sequence[tuple[float, float, ArrayLike]] | None) -> Analysis:
     cfg = config or AnalysisConfig()
     hyper = result.hyper
     params = result.parameters
@@ -476,7 +467,7 @@ def _analyze(task: Task, streams: Streams, result: ReplayResult,
             series.update(sliding_pe(result.t, info, np.flatnonzero(params.adapt), pe_T,
                                      cfg.pe_rel_tol))
 
-    reports = _reports(run, cfg.workers, pe_series, on_plan)
+    reports = _reports(run, cfg.workers, pe_series)
     return Analysis(reports, series, source)
 
 

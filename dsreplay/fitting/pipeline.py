@@ -261,8 +261,7 @@ def fit_streams(streams: Streams, config: FitConfig, *, load_info: dict[str, Any
     t0 = time.perf_counter()
     if warmup is not None:
         warmup.before_analysis(streams.n)
-    analysis = analyze(task, streams, result, config.analysis,
-                       on_plan=warmup.analysis_plan if warmup is not None else None)
+    analysis = analyze(task, streams, result, config.analysis)
     results = build_results(config, task, streams, result, analysis, load_info or {}, truth,
                             command)
     results["timing_s"] = timings

@@ -327,14 +327,6 @@ class Warmup:
         del samples
         return self.ready("analysis")
 
-    def analysis_plan(self, processes: int) -> None:
-        """The analysis makes its reports in ``processes`` processes (told before it forks):
-        with 1 no fork is coming, and an ``after_read`` thread's tables and outputs steps
-        (pyarrow, rerun) start now, beside the serial analysis, instead of when the outputs
-        ask for them."""
-        if processes <= 1:
-            self._joining.set()  # what _after_forks waits for besides a fork
-
     def cancel(self) -> None:
         """The fit failed: the steps not begun are skipped; wait briefly for the thread."""
         self._cancelled = True
