@@ -1,7 +1,8 @@
 """Every ``--flag`` and ``section.key`` a message of the library names exists.
 
 The messages are the string literals (f-strings included, docstrings excluded) of dsreplay/
-and cli/; a flag must be an option of some ``dsreplay`` command, a key a field of the config
+and cli/; a flag must be an option of some ``dsreplay`` command (or of a ``python -m
+dsreplay.aot`` tool's parser), a key a field of the config
 schema (dsreplay/fitting/config.py and the dataclasses it builds).
 """
 
@@ -71,8 +72,22 @@ def _config_keys() -> set[str]:
     return keys
 
 
+def _tool_options() -> set[str]:
+    """The options of the library's own argparse tools (``python -m dsreplay.aot ...``):
+    the ``--flag`` literals of their ``add_argument`` calls."""
+    names: set[str] = set()
+    for f in sorted((ROOT / "dsreplay").rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr == "add_argument"):
+                names.update(a.value for a in node.args if isinstance(a, ast.Constant)
+                             and isinstance(a.value, str) and a.value.startswith("--"))
+    return names
+
+
 def test_every_flag_named_in_a_message_exists() -> None:
-    options = _cli_options()
+    options = _cli_options() | _tool_options()
+    assert {"--force", "--write"} <= _tool_options()
     assert {"--pose-field", "--wrench-field", "--pose-frame", "--base-frame"} <= options
     bad = [f"{f}:{line}: --{m}" for f, line, text in _messages() for m in FLAG.findall(text)
            if f"--{m}" not in options]
