@@ -112,3 +112,28 @@ def test_a_fit_runs_its_threads_in_one_arena_and_never_imports_pandas(tmp_path: 
 
 def test_other_commands_keep_glibcs_arenas() -> None:
     assert _run(THREAD_PROBE, "schema")[-2] == "THREAD-ARENA"
+
+
+HUGEPAGE_PROBE = """
+import atexit, sys
+def probe():
+    import numpy._core.multiarray as m
+    print("huge" if m._get_madvise_hugepage() else "small")
+atexit.register(probe)
+sys.argv = ["dsreplay"] + sys.argv[1:]
+from dsreplay.cli.main import main
+main()
+"""
+
+
+def test_the_command_line_keeps_numpy_off_huge_pages_unless_told() -> None:
+    """numpy's arrays on 4 KiB pages (zeroing 2 MiB huge pages on first touch cost the
+    hour's fit a fifth of its CPU); a user's own ``NUMPY_MADVISE_HUGEPAGE`` wins."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    run = [sys.executable, "-c", HUGEPAGE_PROBE, "fit", "--help"]
+    got = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120,
+                         check=True).stdout.strip().splitlines()[-1]
+    assert got == "small"
+    got = subprocess.run(run, capture_output=True, text=True, timeout=120, check=True,
+                         env={**env, "NUMPY_MADVISE_HUGEPAGE": "1"}).stdout.strip().splitlines()
+    assert got[-1] == "huge"
