@@ -94,6 +94,24 @@ def run_fit(log: Path, out: Path, extra: list[str] | None = None) -> dict[str, A
             "segments": len(res["segments"]), "sizes_mb": sizes}
 
 
+def run_fits(log: Path, out: Path, repeat: int) -> dict[str, Any]:
+    """``repeat`` runs of :func:`run_fit` (each into a fresh folder): the run of median wall
+    time, with every run's wall and CPU (``walls``, ``cpus``). One run's wall time swings by
+    up to a second on this VM; the median is what a user waits for."""
+    runs = [run_fit(log, out.with_name(f"{out.name}-{i}")) for i in range(max(1, repeat))]
+    runs.sort(key=lambda r: r["wall"])
+    mid = dict(runs[(len(runs) - 1) // 2])
+    mid["walls"] = [r["wall"] for r in runs]
+    mid["cpus"] = sorted(r["cpu"] for r in runs)
+    return mid
+
+
+def _spread(r: dict[str, Any], key: str) -> str:
+    values = r.get(key + "s") or [r[key]]
+    return f" ({min(values):.2f}-{max(values):.2f} in {len(values)} runs)" if len(values) > 1 \
+        else ""
+
+
 def baseline(path: Path, fmt: str) -> dict[str, float]:
     """The hand-written pipeline on slices of the hour, extrapolated to it (CPU seconds of
     this process: on a shared machine more stable than wall time; it is single-threaded)."""
@@ -167,6 +185,8 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/dsreplay-bench"))
     ap.add_argument("--no-baseline", action="store_true")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs per log; the run of median wall time is reported (default 3)")
     args = ap.parse_args()
     formats = args.format or list(FORMATS)
     args.cache.mkdir(parents=True, exist_ok=True)
@@ -174,24 +194,27 @@ def main() -> None:
     report: dict[str, Any] = {"cpus": os.cpu_count(), "load_start": load0}
     with tempfile.TemporaryDirectory(prefix="bench_fit_") as tmp:
         small = run_fit(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "warm")  # numba cache
-        small = run_fit(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "small")
+        small = run_fits(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "small",
+                         args.repeat)
         tm = small["timing"]
         hw = help_wall()
         print(f"dsreplay --help: {hw:.2f} s wall (target <= 0.3 s: {_ok(hw <= 0.3)})")
-        print(f"1-minute sample (datasets/polishing.mcap): {small['wall']:.2f} s wall, "
-              f"{small['cpu']:.2f} s CPU (target <= 1.5 s: {_ok(small['wall'] <= 1.5)}); "
+        print(f"1-minute sample (datasets/polishing.mcap): {small['wall']:.2f} s wall"
+              f"{_spread(small, 'wall')}, {small['cpu']:.2f} s CPU (target <= 1.5 s: "
+              f"{_ok(small['wall'] <= 1.5)}); "
               + stage_line(tm))
         report["sample"] = small
         report["help_s"] = hw
         for fmt in formats:
             path = ensure_log(args.cache, fmt)
-            r = run_fit(path, Path(tmp) / fmt)
+            r = run_fits(path, Path(tmp) / fmt, args.repeat)
             base = None if args.no_baseline else baseline(path, fmt)
             r["baseline"] = base
             report[fmt] = r
             tm = r["timing"]
             rec = r["sizes_mb"].get("recording.rrd", float("nan"))
-            print(f"{fmt:>12}: dsreplay fit {r['wall']:.2f} s wall, {r['cpu']:.2f} s CPU "
+            print(f"{fmt:>12}: dsreplay fit {r['wall']:.2f} s wall{_spread(r, 'wall')}, "
+                  f"{r['cpu']:.2f} s CPU{_spread(r, 'cpu')} "
                   f"(target <= {TARGET_S[fmt]:.0f} s: {_ok(r['wall'] <= TARGET_S[fmt])}), peak "
                   f"{r['peak_mb']:.0f} MB (< 1536: {_ok(r['peak_mb'] < 1536)}), "
                   f"{r['segments']} segments")
