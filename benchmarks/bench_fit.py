@@ -229,7 +229,8 @@ def main() -> None:
                       f"{base['replay']:.0f} s = {base['total']:.0f} s -> {ratio:.0f}x the CPU "
                       f"time of dsreplay fit (target >= 50x: {_ok(ratio >= 50)}); the same "
                       f"job (read + velocity + replay, wall) {job:.2f} s -> "
-                      f"{base['total'] / job:.0f}x")
+                      f"{base['total'] / job:.0f}x; wall against wall (the baseline is "
+                      f"single-threaded: its CPU is its wall) {base['total'] / r['wall']:.0f}x")
             sys.stdout.flush()
     report["load_end"] = os.getloadavg()[0]
     print(f"(load average {load0:.1f} at the start, {report['load_end']:.1f} at the end, on "
