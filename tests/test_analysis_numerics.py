@@ -88,12 +88,29 @@ def test_velocity_batch_equals_one_call_per_theta() -> None:
         np.testing.assert_array_equal(got, ref)
 
 
-def test_sliding_and_worst_window_pe_equal_the_plain_gathers() -> None:
+@pytest.mark.parametrize("compiled", [False, True])
+def test_sliding_and_worst_window_pe_equal_the_plain_gathers(compiled: bool,
+                                                             monkeypatch: pytest.MonkeyPatch
+                                                             ) -> None:
     """Eq. 13's windows from slices of the cumulative sums (no copy of the information
     matrices): bitwise the plain gathers (c[hi] - c[lo]) / (hi - lo) over a copy of the
-    chosen blocks, for logs shorter and longer than the window and parameter subsets; the
-    worst window's Gram is the smallest lambda_min's."""
+    chosen blocks and numpy's eigenvalues (the reference path), or those to rounding (the
+    compiled eigenvalues: within 1e-12 of the largest), for logs shorter and longer than the
+    window and parameter subsets; the worst window's Gram is the smallest lambda_min's,
+    bitwise, on both paths."""
+    import numba  # noqa: F401  (the suite's JIT path: the kernel costs no start-up then)
+
+    from dsreplay.analysis import pe
     from dsreplay.analysis.pe import sliding_pe, worst_window
+
+    monkeypatch.setitem(pe.EIGEN, "compiled", compiled)
+    assert pe._compiled_eigen() == compiled
+
+    def same(got: np.ndarray, want: np.ndarray, top: np.ndarray) -> None:
+        if compiled:
+            assert np.all(np.abs(got - want) <= 1e-12 * np.abs(top))
+        else:
+            np.testing.assert_array_equal(got, want)
 
     rng = np.random.default_rng(3)
     for u, cols, window in ((0, np.arange(5), 1.0), (3, np.arange(5), 2.0),
@@ -110,8 +127,11 @@ def test_sliding_and_worst_window_pe_equal_the_plain_gathers() -> None:
         lo = np.maximum(0, hi - lag)
         g = (c[hi] - c[lo]) / (hi - lo)[:, None, None]
         w = np.linalg.eigvalsh(0.5 * (g + np.swapaxes(g, 1, 2)))
-        np.testing.assert_array_equal(got["min_eigenvalue"], w[:, 0] if u else np.zeros(0))
-        np.testing.assert_array_equal(got["max_eigenvalue"], w[:, -1] if u else np.zeros(0))
+        top = w[:, -1] if u else np.zeros(0)
+        same(got["min_eigenvalue"], w[:, 0] if u else np.zeros(0), top)
+        same(got["max_eigenvalue"], top, top)
+        np.testing.assert_array_equal(got["rank"], np.sum(w > 1e-2 * np.maximum(
+            top, 0.0)[:, None], axis=1) * (top > 0) if u else np.zeros(0))
         if u < 3:
             continue
         i0 = u // 4
@@ -126,6 +146,42 @@ def test_sliding_and_worst_window_pe_equal_the_plain_gathers() -> None:
         best = int(np.argmin(np.linalg.eigvalsh(gs)[:, 0]))
         np.testing.assert_array_equal(ww.gram, gs[best])
         assert ww.t_start == t[i0 + best] and ww.windows == n - k + 1
+
+
+def test_compiled_window_eigenvalues_are_numpys() -> None:
+    """:func:`dsreplay.ds._compiled.gram_eigvalsh` (Householder + implicit QL) against
+    numpy.linalg.eigvalsh (LAPACK's dsyevd) on the symmetric part of the windows' matrices:
+    within 1e-12 of the largest eigenvalue, for 1 to 17 parameters, rank-deficient and zero
+    windows (exact zeros stay zeros), asymmetric sums, a range of 1e12 between the
+    eigenvalues, magnitudes near over- and underflow; windows with a NaN go to numpy (which
+    raises, as on the reference path)."""
+    from dsreplay.analysis.pe import _cumulative, _symmetric, window_eigvalsh
+
+    rng = np.random.default_rng(11)
+    for q, rows, scale in ((1, 2, 1.0), (2, 1, 1.0), (3, 2, 1.0), (5, 2, 1.0), (5, 7, 1e150),
+                           (5, 7, 1e-150), (9, 3, 1.0), (17, 20, 1.0)):
+        u = 400
+        a = rng.normal(size=(u, rows, q)) * np.logspace(0, -6, q)  # a 1e12 range in G
+        info = np.einsum("tki,tkj->tij", a, a) * scale
+        info[:40] = 0.0  # windows of nothing
+        info[200] += 1e-9 * scale * rng.normal(size=(q, q))  # not exactly symmetric
+        c = _cumulative(info, np.arange(q))
+        hi = np.arange(1, u + 1)
+        lo = np.maximum(0, hi - 25)
+        div = (hi - lo).astype(np.float64)
+        got = window_eigvalsh(c, lo, hi, div)
+        g = (c[hi] - c[lo]) / div[:, None, None]
+        want = np.linalg.eigvalsh(_symmetric(g))
+        top = np.max(np.abs(want), axis=1, keepdims=True)
+        assert np.all(np.abs(got - want) <= 1e-12 * top), q
+        assert np.all(np.diff(got, axis=1) >= 0)
+        np.testing.assert_array_equal(got[:40], 0.0)
+    c[300, 0, 0] = np.nan  # the windows over update 300 go to numpy, which refuses them
+    g = (c[hi] - c[lo]) / div[:, None, None]
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.eigvalsh(_symmetric(g))
+    with pytest.raises(np.linalg.LinAlgError):
+        window_eigvalsh(c, lo, hi, div)
 
 
 def test_quantiles_match_the_tables() -> None:

@@ -143,6 +143,42 @@ def _symmetric(G: FloatArray) -> FloatArray:
     return S
 
 
+#: ``{"compiled": False}``: Eq. 13's windows' eigenvalues by numpy.linalg.eigvalsh on the
+#: formed matrices (the reference), instead of :func:`dsreplay.ds._compiled.gram_eigvalsh`
+#: from the cumulative sums (the same eigenvalues to rounding, 2x faster, no (U, q, q)
+#: temporaries; tested).
+EIGEN = {"compiled": True}
+
+
+def _compiled_eigen() -> bool:
+    """The compiled kernel where it costs no start-up: the kernels compiled ahead of time are
+    loaded, or numba is in the process (the stages' JIT path)."""
+    if not EIGEN["compiled"]:
+        return False
+    import sys
+
+    from dsreplay import aot
+
+    return aot.enabled() or "numba" in sys.modules
+
+
+def window_eigvalsh(c: FloatArray, lo: NDArray[np.int64], hi: NDArray[np.int64],
+                    div: FloatArray) -> FloatArray:
+    """(k, q): the eigenvalues (ascending) of 0.5 (G + G^T), G = (c[hi] - c[lo]) / div, for
+    the cumulative sums ``c`` (U + 1, q, q) of :func:`_cumulative`: compiled, without forming
+    the k matrices (rows the kernel leaves NaN, a NaN in the matrix, by numpy)."""
+    from dsreplay.ds._compiled import gram_eigvalsh
+
+    out = np.empty((lo.size, c.shape[1]))
+    gram_eigvalsh(c, lo, hi, div, out)
+    bad = np.flatnonzero(np.isnan(out).any(axis=1))
+    if bad.size:
+        G = c[hi[bad]] - c[lo[bad]]
+        G /= div[bad][:, None, None]
+        out[bad] = np.linalg.eigvalsh(_symmetric(G))
+    return out
+
+
 def sliding_pe(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], window: float,
                rel_tol: float = 1e-2) -> dict[str, FloatArray]:
     """Eq. 13 over sliding windows of ``window`` seconds ending at each update.
@@ -159,15 +195,18 @@ def sliding_pe(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], window:
     lag = max(1, round(window / dt))
     hi = np.arange(1, U + 1)
     lo = np.maximum(0, hi - lag)
-    # (c[hi] - c[lo]) / (hi - lo), from slices of c: the windows that start at the first
-    # update (lo = 0), then the full ones (lo = hi - lag)
-    G = np.empty((U, cols.size, cols.size))
-    k = min(lag - 1, U)
-    np.subtract(c[1:k + 1], c[0], out=G[:k])
-    if k < U:  # k = lag - 1
-        np.subtract(c[lag:], c[:U + 1 - lag], out=G[k:])
-    G /= (hi - lo)[:, None, None]
-    w = np.linalg.eigvalsh(_symmetric(G))
+    if _compiled_eigen():
+        w = window_eigvalsh(c, lo, hi, (hi - lo).astype(np.float64))
+    else:
+        # (c[hi] - c[lo]) / (hi - lo), from slices of c: the windows that start at the
+        # first update (lo = 0), then the full ones (lo = hi - lag)
+        G = np.empty((U, cols.size, cols.size))
+        k = min(lag - 1, U)
+        np.subtract(c[1:k + 1], c[0], out=G[:k])
+        if k < U:  # k = lag - 1
+            np.subtract(c[lag:], c[:U + 1 - lag], out=G[k:])
+        G /= (hi - lo)[:, None, None]
+        w = np.asarray(np.linalg.eigvalsh(_symmetric(G)), dtype=np.float64)
     top = np.maximum(w[:, -1], 0.0)
     rank = np.sum(w > (rel_tol * top)[:, None], axis=1) * (top > 0)
     return {"t": t, "min_eigenvalue": w[:, 0], "max_eigenvalue": w[:, -1],
@@ -208,14 +247,22 @@ def worst_window(t: FloatArray, info: FloatArray, cols: NDArray[np.int64], t0: f
     n = idx.size
     lag = int(min(n, max(1, round(window / dt))))
     lo = np.arange(0, n - lag + 1)
-    G = c[lag:] - c[:n - lag + 1]  # c[lo + lag] - c[lo]
-    G /= lag
-    G = _symmetric(G)
-    w = np.linalg.eigvalsh(G)[:, 0]
-    i = int(np.argmin(w))
+    if _compiled_eigen():
+        w = window_eigvalsh(c, lo, lo + lag, np.full(lo.size, float(lag)))[:, 0]
+        i = int(np.argmin(w))
+        G = c[lo[i] + lag:lo[i] + lag + 1] - c[lo[i]:lo[i] + 1]  # as below, that window only
+        G /= lag
+        gram = _symmetric(G)[0]
+    else:
+        G = c[lag:] - c[:n - lag + 1]  # c[lo + lag] - c[lo]
+        G /= lag
+        G = _symmetric(G)
+        w = np.asarray(np.linalg.eigvalsh(G)[:, 0], dtype=np.float64)
+        i = int(np.argmin(w))
+        gram = G[i]
     ts = t[idx]
     return WorstWindow(float(ts[lo[i]]), float(ts[lo[i] + lag - 1]), float(lag * dt),
-                       np.asarray(G[i], dtype=np.float64), int(lo.size))
+                       np.asarray(gram, dtype=np.float64), int(lo.size))
 
 
 #: A direction's observed rate is not identified where the deviation along it at the

@@ -30,6 +30,10 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
          'f8 f8:1A f8:1A',
          'none'),
     ],
+    'dsreplay.ds._compiled.gram_eigvalsh': [
+        ('f8:3A i8:1A i8:1A f8:1A f8:2A', 'none'),
+        ('f8:3C i8:1C i8:1C f8:1C f8:2C', 'none'),
+    ],
     'dsreplay.outputs._kernels.edge_bucket_envelope': [
         ('f8:1A i8:1A', 'i8:1C'),
         ('f8:1A i8:1C', 'i8:1C'),

@@ -12,6 +12,10 @@ over the broadcast inputs (:func:`_polishing_loop`), bit-equal (tests/test_aot.p
 Imported only by :meth:`~dsreplay.ds.polishing.PolishingDS.__call__` once numba is in the
 process anyway (the fit's stages load it): this module's import loads its loop from numba's
 on-disk cache (a few ms then).
+
+``gram_eigvalsh`` is not a DS formula but the analysis' one small eigenvalue problem, many
+times over (Eq. 13's windows of the information matrices: :mod:`dsreplay.analysis.pe`); it
+sits here because this module is one the compiled extension covers.
 """
 
 from __future__ import annotations
@@ -78,3 +82,144 @@ if KERNELS.aot is None:
         v1[0] = o1 * sc
 else:
     polishing_field = _aot_field
+
+
+@KERNELS.jit(cache=True, error_model="numpy", nogil=True)
+def _hypot(f: float, g: float) -> float:  # pragma: no cover (compiled)
+    """sqrt(f^2 + g^2): the plain formula, libm's hypot (five times slower) only where the
+    squares overflow or underflow."""
+    r = np.sqrt(f * f + g * g)
+    if r > 1e150 or (r < 1e-150 and (f != 0.0 or g != 0.0)):
+        return float(np.hypot(f, g))
+    return float(r)
+
+
+@KERNELS.jit(cache=True, error_model="numpy", nogil=True)
+def gram_eigvalsh(c: Any, lo: Any, hi: Any, div: Any, out: Any) -> None:  # pragma: no cover
+    """The eigenvalues (ascending) of the symmetric part of (c[hi[i]] - c[lo[i]]) / div[i]
+    (c: (U + 1, q, q) cumulative sums of Gram matrices; Eq. 13's windows) into out[i] (k, q),
+    without forming the k matrices: Householder's reduction to tridiagonal form (the
+    eigenvalue-only half of EISPACK's tred2, on the lower triangle as LAPACK's dsyevd with
+    UPLO="L") and the implicit QL iteration (EISPACK's tql1). The symmetric part is formed as
+    numpy's 0.5 * (G + G^T) would be; the eigenvalues agree with numpy.linalg.eigvalsh to
+    rounding (tested: within 1e-12 of the largest), at a fifth of its cost on 5 x 5 matrices.
+    A row whose iteration does not converge (a NaN in the matrix) is NaN: the caller gives it
+    to numpy."""
+    q = c.shape[1]
+    a = np.empty((q, q))
+    d = np.empty(q)
+    e = np.empty(q)
+    for w in range(lo.shape[0]):
+        top, bot = hi[w], lo[w]
+        for i in range(q):  # the symmetric part of c[hi] - c[lo] (divided at the end)
+            for j in range(i + 1):
+                a[i, j] = ((c[top, i, j] - c[bot, i, j]) + (c[top, j, i] - c[bot, j, i])) * 0.5
+        # Householder: a (lower triangle) -> tridiagonal (diagonal d, sub-diagonal e[1:])
+        for i in range(q - 1, 0, -1):
+            ll = i - 1
+            h = 0.0
+            if ll > 0:
+                scale = 0.0
+                for k in range(ll + 1):
+                    scale += abs(a[i, k])
+                if scale == 0.0:
+                    e[i] = a[i, ll]
+                else:
+                    inv = 1.0 / scale
+                    for k in range(ll + 1):
+                        a[i, k] *= inv
+                        h += a[i, k] * a[i, k]
+                    f = a[i, ll]
+                    g = -np.sqrt(h) if f >= 0.0 else np.sqrt(h)
+                    e[i] = scale * g
+                    h -= f * g
+                    a[i, ll] = f - g
+                    f = 0.0
+                    ih = 1.0 / h
+                    for j in range(ll + 1):
+                        g = 0.0
+                        for k in range(j + 1):
+                            g += a[j, k] * a[i, k]
+                        for k in range(j + 1, ll + 1):
+                            g += a[k, j] * a[i, k]
+                        e[j] = g * ih
+                        f += e[j] * a[i, j]
+                    hh = f / (h + h)
+                    for j in range(ll + 1):
+                        f = a[i, j]
+                        g = e[j] - hh * f
+                        e[j] = g
+                        for k in range(j + 1):
+                            a[j, k] -= f * e[k] + g * a[i, k]
+            else:
+                e[i] = a[i, ll]
+        for i in range(q):
+            d[i] = a[i, i]
+        # implicit QL with Wilkinson's shift on (d, e)
+        for i in range(1, q):
+            e[i - 1] = e[i]
+        e[q - 1] = 0.0
+        ok = True
+        for ll in range(q):
+            it = 0
+            while ok:
+                m = ll
+                while m < q - 1:
+                    dd = abs(d[m]) + abs(d[m + 1])
+                    if abs(e[m]) + dd == dd:
+                        break
+                    m += 1
+                if m == ll:
+                    break
+                it += 1
+                if it > 60:
+                    ok = False
+                    break
+                g = (d[ll + 1] - d[ll]) / (2.0 * e[ll])
+                r = _hypot(g, 1.0)
+                g = d[m] - d[ll] + e[ll] / (g + (r if g >= 0.0 else -r))
+                s = 1.0
+                cc = 1.0
+                p = 0.0
+                i = m - 1
+                early = False
+                while i >= ll:
+                    f = s * e[i]
+                    b = cc * e[i]
+                    r = _hypot(f, g)
+                    e[i + 1] = r
+                    if r == 0.0:
+                        d[i + 1] -= p
+                        e[m] = 0.0
+                        early = True
+                        break
+                    ir = 1.0 / r
+                    s = f * ir
+                    cc = g * ir
+                    g = d[i + 1] - p
+                    r = (d[i] - g) * s + 2.0 * cc * b
+                    p = s * r
+                    d[i + 1] = g + p
+                    g = cc * r - b
+                    i -= 1
+                if early:
+                    continue
+                d[ll] -= p
+                e[ll] = g
+                e[m] = 0.0
+            if not ok:
+                break
+        if not ok:
+            for i in range(q):
+                out[w, i] = np.nan
+            continue
+        for i in range(1, q):  # ascending (insertion sort: q is small)
+            v = d[i]
+            j = i - 1
+            while j >= 0 and d[j] > v:
+                d[j + 1] = d[j]
+                j -= 1
+            d[j + 1] = v
+        dv = div[w]
+        for i in range(q):
+            out[w, i] = d[i] / dv
