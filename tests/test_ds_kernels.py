@@ -133,6 +133,38 @@ def test_compiled_field_equals_the_numpy_formula_to_the_bit() -> None:
         assert np.array_equal(got, ref, equal_nan=True)
 
 
+def test_one_parameter_set_loop_equals_the_numpy_formula_to_the_bit() -> None:
+    """Points (n, 2) and one parameter set (the analysis' calls: ds/_compiled.py's
+    polishing_points, at any size) give the numpy formula's numbers exactly: strided and
+    read-only points, non-finite and degenerate points and parameters, integer constants."""
+    import numba  # noqa: F401  (the compiled loop is used where numba is loaded)
+
+    from dsreplay.ds import polishing
+
+    x, theta = _points(700, seed=6)
+    x[3] = np.nan
+    x[4, 0] = np.inf
+    x[5] = theta[0, :2]  # at the centre (r floored)
+    x[8] = [1e300, -1e300]
+    frozen = x.copy()
+    frozen.flags.writeable = False
+    wide = np.concatenate([x, x], axis=1)[:, ::2]
+    sets = [theta[0], theta[1], np.array([0.1, -0.2, 0.0, 0.3, 0.5]),
+            np.array([0.1, -0.2, 0.3, 0.3, np.nan])]
+    for ds in (PolishingDS(omega=1.3, convergence_rate=2.5, radius=0.9, velocity_limit=0.15),
+               PolishingDS(omega=2, convergence_rate=3, radius=1, velocity_limit=np.inf)):
+        for xi in (x, x[::3], wide, frozen, x[:3], x[:0]):
+            for th in sets:
+                assert polishing._one_set(xi, th)
+                with np.errstate(all="ignore"):
+                    got = ds(xi, th)
+                    ref = _numpy_field(ds, xi, th)
+                assert got.shape == ref.shape and got.dtype == np.float64
+                assert np.array_equal(got, ref, equal_nan=True)
+    assert not polishing._one_set(x[None], theta[0])  # (1, n, 2): the general loop
+    assert not polishing._one_set(x.astype(complex), theta[0])
+
+
 def test_small_and_complex_inputs_stay_on_numpy() -> None:
     """Complex steps (and calls below COMPILED_SIZE) take the vectorised formula."""
     import numba  # noqa: F401

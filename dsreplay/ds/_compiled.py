@@ -27,7 +27,7 @@ import numpy as np
 from dsreplay.aot import Kernels, symbol
 from dsreplay.ds._kernels import eq3, register_jitables, speed_scale
 
-__all__ = ["polishing_field"]
+__all__ = ["gram_eigvalsh", "polishing_field", "polishing_points"]
 
 #: The formulas registered with numba first, or the loop compiled ahead of time (dsreplay.aot).
 KERNELS = Kernels(__name__, before=register_jitables)
@@ -45,6 +45,20 @@ def _polishing_loop(x0: Any, x1: Any, cx: Any, cy: Any, co: Any, si: Any, ia: An
         sc = speed_scale(o0 * o0 + o1 * o1, limit)
         v0[i] = o0 * sc
         v1[i] = o1 * sc
+
+
+@KERNELS.jit(cache=True, error_model="numpy", nogil=True)
+def polishing_points(x: Any, cx: float, cy: float, co: float, si: float, ia: float, ib: float,
+                     a: float, b: float, omega: float, rate: float, radius: float,
+                     limit: float, out: Any) -> None:  # pragma: no cover (compiled)
+    """``_kernels.polishing`` at the points x (n, 2) for one parameter set (``co, si, ia,
+    ib`` = cos phi, sin phi, 1/a, 1/b given, as numpy computes them), into out (n, 2): the
+    analysis' calls (one Theta, 2000 points), without the broadcasting of the general loop."""
+    for i in range(x.shape[0]):
+        o0, o1 = eq3(x[i, 0] - cx, x[i, 1] - cy, co, si, ia, ib, a, b, omega, rate, radius)
+        sc = speed_scale(o0 * o0 + o1 * o1, limit)
+        out[i, 0] = o0 * sc
+        out[i, 1] = o1 * sc
 
 
 def _aot_field(x0: Any, x1: Any, cx: Any, cy: Any, co: Any, si: Any, ia: Any, ib: Any,

@@ -24,13 +24,30 @@ from dsreplay.ds.base import Array, DynamicalSystem
 COMPILED_SIZE = 1024
 
 
+def _compiled_ready() -> bool:
+    """The compiled loops cost no start-up here: numba is in the process already, or the
+    kernels compiled ahead of time are loaded (:mod:`dsreplay.aot`; no numba)."""
+    if "numba" in sys.modules:
+        return True
+    from dsreplay import aot
+
+    return aot.enabled()
+
+
+def _one_set(x: Array, theta: Array) -> bool:
+    """Points (n, 2) and one parameter set (5,), real float64: :func:`polishing_points`."""
+    return (isinstance(x, np.ndarray) and isinstance(theta, np.ndarray)
+            and x.dtype == np.float64 and theta.dtype == np.float64 and x.ndim == 2
+            and x.shape[1] == 2 and theta.shape == (5,) and _compiled_ready())
+
+
 def _compiled_ok(x: Array, theta: Array) -> bool:
-    """Real float64 arrays, large enough, and numba already in the process (no start-up of
-    its own: the configuration, ``report`` and small calls stay on numpy)."""
+    """Real float64 arrays, large enough, and the compiled loop without a start-up of its own
+    (:func:`_compiled_ready`: the configuration, ``report`` and small calls stay on numpy)."""
     if not (isinstance(x, np.ndarray) and isinstance(theta, np.ndarray)
             and x.dtype == np.float64 and theta.dtype == np.float64
             and x.ndim >= 1 and x.shape[-1] == 2 and theta.ndim >= 1 and theta.shape[-1] == 5
-            and "numba" in sys.modules):
+            and _compiled_ready()):
         return False
     try:
         shape = np.broadcast_shapes(x.shape[:-1], theta.shape[:-1])
@@ -60,9 +77,19 @@ class PolishingDS(DynamicalSystem):
     def __call__(self, x: Array, theta: Array) -> Array:
         """Eq. 3: f(x; Theta) = R(phi) diag(a, b) fhat(diag(1/a, 1/b) R(phi)^T (x - c)).
 
-        Real float64 inputs of :data:`COMPILED_SIZE` points or more, in a process that has
-        numba loaded: one compiled loop (:mod:`dsreplay.ds._compiled`), the same numbers."""
+        Real float64 inputs of :data:`COMPILED_SIZE` points or more (or points (n, 2) and one
+        parameter set), in a process with numba or the kernels compiled ahead of time loaded:
+        one compiled loop (:mod:`dsreplay.ds._compiled`), the same numbers."""
         cx, cy, a, b, phi = (theta[..., i] for i in range(5))
+        if _one_set(x, theta):
+            from dsreplay.ds._compiled import polishing_points
+
+            out = np.empty(x.shape)
+            polishing_points(x, float(cx), float(cy), float(np.cos(phi)), float(np.sin(phi)),
+                             float(1.0 / a), float(1.0 / b), float(a), float(b),
+                             float(self.omega), float(self.convergence_rate),
+                             float(self.radius), float(self.velocity_limit), out)
+            return out
         if _compiled_ok(x, theta):
             from dsreplay.ds._compiled import polishing_field
 
