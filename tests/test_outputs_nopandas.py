@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_rerun import _nan_free
 
 from dsreplay.adaptation import Hyperparameters
 from dsreplay.fitting.config import resolve
@@ -70,7 +71,8 @@ def test_outputs_without_pandas_are_the_same_files(polishing_log: KinematicLog,
             rb = ch.to_record_batch()
             keep = [n for n in rb.schema.names if "RowId" not in n
                     and n not in ("RecordingInfo:start_time", "log_time")]  # rerun's clock
-            out.append((ch.entity_path, ch.is_static, [rb.column(n).to_pylist() for n in keep]))
+            out.append((ch.entity_path, ch.is_static,
+                        [_nan_free(rb.column(n).to_pylist()) for n in keep]))
         return out
 
     told, default = (chunks(tmp_path / d / "recording.rrd") for d in ("told", "default"))

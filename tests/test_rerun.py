@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -171,8 +172,16 @@ def _content(path: Path) -> list[tuple[str, bool, list[str], Any]]:
         keep = [n for n in rb.schema.names if "RowId" not in n
                 and n not in ("RecordingInfo:start_time", "log_time")]  # rerun's clock
         out.append((ch.entity_path, ch.is_static, keep,
-                    [rb.column(n).to_pylist() for n in keep]))
+                    [_nan_free(rb.column(n).to_pylist()) for n in keep]))
     return out
+
+
+def _nan_free(v: Any) -> Any:
+    """``v`` with NaN as a string (NaN != NaN: a log10 of a zero eigenvalue would fail any
+    comparison)."""
+    if isinstance(v, list):
+        return [_nan_free(x) for x in v]
+    return "NaN" if isinstance(v, float) and math.isnan(v) else v
 
 
 def test_pipe_sink_writes_the_stream_sinks_recording(polishing_fit: FitResult,
