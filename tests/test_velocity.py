@@ -25,7 +25,7 @@ from dsreplay.velocity import (
     measurement_std_from_differences,
     steady,
 )
-from dsreplay.velocity.core import Sampling, run_axis, steady_at
+from dsreplay.velocity.core import MEDIAN_BRACKET_FROM, Sampling, median, run_axis, steady_at
 
 SPEED = 0.1
 SIGMA = 5e-4
@@ -662,3 +662,49 @@ def test_measured_velocity_only_equals_the_full_filter(noisy_ellipse):
         ref = filter_velocity(t, v, cfg)
         assert np.array_equal(fast.velocity, ref.velocity)
         assert fast.info() == ref.info()
+
+
+def _median_cases(seed: int, kind: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(MEDIAN_BRACKET_FROM, 6 * MEDIAN_BRACKET_FROM))
+    if kind == 0:  # a logged clock: stamps on a 128 ns grid, two clusters of intervals
+        t = np.round((np.arange(n + 1) * 0.002 + rng.normal(0, 2e-7, n + 1)) / 1.28e-7)
+        return np.diff(t * 1.28e-7)
+    if kind == 1:  # a jittered clock, every interval distinct
+        return 0.002 * (1.0 + rng.uniform(0.0, 0.3) * rng.uniform(-1.0, 1.0, n))
+    if kind == 2:  # a few values, repeated
+        return rng.choice(rng.normal(size=int(rng.integers(1, 6))), n)
+    if kind == 3:  # two values, the middle between them for an even length
+        return rng.permutation(np.r_[np.zeros(n // 2), np.ones(n - n // 2)])
+    if kind == 4:  # periodic: the strided sample sees one phase only
+        return np.tile(rng.normal(size=1024), n // 1024 + 1)[:n]
+    x = rng.normal(size=n)  # outliers and a NaN
+    x[rng.integers(0, n, 5)] = [1e300, -1e300, np.inf, -np.inf, 0.0]
+    if seed % 2:
+        x[rng.integers(0, n)] = np.nan
+    return x
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(0, 5))
+@settings(max_examples=120, deadline=None)
+def test_median_equals_np_median(seed, kind):
+    """Sampling.of's median (counting passes in a bracket) is np.median's number, on logged,
+    jittered, repeated, two-valued, periodic and outlier/NaN inputs of even and odd length."""
+    x = _median_cases(seed, kind)
+    want = float(np.median(x))
+    got = median(x.copy())
+    assert got == want or (np.isnan(got) and np.isnan(want)), (got, want)
+    assert median(x[1:]) == float(np.median(x[1:])) or np.isnan(want)
+
+
+def test_median_of_the_hour_clock_and_small_inputs():
+    """The bracket's own path on a clock like the hour's (stamps on a 128 ns grid: the middle
+    value is not the strided sample's middle one), and np.median itself below the bracket's
+    size or for all-equal values."""
+    t = np.round(np.arange(400_001) * 0.002 / 1.28e-7 + np.sin(np.arange(400_001))) * 1.28e-7
+    dt = np.diff(t)
+    assert len(np.unique(dt)) > 2
+    assert median(dt) == float(np.median(dt))
+    assert median(dt[:-1]) == float(np.median(dt[:-1]))
+    for x in (np.arange(7.0), np.ones(MEDIAN_BRACKET_FROM * 2), np.array([3.0, 1.0])):
+        assert median(x) == float(np.median(x))

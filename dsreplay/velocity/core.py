@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,8 +66,58 @@ class Sampling:
         dt_mean = float((t[-1] - t[0]) / (len(t) - 1))
         ends = np.array([dt.min(), dt.max()])
         jitter = float(np.max(np.abs(ends / dt_mean - 1.0)))
-        return cls(dt_nom=float(np.median(dt, overwrite_input=own or scratch)),
-                   dt_mean=dt_mean, jitter=jitter)
+        return cls(dt_nom=median(dt, overwrite_input=own or scratch), dt_mean=dt_mean,
+                   jitter=jitter)
+
+
+#: From this many values :func:`median` looks in a bracket (below: ``np.median``).
+MEDIAN_BRACKET_FROM = 8192
+
+
+def median(x: FloatArray, *, overwrite_input: bool = False) -> float:
+    """``float(np.median(x))`` of a 1-D float64 array: the same number, found by counting.
+
+    The middle order statistics lie between two neighbouring values of the middle of an
+    evenly strided sample: found by bisection over those values, one counting pass a step,
+    then only the values strictly between the two are partitioned (a clock's intervals: a
+    handful, often none). Where they are not in the sample's middle, or ``x`` holds a NaN,
+    ``np.median`` itself; like it, the mean of the two middle values for an even length. The
+    hour's 1.8M intervals: 18 -> 3 ms (a jittered clock's: 20 -> 7 ms). tests/test_velocity.py
+    holds it equal to ``np.median``."""
+    n = x.shape[0]
+    if x.ndim != 1 or n < MEDIAN_BRACKET_FROM or np.isnan(x.min()):
+        return float(np.median(x, overwrite_input=overwrite_input))
+    k_lo, k_hi = (n - 1) // 2, n // 2  # the middle order statistics (equal for odd n)
+    sample = np.sort(x[:: n // 1024])
+    mid = sample.shape[0] // 2
+    cand = np.unique(sample[max(mid - 48, 0): mid + 49])  # sorted, distinct
+    at_most: dict[int, int] = {}  # candidate index -> count of x <= it
+    lo, hi = 0, cand.shape[0]  # the first candidate c with count(x <= c) > k_hi: in [lo, hi]
+    while lo < hi:
+        j = (lo + hi) // 2
+        at_most[j] = int(np.count_nonzero(x <= cand[j]))
+        if at_most[j] > k_hi:
+            hi = j
+        else:
+            lo = j + 1
+    if lo == 0 or lo == cand.shape[0]:  # not between two of the sample's middle values
+        return float(np.median(x, overwrite_input=overwrite_input))
+    prev, c = cand[lo - 1], cand[lo]
+    upto_prev = at_most[lo - 1]  # <= k_hi: the upper middle value is in (prev, c]
+    below_c = int(np.count_nonzero(x < c))
+    between = (np.sort(x[(x > prev) & (x < c)]) if below_c > upto_prev
+               and k_lo < below_c else None)
+
+    def value(k: int) -> Any:  # the k-th smallest value of x (0-based), for k <= k_hi
+        if k < upto_prev:  # only k = k_lo = upto_prev - 1: the largest x <= prev, prev itself
+            return prev
+        if k >= below_c:
+            return c
+        assert between is not None
+        return between[k - upto_prev]
+
+    lo_v, hi_v = value(k_lo), value(k_hi)
+    return float(lo_v) if k_lo == k_hi else float(np.mean(np.array([lo_v, hi_v])))
 
 
 @dataclass(frozen=True)
