@@ -335,3 +335,38 @@ def test_fast_kernel_matches_reference_with_some_parameters_fixed(
     assert not adapted or np.max(np.abs(fast.theta[-1] - fast.theta0)) > 1e-4
     for name in ("theta", "error", "cost", "grad", "S", "info"):
         assert np.allclose(getattr(fast, name), getattr(ref, name), rtol=1e-9, atol=1e-12), name
+
+
+@pytest.mark.parametrize("t0", [0.0, 1.7e9])
+def test_window_kernel_repeated_samples_are_the_interpolated_ones(t0: float) -> None:
+    """Where sample k of update u is sample k - 1 of update u - lag (the paper's window: 5 s,
+    K = 10, dt = 0.05 s), the kernel copies it: every sample equals the kernel's own
+    interpolation of that offset alone (K = 1: nothing to copy), bit for bit, on a clock from 0
+    (nearly every sample repeats) and one at Unix time (rounding makes fewer times equal)."""
+    from dsreplay.adaptation._fast import windows_kernel
+    from dsreplay.adaptation.law import sample_offsets
+    from dsreplay.adaptation.replay import make_windows, update_times
+
+    rng = np.random.default_rng(5)
+    n = 60_000
+    t = t0 + np.arange(n) * 0.002 + rng.uniform(0.0, 1e-6, n)
+    pos = np.stack([np.sin(t - t0), np.cos(0.7 * (t - t0)), 0.3 + 0.0 * t], axis=1)
+    vel = rng.normal(size=(n, 3))
+    s = Streams(t, pos, rng.normal(size=(n, 6)), vel, ("x", "y"))
+    for hyper in (Hyperparameters(window=5.0, samples=10, dt=0.05),
+                  Hyperparameters(window=0.3, samples=4, dt=0.025),  # lag 3
+                  Hyperparameters(window=1.0, samples=3, dt=0.05)):  # no whole lag
+        w = make_windows(s, hyper)
+        off = sample_offsets(hyper)
+        tu = update_times(t, hyper.dt)
+        q = tu[:, None] + off[None, :]
+        lag = round((off[0] - off[1]) / hyper.dt) if hyper.samples > 1 else 0
+        if hyper.window == 5.0 and t0 == 0.0:  # the copies are what is under test here
+            assert np.mean(q[lag:, 1:] == q[:-lag, :-1]) > 0.9
+        for k in range(hyper.samples):
+            x1, v1, f1 = np.empty((tu.size, 1, 2)), np.empty((tu.size, 1, 2)), np.empty(tu.size)
+            windows_kernel(t, pos, vel, s.wrench, np.array([0, 1]), tu, off[k:k + 1].copy(),
+                           x1, v1, f1)
+            assert np.array_equal(w.x[:, k], x1[:, 0]), k
+            assert np.array_equal(w.v[:, k], v1[:, 0]), k
+            assert np.array_equal(w.force, f1)

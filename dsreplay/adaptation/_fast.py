@@ -305,16 +305,32 @@ def windows_kernel(t: Any, P: Any, V: Any, W: Any, axes: Any, tu: Any, offsets: 
     ``np.interp``) and of ||F|| (W's first three columns, ``np.nan_to_num``'d) at t_u.
 
     One pointer per offset, moved from one update to the next to the last sample at or before
-    q (:func:`_advance`): the interval a sample-by-sample walk finds, in O(log) steps."""
+    q (:func:`_advance`): the interval a sample-by-sample walk finds, in O(log) steps.
+
+    Where the samples' spacing is a whole number ``lag`` of update periods (the paper's 5 s
+    over K = 10 every 0.05 s: 10), sample k of update u is sample k - 1 of update u - lag:
+    where the two times are the same float, that sample's values are copied (the same
+    numbers: the interpolation depends on q alone), only the newest sample is interpolated."""
     N = t.shape[0]
     U = tu.shape[0]
     K = offsets.shape[0]
     m = axes.shape[0]
     inv_dt = (N - 1) / (t[N - 1] - t[0]) if N > 1 and t[N - 1] > t[0] else 0.0
     js = np.zeros(K + 1, dtype=np.int64)  # the pointer of each offset
+    lag = 0  # 0: no sample repeats (the equality of the times below decides each one)
+    if K > 1 and U > 1 and tu[1] > tu[0] and offsets[0] > offsets[1]:
+        ratio = (offsets[0] - offsets[1]) / (tu[1] - tu[0])
+        if 0.5 <= ratio < U:
+            lag = int(ratio + 0.5)
     for u in range(U):  # update by update: the outputs are written in memory order
         for k in range(K + 1):
             q = tu[u] + (offsets[k] if k < K else 0.0)
+            if (lag > 0 and 0 < k < K and u >= lag
+                    and q == tu[u - lag] + offsets[k - 1]):  # the same time: the same values
+                for i in range(m):
+                    Xw[u, k, i] = Xw[u - lag, k - 1, i]
+                    Vw[u, k, i] = Vw[u - lag, k - 1, i]
+                continue
             if q <= t[0]:
                 lo, hi, w = 0, 0, 0.0
             elif q >= t[N - 1]:
