@@ -117,14 +117,15 @@ def one(path: Path, decoder: str, container: str) -> dict[str, Any]:
 
 def cli_environment() -> None:
     """This process as ``dsreplay fit`` runs (:func:`dsreplay.cli.main.main`): no cyclic
-    garbage collector, glibc's heap thresholds of a fit (OpenBLAS' single thread is set by
-    :func:`run` in the environment, before numpy is imported)."""
+    garbage collector, glibc's heap thresholds and single arena of a fit (OpenBLAS' single
+    thread and numpy without transparent huge pages are set by :func:`run` in the
+    environment, before numpy is imported, as :mod:`dsreplay.cli` sets them)."""
     import gc
 
     from dsreplay.fitting.fleet import FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD, malloc_thresholds
 
     gc.disable()
-    malloc_thresholds(FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD)
+    malloc_thresholds(FIT_MMAP_THRESHOLD, FIT_TRIM_THRESHOLD, arenas=1)
 
 
 def prewarm() -> None:
@@ -166,8 +167,9 @@ def run(path: Path, decoder: str = "auto", container: str = "bulk",
            "--container", container, *(["--fit"] if fit_stage else []),
            *(["--prewarm"] if warm else [])]
     env = dict(os.environ)
-    if fit_stage:  # as the command line sets it (dsreplay/cli/__init__.py)
+    if fit_stage:  # as the command line sets them (dsreplay/cli/__init__.py)
         env.setdefault("OPENBLAS_NUM_THREADS", "1")
+        env.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     _pid, status, usage = os.wait4(proc.pid, 0)
     out = proc.stdout.read().decode() if proc.stdout else ""

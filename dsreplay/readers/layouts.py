@@ -27,6 +27,8 @@ the same way. The same layouts encode messages in bulk for :mod:`dsreplay.writer
 from __future__ import annotations
 
 import struct
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -195,20 +197,75 @@ def _records(piece: RawPiece, dt: np.dtype[Any]) -> NDArray[Any]:
     return gather_records(piece.buf, piece.start, dt)
 
 
+RecordKernel = Callable[..., bool]
+"""A compiled single pass doing :func:`decode_fixed`'s checks and copies (the signature of
+:func:`dsreplay.streams._kernels.fixed_records`)."""
+
+RECORD_KERNEL: list[RecordKernel] = []
+"""The kernel :func:`decode_fixed` runs first, if one is set (:func:`use_record_kernel`)."""
+
+
+def use_record_kernel(kernel: RecordKernel | None) -> None:
+    """Let :func:`decode_fixed` decode with ``kernel`` (one compiled pass over the messages,
+    in place of numpy's seven; a piece it does not take is decoded by numpy as before), or
+    with numpy alone (``None``: the reference). The readers compile nothing themselves: the
+    stream layer, whose kernels are compiled, sets it (:mod:`dsreplay.streams.load`)."""
+    RECORD_KERNEL[:] = [] if kernel is None else [kernel]
+
+
+_LITTLE = sys.byteorder == "little"
+"""The kernel copies the float fields as bytes: little-endian hosts only."""
+
+
+def _decode_compiled(piece: RawPiece, ft: FixedType, cdr: bool, frame_len: int, size: int,
+                     values_out: FloatArray | None, stamp_out: I64Array | None
+                     ) -> Bulk | None:
+    """:func:`decode_fixed` by :data:`RECORD_KERNEL` (``None``: numpy decides)."""
+    first = piece.payload(0)
+    frame_id = ""
+    if ft.stamped and (frame_len or cdr):
+        raw = first[16 : 16 + frame_len + (1 if cdr else 0)]
+        if cdr and raw[-1:] != b"\x00":
+            return None
+        try:
+            frame_id = raw[:frame_len].decode("utf-8")
+        except UnicodeDecodeError:
+            return None
+    n = piece.n
+    values = np.empty((n, ft.nfloat)) if values_out is None else values_out
+    stamps = (np.empty(n, dtype=np.int64) if stamp_out is None else stamp_out) if ft.stamped \
+        else np.empty(0, dtype=np.int64)
+    if not (values.flags.c_contiguous and stamps.flags.c_contiguous
+            and values.dtype == np.float64 and stamps.dtype == np.int64):
+        return None
+    lay = layout(ft, "cdr" if cdr else "ros1", frame_len)
+    hi = 16 + frame_len + (1 if cdr else 0) if ft.stamped else 0
+    ok = RECORD_KERNEL[0](np.ascontiguousarray(piece.buf), piece.start, piece.size, size,
+                          12 if ft.stamped else 0, hi, cdr, ft.stamped, lay.floats,
+                          values.view(np.uint8), stamps)
+    if not ok:
+        return None
+    return Bulk(values, stamps if ft.stamped else None, frame_id)
+
+
 def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str, *,
                  values_out: FloatArray | None = None, stamp_out: I64Array | None = None
                  ) -> Bulk | None:
     """Decode a piece of ``ft`` messages in bulk, or ``None`` if its layout is not fixed.
 
     ``values_out`` ((n, nfloat)) and ``stamp_out`` ((n,)) receive the values and stamps
-    (slices of a caller's preallocated arrays: no intermediate copy); they are written only
-    when the piece decodes.
+    (slices of a caller's preallocated arrays: no intermediate copy); where the piece does
+    not decode their content is undefined. With a :data:`RECORD_KERNEL` set, that pass
+    decodes; numpy (the reference, tests/test_read_kernel.py holds the two equal) where it
+    does not take the piece.
     """
-    size = _uniform_size(piece)
+    size = _uniform_size(piece) if not RECORD_KERNEL else (int(piece.size[0]) if piece.n
+                                                           else None)
     if size is None or encoding not in ("cdr", "ros1"):
         return None
     cdr = encoding == "cdr"
     frame_len = 0
+    n0 = 0
     if ft.stamped:
         if size < 16:
             return None
@@ -219,6 +276,19 @@ def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str, *,
             return None
     if layout(ft, encoding, frame_len).size != size:
         return None
+    if RECORD_KERNEL and _LITTLE:
+        got = _decode_compiled(piece, ft, cdr, frame_len, size, values_out, stamp_out)
+        if got is not None:
+            return got
+        if _uniform_size(piece) is None:
+            return None
+    return _decode_numpy(piece, ft, encoding, cdr, frame_len, n0, values_out, stamp_out)
+
+
+def _decode_numpy(piece: RawPiece, ft: FixedType, encoding: str, cdr: bool, frame_len: int,
+                  n0: int, values_out: FloatArray | None, stamp_out: I64Array | None
+                  ) -> Bulk | None:
+    """:func:`decode_fixed` by numpy's passes (the reference)."""
     rec = _records(piece, record_dtype(ft, encoding, frame_len))
     if cdr and not bool((rec["enc"] == _CDR_LE_U16).all()):
         return None

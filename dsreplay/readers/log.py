@@ -12,6 +12,7 @@ Formats (``Log.format``):
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -36,6 +37,7 @@ from dsreplay.readers.errors import (
 from dsreplay.readers.extract import Plan, array_columns, make_plan
 from dsreplay.readers.layouts import (
     FIXED_TYPES,
+    Bulk,
     FixedType,
     decode_fixed,
     decode_multiarray,
@@ -179,14 +181,21 @@ class _Acc:
         if ft is not None and ft.kind == self.kind:
             if self.columns is not None and self.columns != ft.columns:
                 return False
+            done = piece.decoded if isinstance(piece.decoded, Bulk) else None  # in a thread
             slots = self._slots(ft, piece.n)
             if slots is None:
-                b = decode_fixed(piece, ft, enc)
+                b = done or decode_fixed(piece, ft, enc)
                 if b is None or not self._set_columns(ft.columns):
                     return False
                 self.parts.append(_Part(b.stamp_ns, piece.log_time, b.values, [b.frame_id]))
                 return True
-            b = decode_fixed(piece, ft, enc, values_out=slots[0], stamp_out=slots[1])
+            if done is not None and (done.stamp_ns is None) == (slots[1] is None):
+                b = done
+                slots[0][...] = done.values
+                if slots[1] is not None and done.stamp_ns is not None:
+                    slots[1][...] = done.stamp_ns
+            else:
+                b = decode_fixed(piece, ft, enc, values_out=slots[0], stamp_out=slots[1])
             if b is None or not self._set_columns(ft.columns):
                 return False
             self._put(piece, b.frame_id)
@@ -420,6 +429,19 @@ class _Acc:
         return np.asarray(names == w, dtype=bool)
 
 
+def _thread_decoder(accs: list[_Acc], channel: RawChannel) -> Any:
+    """The fixed-layout decoder of ``channel``'s pieces a source may run in its reading
+    threads (:data:`~dsreplay.readers.raw.Decoders`), where a request reads it in bulk."""
+    if channel.encoding not in ("cdr", "ros1"):
+        return None
+    for acc in accs:
+        ft = FIXED_TYPES.get(acc.msgtype)
+        if (ft is not None and ft.kind == acc.kind and acc.req.decoder == "auto"
+                and acc.req.field_path is None and acc.req.child_frame is None):
+            return functools.partial(decode_fixed, ft=ft, encoding=channel.encoding)
+    return None
+
+
 def _join(arrays: list[Any]) -> Any:
     """``np.concatenate`` without the copy of a single array."""
     return arrays[0] if len(arrays) == 1 else np.concatenate(arrays, axis=0)
@@ -612,8 +634,13 @@ class Log:
             for ch in acc.channels:
                 by_key.setdefault(ch.key, []).append(acc)
                 chan_of[ch.key] = ch
+        decoders = {k: d for k in by_key
+                    if (d := _thread_decoder(by_key[k], chan_of[k])) is not None}
         try:
-            for key, piece in self._source.pieces(sorted(by_key)):
+            pieces = (self._source.pieces(sorted(by_key), decoders)  # type: ignore[call-arg]
+                      if decoders and getattr(self._source, "decodes", False)
+                      else self._source.pieces(sorted(by_key)))
+            for key, piece in pieces:
                 for acc in by_key.get(key, []):
                     acc.add(chan_of[key], piece)
             redo = set(getattr(self._source, "unordered", ()))

@@ -29,7 +29,14 @@ from numpy.typing import NDArray
 from dsreplay.readers.errors import EmptyLogError, LogFormatError
 from dsreplay.readers.layouts import gather_records
 from dsreplay.readers.model import normalise_msgtype
-from dsreplay.readers.raw import Damage, I64Array, RawChannel, RawPiece
+from dsreplay.readers.raw import (
+    Damage,
+    Decoders,
+    I64Array,
+    RawChannel,
+    RawPiece,
+    decoded_in_thread,
+)
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -601,9 +608,12 @@ class McapFile:
                         min(int(a.min()) for a in arrs), max(int(a.max()) for a in arrs))
         return out
 
-    def pieces(self, cids: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
-        """Raw messages of channel ids ``cids`` in file order."""
+    def pieces(self, cids: Collection[int], decoders: Decoders | None = None
+               ) -> Iterator[tuple[int, RawPiece]]:
+        """Raw messages of channel ids ``cids`` in file order; ``decoders`` (by channel id)
+        run in the reading threads on the pieces located there."""
         wanted = set(cids)
+        dec = dict(decoders or {})
         todo: list[_Chunk | _Segment] = []
         for item in self.items:
             if isinstance(item, _Chunk):
@@ -621,7 +631,7 @@ class McapFile:
                 nxt = next(it, None)
                 if nxt is None:
                     return False
-                fut = (pool.submit(self._fetch, nxt, wanted) if isinstance(nxt, _Chunk)
+                fut = (pool.submit(self._fetch, nxt, wanted, dec) if isinstance(nxt, _Chunk)
                        else None)
                 ahead.append((nxt, fut))
                 return True
@@ -648,10 +658,12 @@ class McapFile:
                     continue
                 yield from self._chunk_pieces(item, data, wanted)
 
-    def _fetch(self, chunk: _Chunk, wanted: set[int]) -> _Fetched:
+    def _fetch(self, chunk: _Chunk, wanted: set[int],
+               decoders: Decoders | None = None) -> _Fetched:
         """A chunk decompressed and its wanted messages located (a worker thread: zstd,
-        lz4, pread and crc32 release the GIL). The pieces are ``None`` where a message
-        index entry does not point at a message: the caller then walks the chunk."""
+        lz4, pread and crc32 release the GIL), each piece decoded by ``decoders`` while the
+        chunk is in this core's cache. The pieces are ``None`` where a message index entry
+        does not point at a message: the caller then walks the chunk."""
         data, note, nbytes = self._decompress(chunk)
         if data is None:
             return data, note, nbytes, None
@@ -666,6 +678,8 @@ class McapFile:
                 return data, note, nbytes, None
             if t.shape[0]:
                 found.append((cid, RawPiece(t, b, start, size)))
+        if decoders:
+            found = [(cid, decoded_in_thread(decoders.get(cid), p)) for cid, p in found]
         return data, note, nbytes, found
 
     def _chunk_pieces(self, chunk: _Chunk, data: bytes, wanted: set[int]
@@ -720,6 +734,9 @@ class McapSource:
     Channels of split files are merged by (topic, type, encoding).
     """
 
+    decodes = True
+    """:meth:`pieces` runs the caller's decoders in its reading threads."""
+
     def __init__(self, paths: Sequence[Path], fmt: str = "mcap") -> None:
         self.format = fmt
         self.damage = Damage()
@@ -763,8 +780,10 @@ class McapSource:
         self.profile = self.files[0].profile if self.files else ""
         self.attachments = sum(f.attachments for f in self.files)
 
-    def pieces(self, keys: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
-        """Raw messages of ``keys``: file by file, chunk by chunk."""
+    def pieces(self, keys: Collection[int], decoders: Decoders | None = None
+               ) -> Iterator[tuple[int, RawPiece]]:
+        """Raw messages of ``keys``: file by file, chunk by chunk (``decoders`` by key: run
+        in the reading threads, :attr:`RawPiece.decoded`)."""
         for fi, f in enumerate(self.files):
             local: dict[int, int] = {}
             for k in keys:
@@ -773,7 +792,8 @@ class McapSource:
                         local[cid] = k
             if not local:
                 continue
-            for cid, piece in f.pieces(local):
+            dec = {cid: decoders[k] for cid, k in local.items() if decoders and k in decoders}
+            for cid, piece in f.pieces(local, dec):
                 yield local[cid], piece
             for cid, k in local.items():
                 lost = f.lost.pop(cid, 0)

@@ -8,10 +8,10 @@ be decoded in bulk with numpy instead of one Python object per message.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,12 +55,15 @@ class RawPiece:
         buf: backing bytes as uint8.
         start: (n,) payload offsets into ``buf``.
         size: (n,) payload lengths.
+        decoded: what a :data:`Decoders` function made of the piece in the reading thread
+            that located it (``None``: not decoded, or it did not decode there).
     """
 
     log_time: I64Array
     buf: U8Array
     start: I64Array
     size: I64Array
+    decoded: Any = field(default=None, compare=False)
 
     @property
     def n(self) -> int:
@@ -128,6 +131,25 @@ class RawSource(Protocol):
     def close(self) -> None:
         """Release files."""
         ...
+
+
+Decoders = Mapping[int, Callable[["RawPiece"], Any]]
+"""Per channel key, a decoder a source with reading threads may run on each piece there
+(:attr:`RawPiece.decoded`), while its buffer is still in that core's cache: pure, and safe
+to run in any thread."""
+
+
+def decoded_in_thread(decode: Callable[[RawPiece], Any] | None, piece: RawPiece) -> RawPiece:
+    """``piece`` with what ``decode`` made of it (``piece`` itself without a decoder, or
+    where the decoder raises: the caller's own pass then decodes it, and reports the
+    error)."""
+    if decode is None:
+        return piece
+    try:
+        got = decode(piece)
+    except Exception:  # the caller decodes it again and reports what it finds
+        return piece
+    return RawPiece(piece.log_time, piece.buf, piece.start, piece.size, got)
 
 
 PIECE_SIZE = 65536

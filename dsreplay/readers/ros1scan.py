@@ -34,7 +34,7 @@ import numpy as np
 
 from dsreplay.readers.errors import EmptyLogError, LogFormatError
 from dsreplay.readers.model import normalise_msgtype
-from dsreplay.readers.raw import RawChannel, RawPiece, SourceState
+from dsreplay.readers.raw import Decoders, RawChannel, RawPiece, SourceState, decoded_in_thread
 
 MAGIC = b"#ROSBAG V2.0\n"
 
@@ -330,6 +330,8 @@ class Ros1IndexSource(SourceState):
     """An indexed ROS 1 bag read in bulk (see the module docstring)."""
 
     format = "ros1"
+    decodes = True
+    """:meth:`pieces` runs the caller's decoders in its reading thread."""
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
@@ -437,18 +439,24 @@ class Ros1IndexSource(SourceState):
             raise IndexUnusableError(f"the chunk at byte {c.pos} is cut")
         return np.frombuffer(inflate(c.compression, raw, c.size), dtype=np.uint8)
 
-    def _fetch(self, c: _Chunk, mine: list[int]) -> list[tuple[int, RawPiece]] | Exception:
-        """The chunk decompressed and the messages of ``mine`` located in it, or the error
-        (a worker thread: bz2/lz4, pread and the numpy gathers release the GIL, so the next
+    def _fetch(self, c: _Chunk, mine: list[int], decoders: Decoders | None = None
+               ) -> list[tuple[int, RawPiece]] | Exception:
+        """The chunk decompressed and the messages of ``mine`` located in it (each piece
+        decoded by ``decoders`` while the chunk is in this core's cache), or the error (a
+        worker thread: bz2/lz4, pread and the numpy gathers release the GIL, so the next
         chunks are read while the caller decodes this one; :meth:`_piece` is pure)."""
         try:
             buf = self._decompress(c)
-            return [(k, self._piece(buf, c.entries[k])) for k in mine]
+            dec = decoders or {}
+            return [(k, decoded_in_thread(dec.get(k), self._piece(buf, c.entries[k])))
+                    for k in mine]
         except Exception as err:  # bz2/lz4 errors, IndexUnusableError: a damaged chunk
             return err
 
-    def pieces(self, keys: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
-        """Messages of ``keys``: one piece per chunk and connection, in time order."""
+    def pieces(self, keys: Collection[int], decoders: Decoders | None = None
+               ) -> Iterator[tuple[int, RawPiece]]:
+        """Messages of ``keys``: one piece per chunk and connection, in time order
+        (``decoders`` by key: run in the reading thread, :attr:`RawPiece.decoded`)."""
         want = set(keys)
         todo = [(c, [k for k in sorted(c.entries) if k in want]) for c in self._chunks]
         todo = [(c, mine) for c, mine in todo if mine]
@@ -457,13 +465,14 @@ class Ros1IndexSource(SourceState):
                                Future[list[tuple[int, RawPiece]] | Exception]]] = deque()
             it = iter(todo)
             for c, mine in itertools.islice(it, 2):
-                ahead.append((c, mine, pool.submit(self._fetch, c, mine)))
+                ahead.append((c, mine, pool.submit(self._fetch, c, mine, decoders)))
             try:
                 while ahead:
                     c, mine, fut = ahead.popleft()
                     nxt = next(it, None)
                     if nxt is not None:
-                        ahead.append((nxt[0], nxt[1], pool.submit(self._fetch, *nxt)))
+                        ahead.append((nxt[0], nxt[1],
+                                      pool.submit(self._fetch, *nxt, decoders)))
                     yield from self._chunk_pieces(c, mine, fut.result())
             finally:
                 for _c, _m, f in ahead:

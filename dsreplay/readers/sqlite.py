@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 
 from dsreplay.readers.layouts import strided
 from dsreplay.readers.model import normalise_msgtype
-from dsreplay.readers.raw import RawChannel, RawPiece, SourceState
+from dsreplay.readers.raw import Decoders, RawChannel, RawPiece, SourceState, decoded_in_thread
 from dsreplay.readers.sqlitepages import Batch, Pages, PagesUnusableError, table_matches
 
 ROWS_PER_QUERY = 1 << 17
@@ -105,6 +105,9 @@ class Sqlite3Source(SourceState):
     Raises:
         Sqlite3UnusableError: the caller should read the bag through rosbags.
     """
+
+    decodes = True
+    """:meth:`pieces` runs the caller's decoders in its page-reading thread."""
 
     def __init__(self, path: Path, files: Sequence[Path], info: dict[str, Any] | None,
                  fmt: str = "ros2-sqlite3") -> None:
@@ -268,12 +271,15 @@ class Sqlite3Source(SourceState):
                 per_id[int(tid)][1:] = [int(t0), int(t1)]
 
     # -- reading -------------------------------------------------------------------------
-    def pieces(self, keys: Collection[int]) -> Iterator[tuple[int, RawPiece]]:
-        """Raw messages of ``keys``, storage by storage, slice by slice, in rowid order.
+    def pieces(self, keys: Collection[int], decoders: Decoders | None = None
+               ) -> Iterator[tuple[int, RawPiece]]:
+        """Raw messages of ``keys``, storage by storage, slice by slice, in rowid order
+        (``decoders`` by key: run in the thread that parses the pages, on their pieces).
 
         A key whose messages turn out not to be in time order is added to
         :attr:`unordered`; :meth:`sorted_pieces` then reads it again, sorted."""
         want = set(keys)
+        dec = dict(decoders or {})
         last: dict[int, int] = {}
         self.unordered = set()
 
@@ -298,7 +304,8 @@ class Sqlite3Source(SourceState):
 
                     def split(b: Batch, p: Pages = pages, i: dict[int, int] = ids
                               ) -> list[tuple[int, RawPiece]]:
-                        return list(self._batch_pieces(p, b, i))  # in the worker thread
+                        return [(k, decoded_in_thread(dec.get(k), x))  # in the worker thread
+                                for k, x in self._batch_pieces(p, b, i)]
 
                     for _batch, out in pages.prepared(split):
                         for key, piece in out:

@@ -369,6 +369,58 @@ def interp_rows(src_ns: Any, values: FloatArray, dst_ns: Any, origin: int) -> Fl
             out[i, k] = r
     return out
 
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
+def fixed_records(buf: Any, start: Any, size: Any, expect: int, lo: int, hi: int, cdr: bool,
+                  stamped: bool, floats: int, values: Any, stamps: Any) -> bool:
+    """The readers' fixed-layout decode (:func:`dsreplay.readers.layouts.decode_fixed`) of
+    the messages at byte offsets ``start`` of ``buf`` in one pass: every size ``expect``,
+    inside ``buf``, the CDR encapsulation ``00 01`` (``cdr``), bytes ``lo .. hi`` (length
+    and frame_id) as the first message's; then (``stamped``) ``stamps`` = sec * 1e9 + nsec
+    (int32 sec for CDR, uint32 for ROS 1) and the float64 fields from byte ``floats`` copied
+    as bytes into ``values`` (a uint8 view of the float rows). False (what was written is
+    then undefined) where a message does not fit: the caller decodes with numpy instead.
+    Offsets are unsigned once checked (no negative-index wrap-around in the loops)."""
+    n = start.shape[0]
+    m = buf.shape[0]
+    nb = values.shape[1]
+    if n == 0 or values.shape[0] != n or (stamped and stamps.shape[0] != n):
+        return False
+    s0 = start[0]
+    if s0 < 0 or s0 + expect > m or lo < 0 or hi > expect or floats + nb > expect:
+        return False
+    w = max(hi - lo, 0)
+    ref = np.empty(max(w, 1), dtype=np.uint8)
+    for k in range(w):
+        ref[k] = buf[np.uint64(s0 + lo + k)]
+    one, ulo, ufl = np.uint64(1), np.uint64(lo), np.uint64(floats)
+    for i in range(n):
+        p = start[i]
+        if size[i] != expect or p < 0 or p + expect > m:
+            return False
+        u = np.uint64(p)
+        if cdr and (buf[u] != 0 or buf[u + one] != 1):
+            return False
+        same = True
+        for k in range(w):
+            same &= buf[u + ulo + np.uint64(k)] == ref[k]
+        if not same:
+            return False
+        if stamped:
+            sec = (np.int64(buf[u + np.uint64(4)]) | (np.int64(buf[u + np.uint64(5)]) << 8)
+                   | (np.int64(buf[u + np.uint64(6)]) << 16)
+                   | (np.int64(buf[u + np.uint64(7)]) << 24))
+            if cdr and sec >= 2147483648:
+                sec -= 4294967296
+            nsec = (np.int64(buf[u + np.uint64(8)]) | (np.int64(buf[u + np.uint64(9)]) << 8)
+                    | (np.int64(buf[u + np.uint64(10)]) << 16)
+                    | (np.int64(buf[u + np.uint64(11)]) << 24))
+            stamps[i] = sec * 1000000000 + nsec
+        q = u + ufl
+        for k in range(nb):
+            values[i, k] = buf[q + np.uint64(k)]
+    return True
+
+
 def warm() -> None:
     """Load (or, on a cold numba cache, compile) every kernel above with the argument types
     the stream stage passes, on a few rows: a fit can do this in a background thread while
@@ -397,3 +449,6 @@ def warm() -> None:
     _gather(w, keep, 3, 6)
     stamps = np.arange(n, dtype=np.int64)
     interp_rows(stamps, w, stamps[1:] - 1, int(stamps[0]))
+    buf = np.frombuffer(bytes(8 * 84), dtype=np.uint8)  # 8 CDR PoseStamped, as a chunk's
+    fixed_records(buf, stamps * 84, np.full(n, 84), 84, 12, 25, True, True, 28,
+                  np.empty((n, 56), dtype=np.uint8), np.empty(n, dtype=np.int64))

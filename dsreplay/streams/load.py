@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 from dsreplay.errors import DsreplayError
 from dsreplay.readers import Log, ReadRequest, Series, open_log
 from dsreplay.readers.extract import numeric_fields
+from dsreplay.readers.layouts import use_record_kernel
 from dsreplay.readers.model import TF_TYPES
 from dsreplay.streams.align import AlignInput, align
 from dsreplay.streams.select import (
@@ -35,6 +36,16 @@ from dsreplay.streams.wrench import bias_warning, prepare_wrench
 
 if TYPE_CHECKING:  # the tf module defines numba kernels: imported where a tf tree is read
     from dsreplay.streams.tf import TfTree
+
+def _fixed_records(*args: Any) -> bool:
+    """:func:`dsreplay.streams._kernels.fixed_records`, imported at its first call (where
+    numba is used, its import is left to the background start-up, as elsewhere here)."""
+    from dsreplay.streams._kernels import fixed_records
+
+    return bool(fixed_records(*args))
+
+
+use_record_kernel(_fixed_records)  # the readers decode fixed layouts in one compiled pass
 
 _HASH_BLOCK = 1 << 20
 """Bytes hashed at a time, read into one reused buffer (no fresh allocation, and its page
