@@ -357,6 +357,86 @@ def test_held_desired_velocity_is_the_tasks(kind: str, monkeypatch: pytest.Monke
     assert np.abs(want).max() > 0.01 and len(np.unique(modes[i])) == len(task.modes)
 
 
+def _stored_float32(rng: np.random.Generator, n: int, c: int) -> np.ndarray:
+    """(n, c) float32 as the views' lean streams hold it: the rows of a (c, n) array,
+    transposed and read-only; noise with NaN, inf and repeated extremes."""
+    rows = rng.normal(0.0, 1.0, (c, n)).astype(np.float32)
+    rows[:, 100:140] = rows[:, 100:101]  # a flat run: the first of equal extremes counts
+    rows[0, ::97] = np.nan
+    rows[-1, 5_000:5_400] = np.nan  # whole NaN buckets
+    rows[c // 2, 777] = np.inf
+    rows[0, 778] = -np.inf
+    a = rows.T
+    a.flags.writeable = False
+    return a
+
+
+def test_float32_series_give_what_their_widened_float64_gives() -> None:
+    """The envelopes, the plane's extremes and the held desired velocity of a float32 series
+    (the views' lean streams) are, bit for bit, those of the series widened to float64."""
+    from dsreplay.ds import make_task
+    from dsreplay.outputs import _kernels as k
+    from dsreplay.outputs.html_report import _edges, _held_inputs
+
+    rng = np.random.default_rng(11)
+    n = 20_003
+    for c in (2, 3):
+        lean = _stored_float32(rng, n, c)
+        wide = np.ascontiguousarray(lean, dtype=np.float64)
+        for got, want in ((k.fixed_bucket_envelope(lean, 10), k.fixed_bucket_envelope(wide, 10)),
+                          (k.nan_extremes(lean), k.nan_extremes(wide))):
+            assert all(np.asarray(g).tobytes() == np.asarray(w).tobytes()
+                       for g, w in zip(got, want, strict=True))
+        edges = _edges(n, 500)
+        assert np.array_equal(k.edge_bucket_envelope_block(lean, edges),
+                              k.edge_bucket_envelope_block(wide, edges))
+    assert not k.fixed_bucket_envelope(lean, 10)[1]  # the NaN and inf are seen
+    for kind in ("polishing", "pickplace"):
+        task = make_task(kind)
+        lean = _stored_float32(rng, n, task.dim)
+        lean = np.where(np.isfinite(lean), lean, np.float32(0.1))[:, :task.dim] * np.float32(0.3)
+        lean.flags.writeable = False
+        lean = np.ascontiguousarray(lean.T).T  # strided again, as stored
+        lean.flags.writeable = False
+        wide = np.ascontiguousarray(lean, dtype=np.float64)
+        lo, hi = task.parameters.lower, task.parameters.upper
+        full = lo + (hi - lo) * rng.uniform(0.05, 0.95, (60, task.p))
+        modes = rng.integers(0, len(task.modes), 60)
+        held = _held_inputs(task, full, modes)
+        assert held is not None
+        kind_i, consts, full_c, modes_c, index = held
+        ts = np.arange(n) / 500.0
+        tu = np.sort(rng.uniform(0.0, ts[-1], 59))
+        out = [np.empty((n, task.dim)) for _ in range(2)]
+        for x, o in zip((lean, wide), out, strict=True):
+            k.held_velocity(kind_i, consts, x, full_c, ts, tu, modes_c, index, 0, n, o)
+        assert out[0].tobytes() == out[1].tobytes() and np.abs(out[1]).max() > 0.01, kind
+
+
+def test_lean_streams_are_views_and_the_widened_streams_values() -> None:
+    """A lean Streams (float32 blocks as stored): x and xdot are read-only float32 views of
+    the DS axes (a run of columns, or not: x and z), force_norm the float64 streams' own."""
+    from dsreplay.outputs.folder import NORM_ROWS, _lean_drawn
+    from dsreplay.streams import Streams
+
+    rng = np.random.default_rng(3)
+    n = 2 * NORM_ROWS + 17  # chunks of the force's norm, and a partial one
+    t = np.arange(n) / 500.0
+    pos, vel, wrench = (_stored_float32(rng, n, c) for c in (3, 3, 6))
+    for axes in (("x", "y"), ("x", "z"), ("y", "z"), ("x", "y", "z")):
+        lean = Streams(t, pos, wrench, vel, axes)
+        _lean_drawn(lean)
+        wide = Streams(t, *(np.ascontiguousarray(a, dtype=np.float64)
+                            for a in (pos, wrench, vel)), axes)
+        for name in ("x", "xdot"):
+            a, b = getattr(lean, name), getattr(wide, name)
+            assert a.dtype == np.float32 and not a.flags.writeable, (axes, name)
+            assert np.shares_memory(a, pos if name == "x" else vel) == (axes != ("x", "z"))
+            assert a.astype(np.float64).tobytes() == b.tobytes(), (axes, name)
+        assert lean.force_norm.tobytes() == wide.force_norm.tobytes()
+        assert np.isnan(wrench[:, :3]).any()  # the definition's branch for NaN
+
+
 def test_columns_of_one_array_are_checked_as_each_alone() -> None:
     """stored_columns checks the columns of one 2-D array in one pass: the same verdicts."""
     from dsreplay.outputs.results import stored_columns

@@ -143,10 +143,16 @@ def test_views_of_a_force_with_holes_are_the_folders(polishing_log: KinematicLog
     finish_results(fr, out, t0)
     disk = load_folder(out)
     assert disk.streams.wrench.dtype == np.float64
-    for k in ("x", "xdot", "force_norm"):
+    # lean: x and xdot as stored (float32 views, read-only, no copy), widened the folder's
+    for k, block in (("x", mem.streams.position), ("xdot", mem.streams.velocity)):
         a, b = getattr(mem.streams, k), getattr(disk.streams, k)
-        assert a.dtype == b.dtype == np.float64 and a.flags.c_contiguous, k
-        assert a.tobytes() == b.tobytes(), k
+        assert a.dtype == block.dtype and b.dtype == np.float64 and not a.flags.writeable, k
+        assert block.dtype == np.float64 or np.shares_memory(a, block), k
+        assert a.astype(np.float64).tobytes() == b.tobytes(), k
+    assert mem.streams.xdot.dtype == np.float32  # (polishing's z is not float32-precise)
+    a, b = mem.streams.force_norm, disk.streams.force_norm  # widened in chunks: the same bits
+    assert a.dtype == b.dtype == np.float64 and a.tobytes() == b.tobytes()
+    assert np.isnan(wrench[:, :3]).any() and fr.streams.n > 1  # the definition's NaN branch
     again = tmp_path / "again"
     again.mkdir()
     write_views(disk, again)

@@ -46,6 +46,8 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('f8:1Cr i8:1C', 'i8:1C'),
     ],
     'dsreplay.outputs._kernels.edge_bucket_envelope_block': [
+        ('f4:2A i8:1A', 'i8:2C'),
+        ('f4:2Ar i8:1C', 'i8:2C'),
         ('f8:2A i8:1A', 'i8:2C'),
         ('f8:2A i8:1C', 'i8:2C'),
         ('f8:2Ar i8:1C', 'i8:2C'),
@@ -53,6 +55,8 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('f8:2Cr i8:1C', 'i8:2C'),
     ],
     'dsreplay.outputs._kernels.fixed_bucket_envelope': [
+        ('f4:2A i8', '(f8:2C,b1)'),
+        ('f4:2Ar i8', '(f8:2C,b1)'),
         ('f8:2A i8', '(f8:2C,b1)'),
         ('f8:2Ar i8', '(f8:2C,b1)'),
         ('f8:2C i8', '(f8:2C,b1)'),
@@ -65,11 +69,15 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('f8:2Cr i8', '(f4:2C,f8:1C,f8:1C,b1:1C,f8:2C)'),
     ],
     'dsreplay.outputs._kernels.held_velocity': [
+        ('i8 f8:1A f4:2A f8:2A f8:1A f8:1A i8:1A i8:2A i8 i8 f8:2A', 'none'),
         ('i8 f8:1A f8:2A f8:2A f8:1A f8:1A i8:1A i8:2A i8 i8 f8:2A', 'none'),
+        ('i8 f8:1C f4:2Ar f8:2C f8:1Cr f8:1C i8:1C i8:2C i8 i8 f8:2C', 'none'),
         ('i8 f8:1C f8:2C f8:2C f8:1Cr f8:1C i8:1C i8:2C i8 i8 f8:2C', 'none'),
         ('i8 f8:1C f8:2Cr f8:2C f8:1Cr f8:1C i8:1C i8:2C i8 i8 f8:2C', 'none'),
     ],
     'dsreplay.outputs._kernels.nan_extremes': [
+        ('f4:2A', '(f8:1C,f8:1C)'),
+        ('f4:2Ar', '(f8:1C,f8:1C)'),
         ('f8:2A', '(f8:1C,f8:1C)'),
         ('f8:2Ar', '(f8:1C,f8:1C)'),
         ('f8:2C', '(f8:1C,f8:1C)'),

@@ -8,6 +8,11 @@ recording over fixed buckets of ``k`` samples, several columns at once
 buckets of one series (:func:`dsreplay.outputs.html_report.envelope`). Where several samples
 are equal extremes the first one counts, as with ``argmin``. ``tests/test_outputs_fast.py``
 checks them against numpy's ``argmin``/``argmax`` over the buckets.
+
+The envelopes, the extremes and the desired velocity also take float32 series (the views'
+lean streams: the position, velocity and force as stored): each value is widened to float64,
+exactly, before it is compared, kept or computed with (a float32 value meets float64 in every
+operation), so they give what the series widened to float64 gives.
 """
 
 from __future__ import annotations
@@ -266,6 +271,13 @@ def _warm_kernels() -> None:
             edge_bucket_envelope_block(v2, edges)
             nan_extremes(v2)
             float32_scan(v2, 1)
+    # a lean view's float32 columns as stored (the rows of a (c, n) array, transposed;
+    # read-only): folder._lean_drawn
+    lean = np.zeros((3, 64), dtype=np.float32).T[:, :2]
+    lean.flags.writeable = False
+    fixed_bucket_envelope(lean, 10)
+    edge_bucket_envelope_block(lean, edges)
+    nan_extremes(lean)
     for base in (np.zeros(64), block[:, 1]):  # (n,): C and A
         for v in variants(base):
             edge_bucket_envelope(v, edges)
@@ -273,6 +285,6 @@ def _warm_kernels() -> None:
     ts.flags.writeable = False  # as sample_times gives it
     full = np.ones((2, 5))
     two = np.zeros(2, dtype=np.int64)
-    for x in variants(np.zeros((64, 2))):  # the streams' x: read-only (Streams.x) or not
+    for x in [*variants(np.zeros((64, 2))), lean]:  # Streams.x (read-only) or not; lean
         held_velocity(POLISHING, np.ones(4), x, full, ts, np.array([10.0]), two,
                       np.arange(5, dtype=np.int64)[None, :], 0, 64, np.empty((64, 2)))

@@ -115,17 +115,17 @@ def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[
 
     ``lean`` (the views of a fit, :func:`views_from_tables`): a position, velocity or wrench
     whose columns are the rows of one float32 array (as :func:`~dsreplay.outputs.results.
-    stored_columns` keeps them) is that array transposed, no copy; what the views draw is
-    widened as the float64 streams would give it by :func:`_widen_drawn` (``x`` and
-    ``xdot``, the DS axes; ``force_norm``): a third of the float64 copies (an hour: 100 of
-    290 MB, fresh pages each)."""
+    stored_columns` keeps them) is that array transposed, read-only, no copy; the views
+    read them as stored (:func:`_lean_drawn`: ``x`` and ``xdot`` float32 views, widened
+    exactly where the views keep a value) and only ``force_norm`` is float64 (an hour: 14
+    MB of fresh float64, against 290 MB widened in full)."""
     def block(names: list[str], keep: bool = False) -> np.ndarray | None:
         if not all(n in cols for n in names):
             return None
         columns = [np.asarray(cols[n]) for n in names]
         rows = _rows_of(columns) if lean and not keep else None
         if rows is not None and rows.dtype == np.float32:
-            return rows.T  # (n, k) float32, as stored
+            return _read_only(rows.T)  # (n, k) float32, as stored (the tables' own memory)
         return _widened_block(columns)
 
     position = block(["x", "y", "z"])
@@ -145,11 +145,18 @@ def _streams(cols: dict[str, np.ndarray], meta: dict[bytes, bytes], axes: tuple[
                    extras=extras)
 
 
-def _widen_drawn(streams: Streams) -> None:
-    """The views' float64 of a lean :class:`Streams` (its float32 blocks as stored): ``x``,
-    ``xdot`` and ``force_norm`` set to what they are for the float64 streams (Streams'
-    cached values: ``x`` and ``xdot`` the DS axes' columns, C-ordered and read-only;
-    ``force_norm`` Streams' own definition over the widened force)."""
+#: Rows of the force widened at a time for :func:`_lean_drawn`'s ``force_norm`` (a buffer
+#: that stays in cache, reused: no log-length float64 copy of the force).
+NORM_ROWS = 65536
+
+
+def _lean_drawn(streams: Streams) -> None:
+    """What the views draw of a lean :class:`Streams` (its float32 blocks as stored), set in
+    Streams' cache: ``x`` and ``xdot``, the DS axes' columns of the float32 position and
+    velocity as read-only views (no copy: the views' passes read float32 and widen exactly
+    what they keep, so they draw what the float64 streams give); ``force_norm``, Streams'
+    own definition over the force widened exactly, :data:`NORM_ROWS` rows at a time (the
+    definition works row by row: the same bits as over the whole widened force)."""
     from types import SimpleNamespace
 
     idx = streams.axis_index
@@ -157,12 +164,20 @@ def _widen_drawn(streams: Streams) -> None:
     cache = streams.__dict__  # where functools.cached_property keeps Streams' values
     for name, a in (("x", streams.position), ("xdot", streams.velocity)):
         if a is not None and a.dtype == np.float32:
-            axes = a[:, idx[0]:idx[0] + len(idx)] if run else a[:, idx]
-            cache[name] = _read_only(np.ascontiguousarray(axes, dtype=np.float64))
+            # the DS axes: a view, or (not a run of columns) their rows gathered, then (n, m)
+            cache[name] = _read_only(a[:, idx[0]:idx[0] + len(idx)] if run
+                                     else np.ascontiguousarray(a.T[idx]).T)
     if streams.wrench.dtype == np.float32:
-        force = np.ascontiguousarray(streams.wrench[:, :3], dtype=np.float64)
+        force = streams.wrench[:, :3]
+        n = force.shape[0]
         norm = vars(Streams)["force_norm"].func  # Streams.force_norm's own definition
-        cache["force_norm"] = norm(SimpleNamespace(wrench=force))
+        out = np.empty(n)
+        buf = np.empty((min(n, NORM_ROWS), 3))  # C order, as a widened copy of the force is
+        for i in range(0, n, NORM_ROWS):
+            part = buf[: min(n, i + NORM_ROWS) - i]
+            np.copyto(part, force[i:i + part.shape[0]])
+            out[i:i + part.shape[0]] = norm(SimpleNamespace(wrench=part))
+        cache["force_norm"] = _read_only(out)
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -342,7 +357,7 @@ def _rebuild_from(d: Path, res: dict[str, Any], s_cols: dict[str, np.ndarray],
                       velocity=streams.velocity, axes=streams.axes, t0=streams.t0,
                       extras=streams.extras, info=streams_info)
     if lean:
-        _widen_drawn(streams)
+        _lean_drawn(streams)
     timing = {k: float(v) for k, v in (res.get("timing_s") or {}).items()
               if isinstance(v, int | float) and math.isfinite(v)}
     return FitResult(cfg, task, streams, replay, analysis, res,

@@ -117,15 +117,15 @@ def desired_velocity(task: Task, streams: Streams, result: ReplayResult) -> Floa
     # 0: theta0, u + 1: after update u
     i = updates_before(result.t, ts) if result.t.size else np.zeros(n, dtype=np.int64)
 
-    def rows(a: int, b: int) -> None:
+    def rows(a: int, b: int) -> None:  # x float32 (a lean view's): widened, exactly, here
         ii = i[a:b]
         if single:
-            out[a:b] = np.real(task.velocity(x[a:b], full[ii], 0))
+            out[a:b] = np.real(task.velocity(_f64(x[a:b]), full[ii], 0))
             return
         md = modes[ii]
         for mode in np.unique(md):
             sel = np.flatnonzero(md == mode) + a
-            out[sel] = np.real(task.velocity(x[sel], full[i[sel]], int(mode)))
+            out[sel] = np.real(task.velocity(_f64(x[sel]), full[i[sel]], int(mode)))
 
     def run(chunks: list[tuple[int, int]]) -> None:
         for a, b in chunks:
@@ -140,6 +140,11 @@ def desired_velocity(task: Task, streams: Streams, result: ReplayResult) -> Floa
     k = workers()  # the built-in DS: numpy's loops, in threads over disjoint rows
     map_threads(run, [chunks[j::k] for j in range(k)])
     return out
+
+
+def _f64(a: NDArray[Any]) -> FloatArray:
+    """``a`` in float64 (a float32 view as stored widened exactly; float64: ``a`` itself)."""
+    return np.asarray(a, dtype=np.float64)
 
 
 def _held_inputs(task: Task, full: FloatArray, modes: NDArray[Any]
@@ -217,8 +222,9 @@ def envelope_orders(v: FloatArray, max_points: int = MAX_POINTS) -> list[NDArray
         return None
     from dsreplay.outputs._kernels import edge_bucket_envelope_block
 
-    return list(edge_bucket_envelope_block(np.asarray(v, dtype=np.float64),
-                                           _edges(n, max_points)))
+    # float32 (a lean view's, as stored) as it is: the same order as its widened float64
+    w = v if v.dtype in (np.float64, np.float32) else _f64(v)
+    return list(edge_bucket_envelope_block(w, _edges(n, max_points)))
 
 
 def stride(n: int, max_points: int) -> NDArray[np.int64]:
@@ -338,7 +344,7 @@ def ds_snapshots(task: Task, streams: Streams, result: ReplayResult, analysis: A
         lo, hi = np.searchsorted(ts, a, side="left"), np.searchsorted(ts, b, side="right")
         return np.asarray(x[lo:hi][stride(int(hi - lo), max_points)], dtype=np.float64)
 
-    zfill = np.nanmean(x[:, 2:], axis=0) if task.dim > 2 else np.zeros(0)
+    zfill = np.nanmean(_f64(x[:, 2:]), axis=0) if task.dim > 2 else np.zeros(0)
 
     def field_at(theta: FloatArray, mode: int) -> tuple[FloatArray, FloatArray]:
         gx = np.linspace(bounds[0, 0], bounds[0, 1], grid_n)
@@ -435,8 +441,8 @@ def trace(name: str, t: Any, y: Any, color: str, *, width: float = 1.3, dash: st
           digits: int = 6, order: NDArray[np.int64] | None = None) -> dict[str, Any]:
     """A time-series trace, reduced to its min/max envelope beyond ``max_points``; ``order``:
     the samples that envelope keeps, if found already (:func:`envelope_orders`)."""
-    if order is not None:
-        tt, yy = np.asarray(t, dtype=np.float64)[order], np.asarray(y, dtype=np.float64)[order]
+    if order is not None:  # the kept samples only widened (y float32: a lean view's)
+        tt, yy = _f64(np.asarray(t)[order]), _f64(np.asarray(y)[order])
     else:
         tt, yy = envelope(np.asarray(t, dtype=np.float64), np.asarray(y, dtype=np.float64),
                           max_points)

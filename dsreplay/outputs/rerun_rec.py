@@ -141,16 +141,19 @@ def envelope(t: FloatArray, values: FloatArray, k: int) -> tuple[FloatArray, Flo
 
 def envelope_block(v: FloatArray, k: int) -> tuple[FloatArray, bool]:
     """:func:`envelope`'s values of the (N, c) ``v`` (its columns in one pass over it: a
-    strided column alone reads the whole array), and whether every value of ``v`` is
-    finite; ``k`` < 3 or fewer than ``k`` rows: ``v`` itself."""
+    strided column alone reads the whole array), float64, and whether every value of ``v``
+    is finite; ``k`` < 3 or fewer than ``k`` rows: ``v`` itself. ``v`` float32 (a lean
+    view's, as stored) gives the values its widened float64 gives: the extremes are
+    widened, exactly, as they are kept."""
     from dsreplay.outputs._kernels import fixed_bucket_envelope
 
     n = v.shape[0]
     nb = n // k if k >= 3 else 0
     if nb == 0:
-        return v, bool(np.isfinite(v).all())
-    head, finite = fixed_bucket_envelope(v, k)
-    tail = v[nb * k:]
+        w = np.asarray(v, dtype=np.float64)
+        return w, bool(np.isfinite(w).all())
+    head, finite = fixed_bucket_envelope(v, k)  # float64 (float32 values widened exactly)
+    tail = np.asarray(v[nb * k:], dtype=np.float64)
     if not tail.shape[0]:  # whole buckets (1 h at 500 Hz): the kernel's array as it is
         return head, bool(finite)
     return np.concatenate([head, tail]), bool(finite and np.isfinite(tail).all())
@@ -589,23 +592,21 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
         logged = axes_of(np.asarray(logged_all, dtype=np.float64), streams.axis_index)
     elif logged_all is not None and np.shape(logged_all) == (streams.n, m):
         logged = np.asarray(logged_all, dtype=np.float64)
-    # the force in float64: a view of a float64 wrench; a float32 one (as stored) widened
-    # here, C-ordered (the layouts the kernels are compiled for)
+    # the force as the streams hold it: a view of a float64 wrench, or of a float32 one (a
+    # lean view's, as stored: the envelope widens what it keeps)
     force = streams.wrench[:, :3]
-    if force.dtype != np.float64:
-        force = np.ascontiguousarray(force, dtype=np.float64)
     # the per-sample series' envelopes: each source array's in one pass over it, in threads
     # (nogil kernels) while the rest is sent; their rows are sent last
     bucket = bucket_size(ts)
     tt = envelope_times(ts, bucket) if bucket >= 3 else ts
-    sources: dict[str, FloatArray] = {
+    sources: dict[str, np.ndarray] = {
         "x": x, "v": v, "xd": xd, "force": force,
         "norm": streams.force_norm.reshape(-1, 1),
         **({"raw": raw} if raw is not None else {}),
         **({"logged": logged} if logged is not None else {})}
     keys = list(sources)
-    pending_env = submit_threads(lambda key: envelope_block(
-        np.asarray(sources[key], dtype=np.float64), bucket), keys)
+    pending_env = submit_threads(lambda key: envelope_block(_floats(sources[key]), bucket),
+                                 keys)
     snaps, bounds = ds_snapshots(task, streams, result, analysis, results)
     has_pe = bool(analysis.pe_series) and np.size(analysis.pe_series.get("t", [])) > 0
 
@@ -700,7 +701,8 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
         # ---- per-sample time series, their envelopes found meanwhile
         found = dict(zip(keys, (f.result() for f in pending_env), strict=True))
         if not found["force"][1]:  # NaN/inf in the force: drawn as the gate counts it
-            found["force"] = envelope_block(np.nan_to_num(force), bucket)
+            found["force"] = envelope_block(np.nan_to_num(
+                np.ascontiguousarray(force, dtype=np.float64)), bucket)
         env = {key: values for key, (values, _) in found.items()}
         # (entity, names, colors or None, values)
         series: list[tuple[str, list[str], list[tuple[int, int, int]] | None,
@@ -736,6 +738,11 @@ def start_recording(task: Task, streams: Streams, result: ReplayResult, analysis
         _sweep_recordings()
         raise
     return PendingRecording(target, rec, stream, copy)
+
+
+def _floats(a: np.ndarray) -> np.ndarray:
+    """``a`` as the envelope's kernel takes it: float64 or float32 as it is, else float64."""
+    return a if a.dtype in (np.float64, np.float32) else np.asarray(a, dtype=np.float64)
 
 
 def _sweep_recordings() -> None:
