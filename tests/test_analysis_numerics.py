@@ -7,6 +7,7 @@ and the import of dsreplay.analysis without scipy's heavy subpackages.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -204,3 +205,96 @@ def test_importing_the_analysis_leaves_scipy_heavy_parts_out() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]", f"importing dsreplay.analysis imported {out}"
+
+
+def test_compiled_ljung_box_sums_are_numpys_to_the_bit(monkeypatch: pytest.MonkeyPatch
+                                                       ) -> None:
+    """The Ljung-Box sums compiled (ds._compiled.ljung_box_sum) give numpy's numbers exactly:
+    2 and 3 columns (one column stays on numpy, which sums it pairwise), white and correlated
+    residuals, a constant column, 1 to 20 lags."""
+    import numba  # noqa: F401  (the suite's JIT path: the kernel costs no start-up then)
+
+    from dsreplay.analysis import estimate
+
+    rng = np.random.default_rng(21)
+    cases = [rng.normal(size=(1749, 2)), np.cumsum(rng.normal(size=(600, 3)), axis=0),
+             rng.normal(size=(50, 1)) * 1e-7, np.column_stack((rng.normal(size=300),
+                                                               np.full(300, 2.0)))]
+    for r in cases:
+        for lags in (1, 5, 20):
+            monkeypatch.setitem(estimate.LJUNG_BOX, "compiled", False)
+            ref = estimate.ljung_box(r, lags)
+            monkeypatch.setitem(estimate.LJUNG_BOX, "compiled", True)
+            assert estimate.ljung_box(r, lags) == ref
+
+
+def test_compiled_difference_columns_are_numpys_to_the_bit(monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    """The Jacobian's forward-difference columns of the polishing DS by one compiled loop
+    (ds._compiled.polishing_differences) are numpy's on velocity_batch's calls, bit for bit:
+    into a column block of a wider matrix, degenerate points, another DS's constants."""
+    import numba  # noqa: F401
+
+    from dsreplay.analysis import estimate
+    from dsreplay.ds.polishing import PolishingDS
+
+    rng = np.random.default_rng(22)
+    for task in (make_task("polishing", {}, ("x", "y")),
+                 single_mode_task("polishing", PolishingDS(omega=2, velocity_limit=0.1),
+                                  make_task("polishing", {}, ("x", "y")).parameters,
+                                  ("x", "y"))):
+        x = rng.normal(-0.45, 0.1, (900, 2))
+        theta = np.array([-0.45, 0.03, 0.12, 0.08, 0.4])
+        x[7] = theta[:2]  # at the centre (r floored)
+        f0 = task.velocity_modes(x, theta, np.zeros(900, dtype=np.int64))
+        dz = 1.5e-8 * np.maximum(1.0, rng.uniform(0.0, 2.0, 5))
+        moved = np.tile(theta, (5, 1))
+        moved[np.arange(5), np.arange(5)] += dz * rng.uniform(0.1, 1.0, 5)
+        modes = np.zeros(900, dtype=np.int64)
+        for scale in (1.0, np.float64(0.37)):
+            outs = []
+            for compiled in (False, True):
+                monkeypatch.setitem(estimate.DIFFERENCES, "compiled", compiled)
+                out = np.full((1800, 8), np.nan)
+                estimate.difference_columns(task, x, moved, modes, f0, scale, dz, out[:, 1:6])
+                outs.append(out)
+            np.testing.assert_array_equal(outs[1], outs[0])
+            assert np.isnan(outs[1][:, [0, 6, 7]]).all()
+
+
+@pytest.mark.parametrize("lag_tau", [0.0, 0.08])
+def test_compiled_paths_give_the_reference_estimate_to_the_bit(
+        lag_tau: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The batch estimate with its compiled paths (the polishing DS at one parameter set,
+    the difference columns, the Ljung-Box sums) and with numpy's (the reference) on a
+    tests/truthgen.py log: Eq. 8, its lag model and the force model (a wrench given),
+    identical to the bit."""
+    import numba  # noqa: F401
+    import truthgen
+
+    from dsreplay.analysis import estimate
+    from dsreplay.ds import polishing
+
+    task = make_task("polishing", {}, ("x", "y"))
+    case = truthgen.polishing_case(
+        intent={"cx": -0.46, "cy": 0.04, "a": 0.14, "b": 0.07, "phi": 0.4}, duration=12.0,
+        rate=200.0, interactions=[(1.0, 11.0)], epsilon=1.5, window=5.0, samples=10,
+        dt=0.05, alpha=0.6, noise_std=0.003, lag_tau=lag_tau, seed=3)
+    s = (case.t >= 1.0) & (case.t <= 11.0)
+    n = int(s.sum())
+    wrench = 300.0 * (case.xdot[s] - case.x[s] * 0.0) + np.random.default_rng(4).normal(
+        0.0, 0.5, (n, 2))
+    got = []
+    for compiled in (False, True):
+        monkeypatch.setitem(estimate.DIFFERENCES, "compiled", compiled)
+        monkeypatch.setitem(estimate.LJUNG_BOX, "compiled", compiled)
+        monkeypatch.setattr(polishing, "_one_set", polishing._one_set if compiled else (
+            lambda x, theta: False))
+        got.append([estimate.estimate_theta_star(
+            task, task.parameters, case.x[s], case.xdot[s], case.theta[s],
+            np.zeros(n, dtype=np.int64), case.theta[s][-1], t=case.t[s], wrench=w, model=m)
+            for m, w in (("auto", None), ("eq8-lag", None), ("force", wrench))])
+    for ref, est in zip(got[0], got[1], strict=True):
+        assert json.dumps(est.as_dict()) == json.dumps(ref.as_dict())
+        for name in ("theta_star", "theta_star_ci", "theta_star_ci_iid", "drift"):
+            np.testing.assert_array_equal(getattr(est, name), getattr(ref, name))

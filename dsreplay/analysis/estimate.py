@@ -93,7 +93,7 @@ from numpy.typing import NDArray
 
 from dsreplay.analysis._lsq import LSQResult, bounded_lm
 from dsreplay.ds._kernels import POLISHING
-from dsreplay.ds.base import Task
+from dsreplay.ds.base import Task, compiled_ready
 from dsreplay.ds.params import Parameters
 from dsreplay.errors import ConfigError, DataError
 
@@ -359,16 +359,29 @@ def sandwich_cov(jac: FloatArray, resid: FloatArray, m: int,
 # --------------------------------------------------------------------------- diagnostics
 
 
+#: ``{"compiled": False}``: :func:`ljung_box`'s sums by numpy (the reference) instead of
+#: :func:`dsreplay.ds._compiled.ljung_box_sum` (the same numbers; tested).
+LJUNG_BOX = {"compiled": True}
+
+
 def ljung_box(r: FloatArray, lags: int) -> tuple[float, float]:
     """Ljung-Box Q over ``lags`` lags (mean over the columns of r) and its chi^2 p-value."""
     n = r.shape[0]
     rc = r - r.mean(axis=0)
     var = np.sum(rc**2, axis=0)
     var = np.where(var > 0, var, 1.0)
-    q = 0.0
-    for k in range(1, lags + 1):
-        rho = np.sum(rc[k:] * rc[:-k], axis=0) / var
-        q += float(np.mean(rho**2)) / (n - k)
+    # (one column: numpy sums it pairwise, as a contiguous array; more: row by row)
+    if LJUNG_BOX["compiled"] and rc.ndim == 2 and 2 <= rc.shape[1] < 9 and lags < n and (
+            compiled_ready()):
+        from dsreplay.ds._compiled import ljung_box_sum  # the same sums, compiled
+
+        q = float(ljung_box_sum(np.ascontiguousarray(rc, dtype=np.float64),
+                                np.ascontiguousarray(var, dtype=np.float64), int(lags)))
+    else:
+        q = 0.0
+        for k in range(1, lags + 1):
+            rho = np.sum(rc[k:] * rc[:-k], axis=0) / var
+            q += float(np.mean(rho**2)) / (n - k)
     q *= n * (n + 2)
     from scipy.special import chdtrc  # chi^2 survival function (scipy.stats' chi2.sf)
 
@@ -558,6 +571,30 @@ def velocity_batch(task: Task, x: FloatArray, thetas: FloatArray,
                      for th in thetas])
 
 
+def difference_columns(task: Task, x: FloatArray, thetas: FloatArray,
+                       modes: NDArray[np.int64], f0: FloatArray, scale: float,
+                       dz: FloatArray, out: FloatArray) -> None:
+    """The forward-difference columns of a Jacobian: out[:, j] = (scale * (f(x; thetas[j])
+    - f0)).ravel() / dz[j] for the k rows of ``thetas`` (out: (N m, k)). The polishing DS
+    in one mode by one compiled loop (:meth:`~dsreplay.ds.polishing.PolishingDS.
+    difference_columns`: the same numbers, no (k, N, m) arrays; tested), else
+    :func:`velocity_batch` and numpy."""
+    k = thetas.shape[0]
+    if (DIFFERENCES["compiled"] and task.kernel == POLISHING and modes.size
+            and bool(np.all(modes == modes[0]))):
+        mode = task.modes[int(modes[0])]
+        fn = getattr(mode.ds, "difference_columns", None)
+        if fn is not None and fn(x, thetas[:, list(mode.index)], f0, float(scale), dz, out):
+            return
+    f_moved = velocity_batch(task, x, thetas, modes)
+    out[...] = ((scale * (f_moved - f0)).reshape(k, -1) / dz[:, None]).T
+
+
+#: ``{"compiled": False}``: :func:`difference_columns` by :func:`velocity_batch` and numpy
+#: (the reference) for every DS.
+DIFFERENCES = {"compiled": True}
+
+
 @dataclass(frozen=True)
 class _Fit:
     z: FloatArray
@@ -644,8 +681,7 @@ def _force_fit(task: Task, x: FloatArray, vsm: FloatArray, xddot: FloatArray, vh
         dz = 1.5e-8 * np.maximum(1.0, np.abs(z[:nc]))
         moved = np.tile(th, (nc, 1))
         moved[np.arange(nc), cols] += dz * span
-        f_moved = velocity_batch(task, x, moved, modes)
-        out[:, :nc] = ((z[nc] * (f_moved - fs)).reshape(nc, -1) / dz[:, None]).T
+        difference_columns(task, x, moved, modes, fs, z[nc], dz, out[:, :nc])
         out[:, nc] = (fs - vsm).ravel()
         out[:, nc + 1:] = const
         return out
@@ -878,8 +914,7 @@ def _estimate(task: Task, params: Parameters, x: FloatArray, xdot: FloatArray,
             dz = 1.5e-8 * np.maximum(1.0, np.abs(z[:nc]))
             moved = np.tile(th, (nc, 1))
             moved[np.arange(nc), cols] += dz * span[cols]
-            f_moved = velocity_batch(task, xk, moved, mk)
-            out[:, :nc] = ((a * (f_moved - f_star)).reshape(nc, -1) / dz[:, None]).T
+            difference_columns(task, xk, moved, mk, f_star, a, dz, out[:, :nc])
             if fit_alpha:
                 out[:, nc] = (f_star - frk).ravel()
             if lin is not None:

@@ -34,6 +34,12 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('f8:3A i8:1A i8:1A f8:1A f8:2A', 'none'),
         ('f8:3C i8:1C i8:1C f8:1C f8:2C', 'none'),
     ],
+    'dsreplay.ds._compiled.ljung_box_sum': [
+        ('f8:2A f8:1A i8', 'f8'),
+    ],
+    'dsreplay.ds._compiled.polishing_differences': [
+        ('f8:2A f8:2A f8:1A f8:2A f8 f8:1A f8:2A', 'none'),
+    ],
     'dsreplay.ds._compiled.polishing_points': [
         ('f8:2A f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8:2A', 'none'),
         ('f8:2Ar f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8:2A', 'none'),

@@ -27,7 +27,8 @@ import numpy as np
 from dsreplay.aot import Kernels, symbol
 from dsreplay.ds._kernels import eq3, register_jitables, speed_scale
 
-__all__ = ["gram_eigvalsh", "polishing_field", "polishing_points"]
+__all__ = ["gram_eigvalsh", "ljung_box_sum", "polishing_differences", "polishing_field",
+           "polishing_points"]
 
 #: The formulas registered with numba first, or the loop compiled ahead of time (dsreplay.aot).
 KERNELS = Kernels(__name__, before=register_jitables)
@@ -59,6 +60,49 @@ def polishing_points(x: Any, cx: float, cy: float, co: float, si: float, ia: flo
         sc = speed_scale(o0 * o0 + o1 * o1, limit)
         out[i, 0] = o0 * sc
         out[i, 1] = o1 * sc
+
+
+@KERNELS.jit(cache=True, error_model="numpy", nogil=True)
+def polishing_differences(x: Any, rows: Any, consts: Any, f0: Any, scale: float, dz: Any,
+                          out: Any) -> None:  # pragma: no cover (compiled)
+    """Forward-difference columns of the polishing DS: out[2 i + d, j] = (scale *
+    (f(x_i; Theta_j)_d - f0[i, d])) / dz[j], with f as :func:`polishing_points` computes it
+    (``rows[j]`` = cx, cy, cos phi, sin phi, 1/a, 1/b, a, b of Theta_j; ``consts`` = omega,
+    rate, radius, limit): numpy's ``((scale * (f_moved - f0)).reshape(k, -1) / dz[:, None]).T``
+    without the k evaluations' arrays."""
+    omega, rate, radius, limit = consts[0], consts[1], consts[2], consts[3]
+    for i in range(x.shape[0]):
+        x0, x1 = x[i, 0], x[i, 1]
+        for j in range(rows.shape[0]):
+            o0, o1 = eq3(x0 - rows[j, 0], x1 - rows[j, 1], rows[j, 2], rows[j, 3], rows[j, 4],
+                         rows[j, 5], rows[j, 6], rows[j, 7], omega, rate, radius)
+            sc = speed_scale(o0 * o0 + o1 * o1, limit)
+            out[2 * i, j] = (scale * (o0 * sc - f0[i, 0])) / dz[j]
+            out[2 * i + 1, j] = (scale * (o1 * sc - f0[i, 1])) / dz[j]
+
+
+@KERNELS.jit(cache=True, error_model="numpy", nogil=True)
+def ljung_box_sum(rc: Any, var: Any, lags: int) -> float:  # pragma: no cover (compiled)
+    """sum_k mean_j(rho_kj^2) / (n - k) over the lags k = 1..lags, rho_kj = sum_i rc[i + k, j]
+    rc[i, j] / var[j] (rc: (n, c) centred residuals, 2 <= c < 9): the Ljung-Box sum as
+    numpy computes it (np.sum over axis 0 of a C-ordered (n, c) array row by row, np.mean's
+    sum of a short row: the first term plus the rest's), without numpy's 7 calls per lag."""
+    n, c = rc.shape
+    q = 0.0
+    for k in range(1, lags + 1):
+        first = 0.0
+        rest = 0.0
+        for j in range(c):
+            s = 0.0
+            for i in range(n - k):
+                s += rc[i + k, j] * rc[i, j]
+            rho = s / var[j]
+            if j == 0:
+                first = rho * rho
+            else:
+                rest += rho * rho
+        q += ((first + rest) if c > 1 else first) / c / (n - k)
+    return q
 
 
 def _aot_field(x0: Any, x1: Any, cx: Any, cy: Any, co: Any, si: Any, ia: Any, ib: Any,

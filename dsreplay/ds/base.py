@@ -26,6 +26,20 @@ Array = NDArray[Any]
 Switching = Literal["none", "attractor"]
 
 
+def compiled_ready() -> bool:
+    """The compiled loops of :mod:`dsreplay.ds._compiled` cost no start-up here: numba is in
+    the process already, or the kernels compiled ahead of time are loaded
+    (:mod:`dsreplay.aot`; no numba). Elsewhere (the configuration, ``report``, a process
+    without either) the numpy formulas run."""
+    import sys
+
+    if "numba" in sys.modules:
+        return True
+    from dsreplay import aot
+
+    return aot.enabled()
+
+
 def limit_norm(v: Array, limit: float) -> Array:
     """Clip the norm of the last axis of ``v`` to ``limit`` (the paper's 0.2 m/s).
 

@@ -9,7 +9,6 @@ c = (cx, cy), semi-axes r0*a and r0*b (radius r0 = 1 by default), rotated by phi
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -17,28 +16,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dsreplay.ds import _kernels
-from dsreplay.ds.base import Array, DynamicalSystem
+from dsreplay.ds.base import Array, DynamicalSystem, compiled_ready
 
 #: Points (the broadcast size) from which :meth:`PolishingDS.__call__` runs compiled (the
 #: analysis' batch-fit calls have about 2000 points: 70-110 us instead of 110-190 us).
 COMPILED_SIZE = 1024
 
 
-def _compiled_ready() -> bool:
-    """The compiled loops cost no start-up here: numba is in the process already, or the
-    kernels compiled ahead of time are loaded (:mod:`dsreplay.aot`; no numba)."""
-    if "numba" in sys.modules:
-        return True
-    from dsreplay import aot
-
-    return aot.enabled()
-
-
 def _one_set(x: Array, theta: Array) -> bool:
     """Points (n, 2) and one parameter set (5,), real float64: :func:`polishing_points`."""
     return (isinstance(x, np.ndarray) and isinstance(theta, np.ndarray)
             and x.dtype == np.float64 and theta.dtype == np.float64 and x.ndim == 2
-            and x.shape[1] == 2 and theta.shape == (5,) and _compiled_ready())
+            and x.shape[1] == 2 and theta.shape == (5,) and compiled_ready())
 
 
 def _compiled_ok(x: Array, theta: Array) -> bool:
@@ -47,7 +36,7 @@ def _compiled_ok(x: Array, theta: Array) -> bool:
     if not (isinstance(x, np.ndarray) and isinstance(theta, np.ndarray)
             and x.dtype == np.float64 and theta.dtype == np.float64
             and x.ndim >= 1 and x.shape[-1] == 2 and theta.ndim >= 1 and theta.shape[-1] == 5
-            and _compiled_ready()):
+            and compiled_ready()):
         return False
     try:
         shape = np.broadcast_shapes(x.shape[:-1], theta.shape[:-1])
@@ -105,6 +94,28 @@ class PolishingDS(DynamicalSystem):
 
     def compiled_kernel(self) -> int | None:
         return _kernels.POLISHING if type(self) is PolishingDS else None
+
+    def difference_columns(self, x: Array, thetas: Array, f0: Array, scale: float,
+                           dz: Array, out: Array) -> bool:
+        """Forward differences: out[:, j] = (scale * (f(x; thetas[j]) - f0)).ravel() / dz[j]
+        for x (n, 2), thetas (k, 5), f0 (n, 2), out (2 n, k), by one compiled loop
+        (:func:`dsreplay.ds._compiled.polishing_differences`: the numbers of the k calls
+        and numpy's arithmetic on them); False, nothing written, where it does not run
+        (other types or shapes, no compiled loops here): the caller's numpy path."""
+        arrays = (x, thetas, f0, dz, out)
+        if not (all(isinstance(v, np.ndarray) and v.dtype == np.float64 for v in arrays)
+                and x.ndim == 2 and x.shape[1] == 2 and f0.shape == x.shape
+                and thetas.ndim == 2 and thetas.shape[1] == 5 and dz.shape == thetas.shape[:1]
+                and out.shape == (2 * x.shape[0], thetas.shape[0]) and compiled_ready()):
+            return False
+        from dsreplay.ds._compiled import polishing_differences
+
+        cx, cy, a, b, phi = (thetas[:, i] for i in range(5))
+        rows = np.column_stack((cx, cy, np.cos(phi), np.sin(phi), 1.0 / a, 1.0 / b, a, b))
+        consts = np.array([self.omega, self.convergence_rate, self.radius,
+                           self.velocity_limit], dtype=np.float64)
+        polishing_differences(x, rows, consts, f0, float(scale), np.ascontiguousarray(dz), out)
+        return True
 
     def canonical(self, theta: ArrayLike) -> NDArray[np.float64]:
         """Canonical (a >= b, phi in (-pi/2, pi/2]); f is unchanged by the map.
