@@ -570,7 +570,7 @@ def test_smoothed_velocity_into_declines_where_the_steady_path_does_not_apply(no
 def test_fill_velocity_equals_the_full_estimate(noisy_ellipse, monkeypatch, threads):
     """fill_velocity (the fit's velocity-only path) equals estimate_velocity's velocity to the
     bit, with a gap in one axis (that axis through the time-varying loop) and without, with
-    the axes in one thread and in two."""
+    the axes in one thread and in one thread each."""
     from dsreplay.velocity import api
 
     monkeypatch.setattr(api, "PARALLEL_SAMPLES", 1000 if threads else 10**12)
