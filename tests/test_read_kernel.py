@@ -198,3 +198,36 @@ def test_decoding_in_the_reading_threads_changes_nothing(tmp_path: Path, fmt: st
     for (v, t_ns, t, _w, frame), (rv, rt_ns, rt, _rw, rframe) in zip(threaded, reference,
                                                                      strict=True):
         assert (v, t_ns, t, frame) == (rv, rt_ns, rt, rframe)
+
+
+@pytest.mark.parametrize("bad", [None, np.nan, np.inf, -np.inf])
+def test_the_compiled_pass_says_whether_every_value_is_finite(bad: float | None) -> None:
+    _p, floats, _s = _messages("geometry_msgs/msg/PoseStamped", "cdr", "map", 30, 2)
+    finite = np.where(np.isfinite(floats), floats, 1.5)
+    if bad is not None:
+        finite[17, 4] = bad
+    ft = FIXED_TYPES["geometry_msgs/msg/PoseStamped"]
+    data, size = encode_fixed(ft, "cdr", np.arange(30), "map", finite)
+    piece = _piece([data[i * size:(i + 1) * size] for i in range(30)])
+    with kernel(True):
+        b = decode_fixed(piece, ft, "cdr")
+    assert b is not None and b.finite is (bad is None)
+    assert b.values.tobytes() == finite.tobytes()
+
+
+def test_a_non_finite_value_is_dropped_alike(tmp_path: Path) -> None:
+    """The read skips its finiteness pass only where the decoders found every value finite:
+    a NaN in one message is dropped as numpy's pass drops it."""
+    topics = robot_topics(3000, extras=False, twist=False)
+    topics[0].fields["position"][1234, 1] = np.nan
+    topics[1].fields["torque"][77, 2] = np.inf
+    path = tmp_path / "nan.mcap"
+    write_log(path, topics, format="mcap")
+    with kernel(True):
+        fast = _read(path)
+    with kernel(False):
+        ref = _read(path)
+    assert fast == ref
+    with open_log(path) as log:
+        pose = log.read("/robot/ee_pose")
+    assert pose.stats.nonfinite_dropped == 1 and pose.n == 2999

@@ -97,8 +97,8 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('f8:2A i8 i8', '(f8:1C,b1)'),
     ],
     'dsreplay.streams._kernels.fixed_records': [
-        ('u1:1A i8:1A i8:1A i8 i8 i8 b1 b1 i8 u1:2A i8:1A', 'b1'),
-        ('u1:1Cr i8:1A i8:1A i8 i8 i8 b1 b1 i8 u1:2C i8:1C', 'b1'),
+        ('u1:1A i8:1A i8:1A i8 i8 i8 b1 b1 i8 u1:2A i8:1A', 'i8'),
+        ('u1:1Cr i8:1A i8:1A i8 i8 i8 b1 b1 i8 u1:2C i8:1C', 'i8'),
     ],
     'dsreplay.streams._kernels.interp_rows': [
         ('i8:1A f8:2A i8:1A i8', 'f8:2C'),

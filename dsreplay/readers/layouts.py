@@ -118,11 +118,13 @@ def strided(buf: U8Array, dtype: str | np.dtype[Any]) -> NDArray[Any]:
 
 @dataclass(frozen=True)
 class Bulk:
-    """Result of decoding one piece in bulk."""
+    """Result of decoding one piece in bulk (``finite``: whether every value is finite, when
+    the decoder found out on the way; ``None``: not known)."""
 
     values: FloatArray
     stamp_ns: I64Array | None
     frame_id: str
+    finite: bool | None = None
 
 
 def _uniform_size(piece: RawPiece) -> int | None:
@@ -197,7 +199,7 @@ def _records(piece: RawPiece, dt: np.dtype[Any]) -> NDArray[Any]:
     return gather_records(piece.buf, piece.start, dt)
 
 
-RecordKernel = Callable[..., bool]
+RecordKernel = Callable[..., int]
 """A compiled single pass doing :func:`decode_fixed`'s checks and copies (the signature of
 :func:`dsreplay.streams._kernels.fixed_records`)."""
 
@@ -240,12 +242,12 @@ def _decode_compiled(piece: RawPiece, ft: FixedType, cdr: bool, frame_len: int, 
         return None
     lay = layout(ft, "cdr" if cdr else "ros1", frame_len)
     hi = 16 + frame_len + (1 if cdr else 0) if ft.stamped else 0
-    ok = RECORD_KERNEL[0](np.ascontiguousarray(piece.buf), piece.start, piece.size, size,
-                          12 if ft.stamped else 0, hi, cdr, ft.stamped, lay.floats,
-                          values.view(np.uint8), stamps)
+    ok = int(RECORD_KERNEL[0](np.ascontiguousarray(piece.buf), piece.start, piece.size, size,
+                              12 if ft.stamped else 0, hi, cdr, ft.stamped, lay.floats,
+                              values.view(np.uint8), stamps))
     if not ok:
         return None
-    return Bulk(values, stamps if ft.stamped else None, frame_id)
+    return Bulk(values, stamps if ft.stamped else None, frame_id, ok == 1)
 
 
 def decode_fixed(piece: RawPiece, ft: FixedType, encoding: str, *,

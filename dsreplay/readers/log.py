@@ -93,6 +93,7 @@ class _Part:
     child: list[str] | None = None
     text: list[str] | None = None
     at: int = -1  # first row in the request's preallocated arrays (-1: arrays of its own)
+    finite: bool | None = None  # every value finite (None: not known)
 
 
 @dataclass
@@ -144,7 +145,7 @@ class _Acc:
             return None
         return pre.values[a : a + n], (pre.stamp[a : a + n] if pre.stamp is not None else None)
 
-    def _put(self, piece: RawPiece, frame: str) -> None:
+    def _put(self, piece: RawPiece, frame: str, finite: bool | None) -> None:
         """Record ``piece``'s rows just decoded into the preallocated arrays."""
         pre = self.pre
         assert pre is not None
@@ -156,9 +157,11 @@ class _Acc:
         if last is not None and last.at >= 0 and last.at + last.log.shape[0] == a and (
                 last.frames[0] == frame):  # extend the run of rows
             a = last.at
+            finite = finite and last.finite
             self.parts.pop()
         stamp = pre.stamp[a:b] if pre.stamp is not None else None
-        self.parts.append(_Part(stamp, pre.log[a:b], pre.values[a:b], [frame], at=a))
+        self.parts.append(_Part(stamp, pre.log[a:b], pre.values[a:b], [frame], at=a,
+                                finite=finite))
 
     def add(self, channel: RawChannel, piece: RawPiece) -> None:
         self.messages += piece.n
@@ -187,7 +190,8 @@ class _Acc:
                 b = done or decode_fixed(piece, ft, enc)
                 if b is None or not self._set_columns(ft.columns):
                     return False
-                self.parts.append(_Part(b.stamp_ns, piece.log_time, b.values, [b.frame_id]))
+                self.parts.append(_Part(b.stamp_ns, piece.log_time, b.values, [b.frame_id],
+                                        finite=b.finite))
                 return True
             if done is not None and (done.stamp_ns is None) == (slots[1] is None):
                 b = done
@@ -198,7 +202,7 @@ class _Acc:
                 b = decode_fixed(piece, ft, enc, values_out=slots[0], stamp_out=slots[1])
             if b is None or not self._set_columns(ft.columns):
                 return False
-            self._put(piece, b.frame_id)
+            self._put(piece, b.frame_id, b.finite)
             return True
         if self.kind != "array":
             return False
@@ -334,10 +338,12 @@ class _Acc:
             t_ns = log
         n_sel = n_all if keep is None else int(keep.sum())
         nonfinite = 0
-        # a finite sum: every value finite (one pass, no (n, width) mask); an infinite or NaN
-        # one (or finite values overflowing it) is checked value by value
+        # every part's decoder found its values finite: no pass; else a finite sum: every
+        # value finite (one pass, no (n, width) mask); an infinite or NaN one (or finite
+        # values overflowing it) is checked value by value
+        known = self.finish_fn is None and all(p.finite for p in self.parts)
         with np.errstate(over="ignore", invalid="ignore"):
-            total = values.sum() if width else 0.0
+            total = values.sum() if width and not known else 0.0
         if width and not (np.isfinite(total) or bool(np.isfinite(values).all())):
             finite = np.isfinite(values).all(axis=1)
             keep = np.ones(n_all, dtype=bool) if keep is None else keep

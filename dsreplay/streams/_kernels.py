@@ -371,40 +371,42 @@ def interp_rows(src_ns: Any, values: FloatArray, dst_ns: Any, origin: int) -> Fl
 
 @njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
 def fixed_records(buf: Any, start: Any, size: Any, expect: int, lo: int, hi: int, cdr: bool,
-                  stamped: bool, floats: int, values: Any, stamps: Any) -> bool:
+                  stamped: bool, floats: int, values: Any, stamps: Any) -> int:
     """The readers' fixed-layout decode (:func:`dsreplay.readers.layouts.decode_fixed`) of
     the messages at byte offsets ``start`` of ``buf`` in one pass: every size ``expect``,
     inside ``buf``, the CDR encapsulation ``00 01`` (``cdr``), bytes ``lo .. hi`` (length
     and frame_id) as the first message's; then (``stamped``) ``stamps`` = sec * 1e9 + nsec
     (int32 sec for CDR, uint32 for ROS 1) and the float64 fields from byte ``floats`` copied
-    as bytes into ``values`` (a uint8 view of the float rows). False (what was written is
-    then undefined) where a message does not fit: the caller decodes with numpy instead.
+    as bytes into ``values`` (a uint8 view of the float rows). Returns 1 where every value
+    copied is finite (no exponent of all ones), 2 where some is not, and 0 (what was written
+    is then undefined) where a message does not fit: the caller decodes with numpy instead.
     Offsets are unsigned once checked (no negative-index wrap-around in the loops)."""
     n = start.shape[0]
     m = buf.shape[0]
     nb = values.shape[1]
-    if n == 0 or values.shape[0] != n or (stamped and stamps.shape[0] != n):
-        return False
+    if n == 0 or values.shape[0] != n or (stamped and stamps.shape[0] != n) or nb % 8:
+        return 0
     s0 = start[0]
     if s0 < 0 or s0 + expect > m or lo < 0 or hi > expect or floats + nb > expect:
-        return False
+        return 0
     w = max(hi - lo, 0)
     ref = np.empty(max(w, 1), dtype=np.uint8)
     for k in range(w):
         ref[k] = buf[np.uint64(s0 + lo + k)]
     one, ulo, ufl = np.uint64(1), np.uint64(lo), np.uint64(floats)
+    finite = True
     for i in range(n):
         p = start[i]
         if size[i] != expect or p < 0 or p + expect > m:
-            return False
+            return 0
         u = np.uint64(p)
         if cdr and (buf[u] != 0 or buf[u + one] != 1):
-            return False
+            return 0
         same = True
         for k in range(w):
             same &= buf[u + ulo + np.uint64(k)] == ref[k]
         if not same:
-            return False
+            return 0
         if stamped:
             sec = (np.int64(buf[u + np.uint64(4)]) | (np.int64(buf[u + np.uint64(5)]) << 8)
                    | (np.int64(buf[u + np.uint64(6)]) << 16)
@@ -418,7 +420,10 @@ def fixed_records(buf: Any, start: Any, size: Any, expect: int, lo: int, hi: int
         q = u + ufl
         for k in range(nb):
             values[i, k] = buf[q + np.uint64(k)]
-    return True
+        for k in range(7, nb, 8):  # the sign-and-exponent byte, then the exponent's low bits
+            if values[i, k] & 0x7F == 0x7F and values[i, k - 1] & 0xF0 == 0xF0:
+                finite = False
+    return 1 if finite else 2
 
 
 def warm() -> None:

@@ -37,12 +37,12 @@ from dsreplay.streams.wrench import bias_warning, prepare_wrench
 if TYPE_CHECKING:  # the tf module defines numba kernels: imported where a tf tree is read
     from dsreplay.streams.tf import TfTree
 
-def _fixed_records(*args: Any) -> bool:
+def _fixed_records(*args: Any) -> int:
     """:func:`dsreplay.streams._kernels.fixed_records`, imported at its first call (where
     numba is used, its import is left to the background start-up, as elsewhere here)."""
     from dsreplay.streams._kernels import fixed_records
 
-    return bool(fixed_records(*args))
+    return int(fixed_records(*args))
 
 
 use_record_kernel(_fixed_records)  # the readers decode fixed layouts in one compiled pass
