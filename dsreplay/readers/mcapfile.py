@@ -22,6 +22,7 @@ from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -183,7 +184,8 @@ class _Chunk:
     usize: int
     compression: str
     truncated: bool
-    index: dict[int, tuple[NDArray[np.uint64], NDArray[np.uint64]]] = field(default_factory=dict)
+    index: dict[int, tuple[NDArray[np.uint64], NDArray[np.integer[Any]]]] = field(
+        default_factory=dict)  # per channel: log times, record offsets (int64 or uint64)
     has_index: bool = False
     walked: bool = False
     crc: int = 0  # CRC-32 of the uncompressed records (0: the writer computed none)
@@ -305,14 +307,14 @@ _MSG_REC = np.dtype({"names": ["op", "len", "chan", "t"],
 """Opcode, record length, channel id and log time of a Message record."""
 
 
-def gather(b: NDArray[np.uint8], offsets: I64Array, cid: int
+def gather(b: NDArray[np.uint8], offsets: NDArray[np.integer[Any]], cid: int
            ) -> tuple[I64Array, I64Array, I64Array, int]:
     """Locate messages of channel ``cid`` whose records start at ``offsets`` in ``b``.
 
     Returns (log_time, payload start, payload size, number of offsets that were invalid).
     """
     n = int(b.shape[0])
-    off = offsets.astype(np.int64, copy=False)
+    off = offsets.astype(np.int64, copy=False)  # the index's int64 as it is
     k = int(off.shape[0])
     if k and int(off.min()) >= 0 and int(off.max()) + 31 <= n:  # the common case: reductions
         rec = gather_records(b, off, _MSG_REC)
@@ -524,7 +526,8 @@ class McapFile:
         if size % 16:
             raise _MalformedError("message index length is not a multiple of 16")
         arr = np.frombuffer(self.mm, dtype=_INDEX_DTYPE, count=size // 16, offset=p)
-        chunk.index[cid] = (arr["t"].copy(), arr["o"].copy())  # copies: the map may close
+        # copies (the map may close), the offsets as the int64 that gather() takes
+        chunk.index[cid] = (arr["t"].copy(), arr["o"].astype(np.int64))
         del arr
         chunk.has_index = True
 
@@ -673,7 +676,7 @@ class McapFile:
             entry = chunk.index.get(cid)
             if entry is None or entry[0].shape[0] == 0:
                 continue
-            t, start, size, bad = gather(b, entry[1].astype(np.int64), cid)
+            t, start, size, bad = gather(b, entry[1], cid)
             if bad:
                 return data, note, nbytes, None
             if t.shape[0]:
@@ -689,13 +692,13 @@ class McapFile:
             entry = chunk.index.get(cid)
             if entry is None or entry[0].shape[0] == 0:
                 continue
-            t, start, size, bad = gather(b, entry[1].astype(np.int64), cid)
+            t, start, size, bad = gather(b, entry[1], cid)
             if bad and not chunk.walked:
                 self._walk(chunk, data)
                 entry = chunk.index.get(cid)
                 if entry is None:
                     continue
-                t, start, size, bad = gather(b, entry[1].astype(np.int64), cid)
+                t, start, size, bad = gather(b, entry[1], cid)
             if bad:
                 self.damage.add(f"{self.path.name}: {bad} damaged message records in the chunk "
                                 f"at byte {chunk.pos} skipped", 0)
