@@ -370,3 +370,64 @@ def test_window_kernel_repeated_samples_are_the_interpolated_ones(t0: float) -> 
             assert np.array_equal(w.x[:, k], x1[:, 0]), k
             assert np.array_equal(w.v[:, k], v1[:, 0]), k
             assert np.array_equal(w.force, f1)
+
+
+def _pressed_log(seconds: float, seed: int = 0) -> Streams:
+    """An ellipse traced with noise; the human presses in bursts (on/off stretches of
+    varied length), the force hovering around the gate's threshold at the edges."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * 500)) / 500.0
+    s = 1.5 * t
+    pos = np.stack([-0.45 + 0.12 * np.cos(s), 0.05 + 0.09 * np.sin(s), np.full_like(t, 0.1)], 1)
+    vel = np.stack([-0.18 * np.sin(s), 0.135 * np.cos(s), np.zeros_like(t)], 1)
+    pos += rng.normal(0, 2e-4, pos.shape)
+    vel += rng.normal(0, 2e-3, vel.shape)
+    wrench = rng.normal(0, 0.3, (t.size, 6))
+    on = (np.sin(2 * np.pi * t / 23.0) + 0.4 * np.sin(2 * np.pi * t / 7.0)) > 0.3
+    wrench[on, 2] -= 10.0 + rng.uniform(-0.5, 0.5, int(on.sum()))  # flickers at the edges
+    return Streams(t, pos, wrench, vel, ("x", "y"))
+
+
+@pytest.mark.parametrize("keep_info", [True, False])
+def test_replay_split_at_gate_off_stretches_is_the_sequential_replay(monkeypatch,
+                                                                     keep_info: bool) -> None:
+    """The long gate-off stretches replayed in a second thread from the Theta they start with
+    give the sequential kernel's replay bit for bit (polishing, both cost forms; pick-and-place
+    with its modes logged); a replay whose mode follows its own course is not split."""
+    from dsreplay.adaptation import replay as replay_module
+
+    rp = __import__("sys").modules["dsreplay.adaptation.replay"]
+    calls: list[int] = []
+    original = rp.gate_off_runs
+
+    def counted(gate, shortest):  # type: ignore[no-untyped-def]
+        runs = original(gate, shortest)
+        calls.append(len(runs))
+        return runs
+
+    monkeypatch.setattr(rp, "gate_off_runs", counted)
+    log = _pressed_log(240.0)
+    cases = [(make_task("polishing"), Hyperparameters(epsilon=1.0), None),
+             (make_task("polishing"), Hyperparameters(epsilon=1.0, cost="mean-error"), None)]
+    pick = make_task("pickplace")
+    hyper_pp = Hyperparameters(epsilon=5.0, samples=1, window=0.0)
+    logged = (np.arange(rp.update_times(log.t, hyper_pp.dt).size) // 1000) % len(pick.modes)
+    pp = Streams(log.t, np.c_[log.position[:, :2], np.full(log.n, 0.4)], log.wrench,
+                 log.velocity, ("x", "y", "z"))
+    cases.append((pick, hyper_pp, logged))
+    for task, hyper, modes in cases:
+        monkeypatch.setattr(rp, "SPLIT_UPDATES", 10**12)
+        ref = replay_module(task, log if modes is None else pp, hyper, keep_info=keep_info,
+                            modes=modes)
+        monkeypatch.setattr(rp, "SPLIT_UPDATES", 1)
+        monkeypatch.setattr(rp, "SPLIT_RUN", 8)
+        calls.clear()
+        got = replay_module(task, log if modes is None else pp, hyper, keep_info=keep_info,
+                            modes=modes)
+        assert calls and calls[0] > 5, calls  # split into many stretches
+        for name in ("theta", "error", "cost", "gate", "mode", "grad", "S", "info"):
+            a, b = getattr(got, name), getattr(ref, name)
+            assert (a is None and b is None) or np.array_equal(a, b), name
+    calls.clear()
+    replay_module(pick, pp, hyper_pp)  # the modes follow the replay: one sequential pass
+    assert calls == []
