@@ -38,11 +38,12 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('f8:2A f8:1A i8', 'f8'),
     ],
     'dsreplay.ds._compiled.polishing_differences': [
-        ('f8:2A f8:2A f8:1A f8:2A f8 f8:1A f8:2A', 'none'),
+        ('f8:1A f8:1A f8:2A f8:1A f8:1A f8:1A f8 f8:1A f8:2A f8:2A', 'none'),
+        ('f8:1C f8:1C f8:2C f8:1C f8:1C f8:1C f8 f8:1C f8:2C f8:2C', 'none'),
     ],
     'dsreplay.ds._compiled.polishing_points': [
-        ('f8:2A f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8:2A', 'none'),
-        ('f8:2Ar f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8:2A', 'none'),
+        ('f8:1A f8:1A f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8:1A f8:1A', 'none'),
+        ('f8:1C f8:1C f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8:1C f8:1C', 'none'),
     ],
     'dsreplay.outputs._kernels.edge_bucket_envelope': [
         ('f8:1A i8:1A', 'i8:1C'),

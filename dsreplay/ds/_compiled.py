@@ -49,36 +49,38 @@ def _polishing_loop(x0: Any, x1: Any, cx: Any, cy: Any, co: Any, si: Any, ia: An
 
 
 @KERNELS.jit(cache=True, error_model="numpy", nogil=True)
-def polishing_points(x: Any, cx: float, cy: float, co: float, si: float, ia: float, ib: float,
-                     a: float, b: float, omega: float, rate: float, radius: float,
-                     limit: float, out: Any) -> None:  # pragma: no cover (compiled)
-    """``_kernels.polishing`` at the points x (n, 2) for one parameter set (``co, si, ia,
-    ib`` = cos phi, sin phi, 1/a, 1/b given, as numpy computes them), into out (n, 2): the
-    analysis' calls (one Theta, 2000 points), without the broadcasting of the general loop."""
-    for i in range(x.shape[0]):
-        o0, o1 = eq3(x[i, 0] - cx, x[i, 1] - cy, co, si, ia, ib, a, b, omega, rate, radius)
+def polishing_points(x0: Any, x1: Any, cx: float, cy: float, co: float, si: float, ia: float,
+                     ib: float, a: float, b: float, omega: float, rate: float, radius: float,
+                     limit: float, v0: Any, v1: Any) -> None:  # pragma: no cover (compiled)
+    """``_kernels.polishing`` at the points (x0, x1) (contiguous (n,) columns: the loop is
+    vectorised) for one parameter set (``co, si, ia, ib`` = cos phi, sin phi, 1/a, 1/b given,
+    as numpy computes them), into (v0, v1): the analysis' calls (one Theta, 2000 points),
+    without the broadcasting of the general loop."""
+    for i in range(x0.shape[0]):
+        o0, o1 = eq3(x0[i] - cx, x1[i] - cy, co, si, ia, ib, a, b, omega, rate, radius)
         sc = speed_scale(o0 * o0 + o1 * o1, limit)
-        out[i, 0] = o0 * sc
-        out[i, 1] = o1 * sc
+        v0[i] = o0 * sc
+        v1[i] = o1 * sc
 
 
 @KERNELS.jit(cache=True, error_model="numpy", nogil=True)
-def polishing_differences(x: Any, rows: Any, consts: Any, f0: Any, scale: float, dz: Any,
-                          out: Any) -> None:  # pragma: no cover (compiled)
-    """Forward-difference columns of the polishing DS: out[2 i + d, j] = (scale *
-    (f(x_i; Theta_j)_d - f0[i, d])) / dz[j], with f as :func:`polishing_points` computes it
-    (``rows[j]`` = cx, cy, cos phi, sin phi, 1/a, 1/b, a, b of Theta_j; ``consts`` = omega,
-    rate, radius, limit): numpy's ``((scale * (f_moved - f0)).reshape(k, -1) / dz[:, None]).T``
-    without the k evaluations' arrays."""
+def polishing_differences(x0: Any, x1: Any, rows: Any, consts: Any, f0: Any, f1: Any,
+                          scale: float, dz: Any, d0: Any, d1: Any
+                          ) -> None:  # pragma: no cover (compiled)
+    """Forward differences of the polishing DS: d0[j, i] = (scale * (f(x_i; Theta_j)_0 -
+    f0[i])) / dz[j] and d1 alike, with f as :func:`polishing_points` computes it (``rows[j]``
+    = cx, cy, cos phi, sin phi, 1/a, 1/b, a, b of Theta_j; ``consts`` = omega, rate, radius,
+    limit): numpy's ``(scale * (f_moved - f0)) / dz`` without the k evaluations' arrays."""
     omega, rate, radius, limit = consts[0], consts[1], consts[2], consts[3]
-    for i in range(x.shape[0]):
-        x0, x1 = x[i, 0], x[i, 1]
-        for j in range(rows.shape[0]):
-            o0, o1 = eq3(x0 - rows[j, 0], x1 - rows[j, 1], rows[j, 2], rows[j, 3], rows[j, 4],
-                         rows[j, 5], rows[j, 6], rows[j, 7], omega, rate, radius)
+    for j in range(rows.shape[0]):
+        cx, cy, co, si = rows[j, 0], rows[j, 1], rows[j, 2], rows[j, 3]
+        ia, ib, a, b = rows[j, 4], rows[j, 5], rows[j, 6], rows[j, 7]
+        dj = dz[j]
+        for i in range(x0.shape[0]):
+            o0, o1 = eq3(x0[i] - cx, x1[i] - cy, co, si, ia, ib, a, b, omega, rate, radius)
             sc = speed_scale(o0 * o0 + o1 * o1, limit)
-            out[2 * i, j] = (scale * (o0 * sc - f0[i, 0])) / dz[j]
-            out[2 * i + 1, j] = (scale * (o1 * sc - f0[i, 1])) / dz[j]
+            d0[j, i] = (scale * (o0 * sc - f0[i])) / dj
+            d1[j, i] = (scale * (o1 * sc - f1[i])) / dj
 
 
 @KERNELS.jit(cache=True, error_model="numpy", nogil=True)

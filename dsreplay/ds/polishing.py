@@ -9,6 +9,7 @@ c = (cx, cy), semi-axes r0*a and r0*b (radius r0 = 1 by default), rotated by phi
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -31,12 +32,13 @@ def _one_set(x: Array, theta: Array) -> bool:
 
 
 def _compiled_ok(x: Array, theta: Array) -> bool:
-    """Real float64 arrays, large enough, and the compiled loop without a start-up of its own
-    (:func:`_compiled_ready`: the configuration, ``report`` and small calls stay on numpy)."""
+    """Real float64 arrays, large enough, and numba already in the process (no start-up of
+    its own: the configuration, ``report`` and small calls stay on numpy; with the kernels
+    compiled ahead of time and no numba, the numpy formula, as fast on these broadcasts)."""
     if not (isinstance(x, np.ndarray) and isinstance(theta, np.ndarray)
             and x.dtype == np.float64 and theta.dtype == np.float64
             and x.ndim >= 1 and x.shape[-1] == 2 and theta.ndim >= 1 and theta.shape[-1] == 5
-            and compiled_ready()):
+            and "numba" in sys.modules):
         return False
     try:
         shape = np.broadcast_shapes(x.shape[:-1], theta.shape[:-1])
@@ -73,12 +75,14 @@ class PolishingDS(DynamicalSystem):
         if _one_set(x, theta):
             from dsreplay.ds._compiled import polishing_points
 
-            out = np.empty(x.shape)
-            polishing_points(x, float(cx), float(cy), float(np.cos(phi)), float(np.sin(phi)),
+            n = x.shape[0]
+            v0, v1 = np.empty(n), np.empty(n)
+            polishing_points(np.ascontiguousarray(x[:, 0]), np.ascontiguousarray(x[:, 1]),
+                             float(cx), float(cy), float(np.cos(phi)), float(np.sin(phi)),
                              float(1.0 / a), float(1.0 / b), float(a), float(b),
                              float(self.omega), float(self.convergence_rate),
-                             float(self.radius), float(self.velocity_limit), out)
-            return out
+                             float(self.radius), float(self.velocity_limit), v0, v1)
+            return np.stack((v0, v1), axis=-1)
         if _compiled_ok(x, theta):
             from dsreplay.ds._compiled import polishing_field
 
@@ -114,7 +118,13 @@ class PolishingDS(DynamicalSystem):
         rows = np.column_stack((cx, cy, np.cos(phi), np.sin(phi), 1.0 / a, 1.0 / b, a, b))
         consts = np.array([self.omega, self.convergence_rate, self.radius,
                            self.velocity_limit], dtype=np.float64)
-        polishing_differences(x, rows, consts, f0, float(scale), np.ascontiguousarray(dz), out)
+        k, n = thetas.shape[0], x.shape[0]
+        d = np.empty((2, k, n))
+        col = np.ascontiguousarray
+        polishing_differences(col(x[:, 0]), col(x[:, 1]), rows, consts, col(f0[:, 0]),
+                              col(f0[:, 1]), float(scale), col(dz), d[0], d[1])
+        out[0::2] = d[0].T
+        out[1::2] = d[1].T
         return True
 
     def canonical(self, theta: ArrayLike) -> NDArray[np.float64]:
