@@ -250,9 +250,13 @@ def test_page_envelopes_of_a_block_are_each_columns(name: str, v: np.ndarray,
 
 # -- the page's numbers -----------------------------------------------------------------------
 
-def test_page_numbers_are_printf_g_with_null() -> None:
+@pytest.mark.parametrize("numbers", ["compiled", "python"])
+def test_page_numbers_are_printf_g_with_null(numbers: str, monkeypatch: pytest.MonkeyPatch
+                                             ) -> None:
+    from dsreplay.outputs import html_report
     from dsreplay.outputs.html_report import num_array
 
+    monkeypatch.setattr(html_report, "NUMBERS", numbers)
     rng = np.random.default_rng(5)
     v = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-12, 12, 500),
                         [0.0, -0.0, 1e300, -1e-300, 5e-324, np.nan, np.inf, -np.inf, 123456.5,
@@ -262,6 +266,47 @@ def test_page_numbers_are_printf_g_with_null() -> None:
         assert str(num_array(v, digits)) == "[" + ",".join(want) + "]"
     assert str(num_array(np.zeros(0))) == "[]"
     assert str(num_array(np.full(3, np.nan))) == "[null,null,null]"
+
+
+def _hard_numbers(rng: np.random.Generator, p: int) -> np.ndarray:
+    """Values whose ``%.{p}g`` is easy to get wrong: ties of the p-th digit ((N + 1/2) 10^-k,
+    exact where a float holds them) and their neighbours, integers and halves, powers of ten
+    and their neighbours, rounding up to one more digit (999999.5), signed zeros; and noise
+    over the magnitudes the page has."""
+    vals = [rng.normal(size=5000) * 10.0 ** rng.uniform(-16, p, 5000)]
+    for k in range(12):
+        big = rng.integers(10 ** (p - 1), 10 ** p, 500).astype(np.float64)
+        tie = (big + 0.5) / 10.0 ** k * 10.0 ** rng.integers(-3, 3, 500)
+        vals += [tie, np.nextafter(tie, 0.0), np.nextafter(tie, np.inf)]
+    ints = rng.integers(0, 10 ** min(p + 2, 15), 2000).astype(np.float64)
+    vals += [ints, ints + 0.5, ints * 0.5, ints * 0.25, -ints * 0.125]
+    tens = 10.0 ** np.arange(-16, p)
+    vals += [tens, np.nextafter(tens, 0.0), np.nextafter(tens, np.inf), -tens,
+             10.0 ** p - np.array([0.5, 0.4999, 0.5001]) * 10.0 ** -np.arange(3),
+             np.array([0.0, -0.0, 0.5, 1.5, 2.5, -3.5, np.nan, np.inf, -np.inf])]
+    return np.concatenate(vals)
+
+
+@pytest.mark.parametrize("p", [1, 2, 3, 6, 7, 10, 15])
+def test_compiled_page_numbers_are_pythons_g(p: int) -> None:
+    """The compiled pass writes, for every value it takes, Python's own ``%.{p}g`` (printf's,
+    correctly rounded, ties to even), and leaves the others to Python (False): values of
+    10^p and more, or below 10^(p - 23)."""
+    from dsreplay.outputs._kernels import format_g
+
+    rng = np.random.default_rng(p)
+    v = _hard_numbers(rng, p)
+    a = np.abs(v)
+    taken = ~np.isfinite(v) | (a == 0.0) | ((a < 10.0 ** p) & (a >= 1.01 * 10.0 ** (p - 23)))
+    beyond = v[np.isfinite(v) & ((a >= 10.0 ** p) | ((a > 0.0) & (a < 0.99 * 10.0 ** (p - 23))))]
+    assert taken.sum() > 15_000 and beyond.size > 100  # (not a vacuous pass)
+    buf, size, ok = format_g(v[taken], p)
+    assert ok
+    want = ",".join("null" if not np.isfinite(x) else format(float(x), f".{p}g") for x in v[taken])
+    assert buf[:size].tobytes().decode("ascii") == want
+    for x in beyond:
+        assert not format_g(np.array([1.0, x]), p)[2], x
+    assert not format_g(np.ones(3), 16)[2] and not format_g(np.ones(3), 0)[2]
 
 
 def test_plane_extremes_are_nanmin_nanmax() -> None:
@@ -475,7 +520,7 @@ from dsreplay.outputs import _kernels
 from dsreplay.outputs.results import finish_results, write_results, write_views
 _kernels.warm()
 names = ("fixed_bucket_envelope", "edge_bucket_envelope", "nan_extremes", "float32_scan",
-         "held_velocity", "edge_bucket_envelope_block")
+         "held_velocity", "edge_bucket_envelope_block", "format_g")
 warm = {k: len(getattr(_kernels, k).signatures) for k in names}
 from dsreplay.fitting import fit
 fr = fit(sys.argv[1])

@@ -1,6 +1,6 @@
 """The outputs' passes over long series, compiled with numba: min/max envelopes, the plane's
 bounds, the float32 precision check's scan, the desired velocity f(x_r; Theta(t)) with Theta
-held from update to update.
+held from update to update, the page's numbers as printf's ``%g`` writes them.
 
 Both views reduce a series to, per bucket, its extremes in their order of time: the rerun
 recording over fixed buckets of ``k`` samples, several columns at once
@@ -17,6 +17,7 @@ operation), so they give what the series widened to float64 gives.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -239,6 +240,146 @@ def held_velocity(kind: int, consts: Any, x: Any, full: Any, ts: Any, tu: Any, m
                 out[s, i] *= sc
 
 
+#: 10^k for k = 0..22: exact in float64 (5^22 < 2^53), the scales :func:`format_g` uses.
+_POW10 = np.array([10.0 ** k for k in range(23)])
+#: Veltkamp's splitting constant 2^27 + 1 (float64: a 53-bit significand in two halves).
+_SPLIT = 134217729.0
+#: log10(2), for a decimal exponent from a binary one.
+_LOG10_2 = 0.30102999566398120
+
+
+@njit(cache=True, nogil=True)  # type: ignore[misc]
+def format_g(v: Any, p: int) -> tuple[Any, int, bool]:
+    """``",".join("%.{p}g" % x for x in v)`` as ASCII bytes, NaN and inf as ``null`` (the
+    page's number arrays, :func:`dsreplay.outputs.html_report.num_array`): the bytes, their
+    count, and False where some value is beyond this pass (then the caller formats the
+    array in Python).
+
+    Each value is rounded as printf's ``%g`` (Python's float formatting: correctly rounded,
+    ties to even) from its exact scaled value: |x| 10^k (k = p - 1 - e, e its decimal
+    exponent) as Dekker's exact product of two floats with 10^k exact (k in 0..22), so
+    the digits are exact; a value that needs another k (|x| >= 10^p or below 10^(p - 23)), or
+    a ``p`` outside 1..15, is left to Python (False)."""
+    if p < 1 or p > 15:
+        return np.empty(1, dtype=np.uint8), 0, False
+    n = v.shape[0]
+    out = np.empty(max(1, n * (p + 8)), dtype=np.uint8)  # p + 7 at most, and the comma
+    digits = np.empty(16, dtype=np.int64)
+    top = _POW10[p]  # 10^p and 10^(p - 1): exact
+    low = _POW10[p - 1]
+    ten = np.uint64(10)
+    one = np.uint64(1)
+    w = 0
+    for i in range(n):
+        if i:
+            out[w] = 44  # ,
+            w += 1
+        x = v[i]
+        if not np.isfinite(x):
+            out[w] = 110  # null
+            out[w + 1] = 117
+            out[w + 2] = 108
+            out[w + 3] = 108
+            w += 4
+            continue
+        if x < 0.0 or (x == 0.0 and np.signbit(x)):
+            out[w] = 45  # -
+            w += 1
+            x = -x
+        if x == 0.0:
+            out[w] = 48
+            w += 1
+            continue
+        # the decimal exponent from the binary one (x = f 2^b, 1/2 <= f < 1): it or one
+        # less (checked below), within the scales there are
+        b = math.frexp(x)[1]
+        e = min(max(math.floor((b - 1) * _LOG10_2), p - 23), p - 1)
+        hi = 0.0
+        lo = 0.0
+        ok = False
+        for _ in range(3):
+            k = p - 1 - e
+            if k < 0 or k > 22:
+                break
+            # Dekker's exact product x 10^k = hi + lo (Veltkamp's halves; no fma)
+            q = _POW10[k]
+            hi = x * q
+            c = _SPLIT * x
+            xh = c - (c - x)
+            xl = x - xh
+            c = _SPLIT * q
+            qh = c - (c - q)
+            ql = q - qh
+            lo = ((xh * qh - hi) + xh * ql + xl * qh) + xl * ql
+            if hi < low or (hi == low and lo < 0.0):
+                e -= 1  # below 10^(p - 1): one more digit before the point
+            elif hi > top or (hi == top and lo >= 0.0):
+                e += 1
+            else:
+                ok = True
+                break
+        if not ok:
+            return out, 0, False
+        f = np.floor(hi)
+        d = hi - f  # exact: hi < 2^53
+        m = np.uint64(f)
+        # nearest: the fraction d + lo against 1/2 (|lo| <= ulp(hi) / 2, so lo decides only
+        # where d is 1/2 exactly; lo == 0 there is a tie: to even)
+        if d > 0.5 or (d == 0.5 and (lo > 0.0 or (lo == 0.0 and (m & one) == one))):
+            m += one
+        if m == np.uint64(top):  # 999999.5 -> 1000000: one digit more
+            m = np.uint64(low)
+            e += 1
+        for j in range(p - 1, -1, -1):
+            q = m // ten
+            digits[j] = np.int64(m - q * ten)
+            m = q
+        length = p
+        while length > 1 and digits[length - 1] == 0:
+            length -= 1
+        if -4 <= e < p:  # fixed point
+            if e >= 0:
+                for j in range(e + 1):
+                    out[w] = 48 + (digits[j] if j < length else 0)
+                    w += 1
+                if length > e + 1:
+                    out[w] = 46  # .
+                    w += 1
+                    for j in range(e + 1, length):
+                        out[w] = 48 + digits[j]
+                        w += 1
+            else:
+                out[w] = 48
+                out[w + 1] = 46
+                w += 2
+                for _ in range(-e - 1):
+                    out[w] = 48
+                    w += 1
+                for j in range(length):
+                    out[w] = 48 + digits[j]
+                    w += 1
+        else:  # d.ddde+XX
+            out[w] = 48 + digits[0]
+            w += 1
+            if length > 1:
+                out[w] = 46
+                w += 1
+                for j in range(1, length):
+                    out[w] = 48 + digits[j]
+                    w += 1
+            out[w] = 101  # e
+            out[w + 1] = 45 if e < 0 else 43
+            w += 2
+            ae = -e if e < 0 else e
+            if ae >= 100:
+                out[w] = 48 + ae // 100
+                w += 1
+            out[w] = 48 + (ae // 10) % 10
+            out[w + 1] = 48 + ae % 10
+            w += 2
+    return out, w, True
+
+
 def warm() -> None:
     """Load every kernel above from numba's cache with the arrays the outputs pass them
     (contiguous or strided, writable or read-only: each a signature of its own), and make
@@ -281,6 +422,8 @@ def _warm_kernels() -> None:
     for base in (np.zeros(64), block[:, 1]):  # (n,): C and A
         for v in variants(base):
             edge_bucket_envelope(v, edges)
+    for v in variants(np.zeros(8)):  # the page's numbers (num_array: a raveled array)
+        format_g(v, 6)
     ts = np.arange(64.0)
     ts.flags.writeable = False  # as sample_times gives it
     full = np.ones((2, 5))

@@ -402,11 +402,25 @@ class Raw(str):
     """A pre-encoded JSON fragment (a number array) inserted verbatim by :func:`to_json`."""
 
 
+#: How :func:`num_array` writes its numbers: ``"compiled"``, one pass of
+#: :func:`~dsreplay.outputs._kernels.format_g` (printf's ``%g``, correctly rounded, from the
+#: exact scaled value; Python's formatting where a value is beyond it); ``"python"``, Python's
+#: own ``%g`` of every value (the reference). Both write the same text
+#: (tests/test_outputs_fast.py).
+NUMBERS = "compiled"
+
+
 def num_array(a: Any, digits: int = 6) -> Raw:
-    """A compact JSON array of ``digits`` significant digits; NaN/inf become null."""
+    """A compact JSON array of ``digits`` significant digits (``%g``); NaN/inf become null."""
     arr = np.asarray(a, dtype=np.float64).ravel()
     if arr.size == 0:
         return Raw("[]")
+    if NUMBERS == "compiled":
+        from dsreplay.outputs._kernels import format_g
+
+        buf, size, ok = format_g(arr, int(digits))
+        if ok:
+            return Raw("[" + buf[:size].tobytes().decode("ascii") + "]")
     # one format string for the whole array: the %-operator's C loop, ~4x np.char.mod
     txt = (f"%.{digits}g," * arr.size % tuple(arr.tolist()))[:-1]
     if not bool(np.isfinite(arr).all()):  # %g writes nan, inf, -inf: nothing else has n
