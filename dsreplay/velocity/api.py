@@ -102,8 +102,9 @@ def _check_config(config: object) -> VelocityConfig:
     return config
 
 
-def _check_inputs(t: ArrayLike, values: ArrayLike, what: str,
-                  min_samples: int) -> tuple[FloatArray, FloatArray, Sampling]:
+def _check_inputs(t: ArrayLike, values: ArrayLike, what: str, min_samples: int, *,
+                  finite: bool = False) -> tuple[FloatArray, FloatArray, Sampling]:
+    """``finite``: the caller found every value finite (its sum is): not summed again."""
     tt = np.asarray(t, dtype=np.float64)
     zz = np.asarray(values, dtype=np.float64)
     if tt.ndim != 1:
@@ -124,7 +125,7 @@ def _check_inputs(t: ArrayLike, values: ArrayLike, what: str,
     if not np.all(dt > 0):
         raise DataError("t must be strictly increasing")
     # a finite sum: every value is finite (NaN and inf propagate); else the checks in full
-    if not np.isfinite(np.sum(zz)):
+    if not finite and not np.isfinite(np.sum(zz)):
         if np.any(np.isinf(zz)):
             raise DataError(f"{what} has infinite values (NaN marks a missing sample)")
         short = np.isfinite(zz).sum(axis=0) < min_samples
@@ -243,10 +244,11 @@ def estimate_velocity(t: ArrayLike, position: ArrayLike,
 
 
 def _from_position(t: ArrayLike, position: ArrayLike, config: VelocityConfig | None, *,
-                   full: bool) -> VelocityEstimate:
+                   full: bool, finite: bool = False) -> VelocityEstimate:
     cfg = _check_config(VelocityConfig() if config is None else config)
     n = _N_STATES[cfg.model]
-    tt, zz, sampling = _check_inputs(t, position, "position", n + MIN_EXTRA_SAMPLES)
+    tt, zz, sampling = _check_inputs(t, position, "position", n + MIN_EXTRA_SAMPLES,
+                                     finite=finite)
     velocity = np.empty(zz.shape)
     runs, sm, sw, est = _run(tt, zz, sampling=sampling, n=n, sigma_m=cfg.measurement_std,
                              sigma_w=cfg.process_std_value, config=cfg, derivative_offset=0,
@@ -330,12 +332,13 @@ def fill_velocity(streams: Streams, config: VelocityConfig | None = None) -> Str
             extras["velocity_filtered"] = filtered
     if measured is None or cfg.replace_measured:
         pos = np.asarray(streams.position, dtype=np.float64)
-        usable = (list(range(pos.shape[1])) if np.isfinite(np.sum(pos)) else  # all finite
+        all_finite = bool(np.isfinite(np.sum(pos)))
+        usable = (list(range(pos.shape[1])) if all_finite else
                   [j for j in range(pos.shape[1]) if np.isfinite(pos[:, j]).any()])
         if not usable:
             raise DataError("no position axis has a finite sample: cannot estimate a velocity")
         est = _from_position(streams.t, pos[:, usable] if len(usable) < pos.shape[1] else pos,
-                             cfg, full=False)  # the velocity is all the streams keep
+                             cfg, full=False, finite=all_finite)  # the velocity alone is kept
         if len(usable) == pos.shape[1]:
             velocity = est.velocity
         else:
