@@ -708,3 +708,19 @@ def test_median_of_the_hour_clock_and_small_inputs():
     assert median(dt[:-1]) == float(np.median(dt[:-1]))
     for x in (np.arange(7.0), np.ones(MEDIAN_BRACKET_FROM * 2), np.array([3.0, 1.0])):
         assert median(x) == float(np.median(x))
+
+
+def test_fill_velocity_still_refuses_infinite_or_overflowing_positions(noisy_ellipse):
+    """fill_velocity sums the positions once for the finite check: an infinite sample is
+    refused as estimate_velocity refuses it, and finite values whose sum overflows pass."""
+    t, z, *_ = noisy_ellipse
+    bad = z.copy()
+    bad[10, 0] = np.inf
+    with pytest.raises(DataError, match="infinite"):
+        fill_velocity(_streams(t, bad, None))
+    big = z + 1e307  # finite, the sum overflows: the full checks say it is fine
+    with np.errstate(all="ignore"):
+        got = fill_velocity(_streams(t, big, None))
+    with np.errstate(all="ignore"):
+        want = estimate_velocity(t, big).velocity
+    assert np.array_equal(got.velocity, want, equal_nan=True)
