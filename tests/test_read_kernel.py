@@ -12,6 +12,8 @@ Two fast paths, each tested equal to the path it replaces:
 
 from __future__ import annotations
 
+import os
+import sqlite3
 import struct
 import threading
 from collections.abc import Iterator
@@ -21,11 +23,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest_readers import FORMATS, log_path, robot_topics
+from test_read_sqlite import SCHEMA
+from test_read_sqlite import T0 as SQL_T0
 
-from dsreplay.readers import ReadRequest, layouts, open_log
+from dsreplay.readers import ReadRequest, layouts, open_log, sqlitepages
 from dsreplay.readers.layouts import FIXED_TYPES, decode_fixed, encode_fixed
 from dsreplay.readers.raw import RawPiece
-from dsreplay.streams._kernels import fixed_records
+from dsreplay.streams._kernels import fixed_records, leaf_cells
 from dsreplay.writers import write_log
 
 
@@ -231,3 +235,91 @@ def test_a_non_finite_value_is_dropped_alike(tmp_path: Path) -> None:
     with open_log(path) as log:
         pose = log.read("/robot/ee_pose")
     assert pose.stats.nonfinite_dropped == 1 and pose.n == 2999
+
+
+TOOK: list[int] = []
+"""What the compiled leaf parse returned, call by call (1: it parsed the batch)."""
+
+
+def _counted(*args: object) -> int:
+    got = int(leaf_cells(*args))
+    TOOK.append(got)
+    return got
+
+
+@contextmanager
+def cells(on: bool) -> Iterator[None]:
+    """The compiled sqlite3 leaf parse set (or not) for the block."""
+    saved = list(sqlitepages.CELL_KERNEL)
+    sqlitepages.use_cell_kernel(_counted if on else None)
+    TOOK.clear()
+    try:
+        yield
+    finally:
+        sqlitepages.CELL_KERNEL[:] = saved
+
+
+def _batches(path: Path) -> list[tuple[object, ...]]:
+    db = sqlite3.connect(path)
+    ((root,),) = db.execute("SELECT rootpage FROM sqlite_master WHERE name='messages'")
+    db.close()
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        pages = sqlitepages.Pages(fd, int(root))
+        return [(b.first_rowid, b.last_rowid, *(x.tobytes() for x in (
+            b.topic, b.t, b.start, b.size, b.full, b.overflow, b.first)),
+            [pages.payload(b, i) for i in range(b.t.shape[0])]) for b in pages.batches()]
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.parametrize("page_size", [512, 4096, 65536])
+def test_the_compiled_leaf_parse_is_numpys(tmp_path: Path, page_size: int,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """test_read_sqlite's table (payloads from empty to overflow chains, topic ids and
+    times of every integer width, deleted rows): the compiled pass gives numpy's batches,
+    and the rows SQLite itself returns."""
+    monkeypatch.setattr(sqlitepages, "BATCH_PAGES", 3)
+    path = tmp_path / "t.db3"
+    db = sqlite3.connect(path)
+    db.execute(f"PRAGMA page_size={page_size}")
+    db.execute(SCHEMA)
+    rng = np.random.default_rng(page_size)
+    sizes = [0, 1, 84, 200, page_size - 40, page_size, 3 * page_size + 7, 20_000]
+    for i in range(1500):
+        n = sizes[i % len(sizes)] if i % 7 == 0 else int(rng.integers(0, 300))
+        tid = [0, 1, 2, 200, 40_000, -3, 2**40, -(2**50)][i % 8]
+        ts = int([i, -i, 2**40 + i, 2**62 + i, SQL_T0 * 1e9 + i, 70_000 + i, -(2**62)][i % 7])
+        db.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (?, ?, ?)",
+                   (tid, ts, rng.bytes(n)))
+    db.execute("DELETE FROM messages WHERE id % 11 = 0")
+    db.commit()
+    want = [(t, ts, bytes(d)) for t, ts, d in
+            db.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY rowid")]
+    db.close()
+    with cells(True):
+        fast = _batches(path)
+        assert TOOK and all(x == 1 for x in TOOK)  # every batch parsed by the kernel
+    with cells(False):
+        ref = _batches(path)
+    assert fast == ref
+    got = [(t, ts, p) for b in fast for t, ts, p in zip(
+        np.frombuffer(b[2], np.int64).tolist(), np.frombuffer(b[3], np.int64).tolist(), b[9],
+        strict=True)]
+    assert got == want
+
+
+def test_a_leaf_the_compiled_parse_declines_is_numpys_to_refuse(tmp_path: Path) -> None:
+    """A record with another column count: numpy's parse names the damage, as before."""
+    path = tmp_path / "x.db3"
+    db = sqlite3.connect(path)
+    db.execute(SCHEMA.replace("data BLOB", "data"))  # the blob column may hold any type
+    for i in range(50):
+        db.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (?, ?, ?)",
+                   (1, i, 3.5 if i == 20 else b"abc"))
+    db.commit()
+    db.close()
+    for on in (True, False):
+        with cells(on), pytest.raises(sqlitepages.PagesUnusableError, match="blob"):
+            _batches(path)
+        assert len(TOOK) == int(on) and not any(TOOK)  # declined, then numpy refused

@@ -109,6 +109,10 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('i8:1A f8:2A i8:1A i8', 'f8:2C'),
         ('i8:1C f8:2C i8:1C i8', 'f8:2C'),
     ],
+    'dsreplay.streams._kernels.leaf_cells': [
+        ('u1:1A i8:1A i8:1A i8 i8:1A i8:1A i8:1A i8:1A i8:1A b1:1A i8:1A i8:1A', 'i8'),
+        ('u1:1C i8:1C i8:1C i8 i8:1C i8:1C i8:1C i8:1C i8:1C b1:1C i8:1C i8:1C', 'i8'),
+    ],
     'dsreplay.streams._kernels.magnitude_flags': [
         ('f8:2A i8:1A f8 i8:1A f8', '(b1:1C,b1:1C,b1:1C)'),
         ('f8:2C i8:1C f8 i8:1C f8', '(b1:1C,b1:1C,b1:1C)'),

@@ -62,6 +62,22 @@ _INT_OK[[1, 2, 3, 4, 5, 6, 8, 9]] = True
 """Serial types of an integer value (indexed by any serial type the header fast path reads)."""
 
 
+CellKernel = Callable[..., int]
+"""A compiled single pass parsing a batch's cells as :meth:`Pages._batch` does with numpy
+(the signature of :func:`dsreplay.streams._kernels.leaf_cells`)."""
+
+CELL_KERNEL: list[CellKernel] = []
+"""The kernel :meth:`Pages._batch` runs first, if one is set (:func:`use_cell_kernel`)."""
+
+
+def use_cell_kernel(kernel: CellKernel | None) -> None:
+    """Let :meth:`Pages._batch` parse the cells with ``kernel`` (one compiled pass in place
+    of numpy's varint passes; a batch it does not take is parsed by numpy, which says why),
+    or with numpy alone (``None``: the reference). Set by the stream layer, whose kernels
+    are compiled (:mod:`dsreplay.streams.load`)."""
+    CELL_KERNEL[:] = [] if kernel is None else [kernel]
+
+
 class PagesUnusableError(Exception):
     """The file is not laid out as this reader expects (the caller uses SQL)."""
 
@@ -242,6 +258,10 @@ class Pages:
         if int(ncell.max(initial=0)) * 2 + 8 > usable:
             raise PagesUnusableError("a cell pointer array runs past its page")
         total = int(ncell.sum())
+        if CELL_KERNEL:
+            got = self._compiled(buf, base, ncell, total)
+            if got is not None:
+                return got
         first = np.cumsum(ncell) - ncell
         pbase = np.repeat(base, ncell)  # each cell's page
         ptr = pbase + 8 + 2 * (np.arange(total, dtype=np.int64) - np.repeat(first, ncell))
@@ -290,6 +310,25 @@ class Pages:
         return Batch(buf, int(lo[0]) if nk else None, int(hi[-1]) if nk else -(1 << 63),
                      topic, t, start, np.where(over, local_end - start, size), size, over,
                      firstpage)
+
+    def _compiled(self, buf: U8, base: I64, ncell: I64, total: int) -> Batch | None:
+        """:meth:`_batch`'s parse by :data:`CELL_KERNEL` (``None``: numpy decides)."""
+        topic, t, start, size, full, first = (np.empty(total, dtype=np.int64)
+                                              for _ in range(6))
+        over = np.empty(total, dtype=np.bool_)
+        npg = int(base.shape[0])
+        edge = np.zeros(2 * npg, dtype=np.int64)
+        if not CELL_KERNEL[0](buf, np.ascontiguousarray(base, dtype=np.int64),
+                              np.ascontiguousarray(ncell, dtype=np.int64), int(self.usable),
+                              topic, t, start, size, full, over, first, edge):
+            return None
+        ends = np.flatnonzero(ncell)
+        lo, hi = edge[:npg][ends], edge[npg:][ends]
+        nk = ends.shape[0]
+        if nk and not (bool((lo <= hi).all()) and bool((lo[1:] > hi[:-1]).all())):
+            return None
+        return Batch(buf, int(lo[0]) if nk else None, int(hi[-1]) if nk else -(1 << 63),
+                     topic, t, start, size, full, over, first)
 
     def payload(self, batch: Batch, i: int) -> bytes:
         """The whole payload of cell ``i`` (following its overflow pages)."""

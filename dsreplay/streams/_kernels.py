@@ -426,6 +426,150 @@ def fixed_records(buf: Any, start: Any, size: Any, expect: int, lo: int, hi: int
     return 1 if finite else 2
 
 
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")  # type: ignore[misc]
+def _varint(buf: Any, p: int) -> tuple[int, int]:
+    """The SQLite varint at ``p`` of ``buf``: (value, length); length 0 past the end."""
+    m = buf.shape[0]
+    v = 0
+    for j in range(9):
+        if p + j >= m:
+            return 0, 0
+        b = int(buf[p + j])
+        if j == 8:
+            return (v << 8) | b, 9
+        v = (v << 7) | (b & 0x7F)
+        if b < 0x80:
+            return v, j + 1
+    return v, 9
+
+
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")  # type: ignore[misc]
+def _int_width(serial: int) -> int:
+    """Bytes of an integer of SQLite serial type 1-6 (0 for 8, 9: the constants)."""
+    if serial <= 4:
+        return serial
+    if serial == 5:
+        return 6
+    return 8 if serial == 6 else 0
+
+
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")  # type: ignore[misc]
+def _sqlite_int(buf: Any, p: int, serial: int) -> int:
+    """The integer of SQLite serial type 1-6 (big-endian two's complement), 8 (0), 9 (1)."""
+    if serial >= 8:  # 8, 9 (the caller checked the type)
+        return serial - 8
+    w = _int_width(serial)
+    v = 0
+    for j in range(w):
+        v = (v << 8) | int(buf[p + j])
+    if w < 8 and v >= (1 << (8 * w - 1)):
+        v -= 1 << (8 * w)
+    return v
+
+
+@njit(cache=True, error_model="numpy", nogil=True)  # type: ignore[misc]
+def leaf_cells(buf: Any, base: Any, ncell: Any, usable: int, topic: Any, t: Any, start: Any,
+               size: Any, full: Any, over: Any, first: Any, edges: Any) -> int:
+    """The cells of the sqlite3 table leaves at offsets ``base`` of ``buf`` (``ncell``
+    each, checked by the caller), as :meth:`dsreplay.readers.sqlitepages.Pages._batch`
+    parses them with numpy, in one pass: every cell's topic id, timestamp, payload start,
+    local and full size, overflow flag and first overflow page, and each page's first and
+    last rowid (``edges``: the firsts, then the lasts). 1 where every cell is a record
+    (NULL, integer, integer, blob) laid out as the numpy parse requires, else 0 (the caller
+    then parses with numpy, which says why)."""
+    m = buf.shape[0]
+    npg = base.shape[0]
+    lim = usable - 35
+    mm = ((usable - 12) * 32 // 255) - 23
+    k = 0
+    for g in range(npg):
+        pb = base[g]
+        nc = ncell[g]
+        for j in range(nc):
+            q = pb + 8 + 2 * j
+            if q + 1 >= m:
+                return 0
+            off = (np.int64(buf[q]) << 8) | np.int64(buf[q + 1])
+            if off < 8 or off >= usable:
+                return 0
+            pos = pb + off
+            psize, ln = _varint(buf, pos)
+            if ln == 0:
+                return 0
+            pos += ln
+            rowid, ln = _varint(buf, pos)
+            if ln == 0:
+                return 0
+            if j == 0:
+                edges[g] = rowid
+            if j == nc - 1:
+                edges[npg + g] = rowid
+            rec = pos + ln
+            if rec + 6 > m:
+                return 0
+            h, b1, b2, b3 = int(buf[rec]), int(buf[rec + 1]), int(buf[rec + 2]), int(buf[rec + 3])
+            b4, b5 = int(buf[rec + 4]), int(buf[rec + 5])
+            if h == 5 and (b1 | b2 | b3 | b4) < 0x80:  # one-byte types, a blob under 58 B
+                st_id, st_topic, st_t, st_data, cur = b1, b2, b3, b4, rec + 5
+            elif h == 6 and (b1 | b2 | b3 | b5) < 0x80 and b4 >= 0x80:  # a blob under 8 KiB
+                st_id, st_topic, st_t, cur = b1, b2, b3, rec + 6
+                st_data = ((b4 & 0x7F) << 7) | b5
+            else:
+                hsize, ln = _varint(buf, rec)
+                if ln == 0:
+                    return 0
+                cur = rec + ln
+                st_id, ln0 = _varint(buf, cur)
+                cur += ln0
+                st_topic, ln1 = _varint(buf, cur)
+                cur += ln1
+                st_t, ln2 = _varint(buf, cur)
+                cur += ln2
+                st_data, ln3 = _varint(buf, cur)
+                cur += ln3
+                if ln0 == 0 or ln1 == 0 or ln2 == 0 or ln3 == 0 or cur - rec != hsize:
+                    return 0
+            if st_id != 0 or st_data < 12 or st_data & 1:
+                return 0
+            if not (1 <= st_topic <= 6 or 8 <= st_topic <= 9):
+                return 0
+            if not (1 <= st_t <= 6 or 8 <= st_t <= 9):
+                return 0
+            wt = _int_width(st_topic)
+            ww = _int_width(st_t)
+            if cur + wt + ww > m:
+                return 0
+            topic[k] = _sqlite_int(buf, cur, st_topic)
+            at_t = cur + wt
+            t[k] = _sqlite_int(buf, at_t, st_t)
+            st = at_t + ww
+            sz = (st_data - 12) // 2
+            if st + sz - rec != psize:
+                return 0
+            start[k] = st
+            full[k] = sz
+            if psize > lim:
+                kk = mm + (psize - mm) % (usable - 4)
+                keep = kk if kk <= lim else mm
+                end = rec + keep
+                if end + 4 > m or st > end:
+                    return 0
+                first[k] = ((np.int64(buf[end]) << 24) | (np.int64(buf[end + 1]) << 16)
+                            | (np.int64(buf[end + 2]) << 8) | np.int64(buf[end + 3]))
+                over[k] = True
+                size[k] = end - st
+                if end + 4 > pb + usable:
+                    return 0
+            else:
+                first[k] = 0
+                over[k] = False
+                size[k] = sz
+                if rec + psize > pb + usable:
+                    return 0
+            k += 1
+    return 1
+
+
 def warm() -> None:
     """Load (or, on a cold numba cache, compile) every kernel above with the argument types
     the stream stage passes, on a few rows: a fit can do this in a background thread while
@@ -457,3 +601,7 @@ def warm() -> None:
     buf = np.frombuffer(bytes(8 * 84), dtype=np.uint8)  # 8 CDR PoseStamped, as a chunk's
     fixed_records(buf, stamps * 84, np.full(n, 84), 84, 12, 25, True, True, 28,
                   np.empty((n, 56), dtype=np.uint8), np.empty(n, dtype=np.int64))
+    pages = np.zeros(2, dtype=np.int64)  # two sqlite3 leaves without cells
+    cells = np.zeros(0, dtype=np.int64)
+    leaf_cells(np.zeros(8192, dtype=np.uint8), pages * 4096, pages, 4096, cells, cells, cells,
+               cells, cells, np.zeros(0, dtype=np.bool_), cells, np.zeros(4, dtype=np.int64))

@@ -21,6 +21,7 @@ from dsreplay.readers import Log, ReadRequest, Series, open_log
 from dsreplay.readers.extract import numeric_fields
 from dsreplay.readers.layouts import use_record_kernel
 from dsreplay.readers.model import TF_TYPES
+from dsreplay.readers.sqlitepages import use_cell_kernel
 from dsreplay.streams.align import AlignInput, align
 from dsreplay.streams.select import (
     AmbiguousStreamsError,
@@ -45,7 +46,15 @@ def _fixed_records(*args: Any) -> int:
     return int(fixed_records(*args))
 
 
+def _leaf_cells(*args: Any) -> int:
+    """:func:`dsreplay.streams._kernels.leaf_cells`, imported at its first call."""
+    from dsreplay.streams._kernels import leaf_cells
+
+    return int(leaf_cells(*args))
+
+
 use_record_kernel(_fixed_records)  # the readers decode fixed layouts in one compiled pass
+use_cell_kernel(_leaf_cells)  # and parse sqlite3 leaf pages in another
 
 _HASH_BLOCK = 1 << 20
 """Bytes hashed at a time, read into one reused buffer (no fresh allocation, and its page
