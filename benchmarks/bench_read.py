@@ -48,9 +48,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
 FORMATS = ("mcap", "ros2-mcap", "ros1", "ros2-sqlite3")
 TARGET_S = 0.8
-FIT_TARGET_S = 1.0
-"""The hour fit's read stage in every format (issue 10 round 4; 1.55-2.06 s in the MCAP fit,
-1.1 s was round 3's target)."""
+FIT_TARGET_S = 0.7
+"""The hour fit's read stage in every format (issue 10 round 5; 0.97-1.36 s in the MCAP fit
+before it, 1.0 s was round 4's target, 1.1 s round 3's)."""
 BASELINE_CPU_S = {"mcap": 1.95, "ros2-mcap": 0.86, "ros1": 0.91, "ros2-sqlite3": 7.26}
 """CPU seconds of the same read before this benchmark's targets (2026-12-15, this machine)."""
 
