@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml
 
 # the numba kernels compiled ahead of time (a no-op when current; without a C compiler the
 # kernels stay on numba's JIT path): python -m dsreplay.aot build
+# and the package's bytecode written once (as pip does for a wheel; PYTHONDONTWRITEBYTECODE
+# would otherwise make every run compile each module again)
 install: $(STAMP)
 	$(PY) -m dsreplay.aot build -q
+	$(PY) -m compileall -q dsreplay
 
 demo: install
 	$(PY) -m dsreplay fit datasets/polishing.mcap --out reports/polishing
