@@ -268,6 +268,23 @@ def test_page_numbers_are_printf_g_with_null(numbers: str, monkeypatch: pytest.M
     assert str(num_array(np.full(3, np.nan))) == "[null,null,null]"
 
 
+def test_page_json_is_jsons() -> None:
+    """The page's figure data (to_json) is json.dumps' text with the numbers as num_array
+    writes them, made safe inside <script>: strings of every kind, keys, nesting."""
+    import json
+
+    from dsreplay.outputs.html_report import num_array, to_json
+
+    spec = {"title": 'Θ* "band" </script><!-- & \\ \u2028', "x": [1, 2.5, True, None, "ü"],
+            "nested": {"k": ({"deep": ["a", -0.0, 1e-300]},), 7: "int key"},
+            "v": np.array([0.5, np.nan]), "s": np.float32(0.25), "inf": float("inf")}
+    plain = {**spec, "v": "@V@", "s": 0.25, "inf": None}
+    want = json.dumps(plain, separators=(",", ":")).replace(
+        '"@V@"', str(num_array(spec["v"])))
+    want = want.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    assert to_json(spec) == want
+
+
 def _hard_numbers(rng: np.random.Generator, p: int) -> np.ndarray:
     """Values whose ``%.{p}g`` is easy to get wrong: ties of the p-th digit ((N + 1/2) 10^-k,
     exact where a float holds them) and their neighbours, integers and halves, powers of ten

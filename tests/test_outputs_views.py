@@ -162,3 +162,40 @@ def test_views_of_a_force_with_holes_are_the_folders(polishing_log: KinematicLog
     for ent in a:
         assert a[ent] == b[ent], ent
     assert _kernels.KERNELS.compiled == compiled  # no kernel fell back to numba's JIT
+
+
+def test_results_values_are_the_json_read_back(fitted: tuple[FitResult, Path]) -> None:
+    """results_values gives what results.json's text read back gives: a fit's results, and
+    numpy values, NaN and inf, tuples and keys that are not strings."""
+    import json
+
+    from dsreplay.outputs.results import results_json, results_values
+
+    fr, _ = fitted
+    odd = {"a": (np.float32(0.1), np.int64(3), np.bool_(True), np.nan, -np.inf, -0.0),
+           "b": {1: np.arange(3.0), 2.5: [np.float64(1e300), None, "s"]}, "c": np.eye(2)}
+    for res in (fr.results, odd):
+        got, want = results_values(res), json.loads(results_json(res))
+        assert json.dumps(got) == json.dumps(want)
+        assert got == want
+
+
+def test_modes_read_back_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The updates' modes from their names: each name's index, any other value's str's
+    index or 0, as ``index.get(str(m), 0)``."""
+    from types import SimpleNamespace
+
+    from dsreplay.outputs.folder import _replay
+
+    task = SimpleNamespace(modes=[SimpleNamespace(name=n) for n in ("go", "None", "3")],
+                           axes=("x",), parameters=None)
+    names = np.array(["go", "3", np.str_("None"), None, 3, "gone", b"go", "go"], dtype=object)
+    n = names.size
+    cols = {"t": np.arange(n, dtype=float), "p": np.zeros(n), "e_x": np.zeros(n),
+            "cost": np.zeros(n), "gate": np.zeros(n, dtype=bool), "mode": names}
+    index = {m.name: i for i, m in enumerate(task.modes)}
+    want = [index.get(str(m), 0) for m in names]
+    monkeypatch.setattr("dsreplay.outputs.folder.coordinate_scale", lambda *_: np.ones(1))
+    got = _replay(cols, {"param_names": ["p"], "theta0": [0.0]}, task,
+                  SimpleNamespace())  # type: ignore[arg-type]
+    assert got.mode.tolist() == want == [0, 2, 1, 1, 2, 0, 0, 0]

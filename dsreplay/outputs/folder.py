@@ -10,7 +10,6 @@ analysis).
 
 from __future__ import annotations
 
-import json
 import math
 import weakref
 from collections.abc import Mapping
@@ -82,9 +81,9 @@ def views_from_tables(fr: FitResult, tables: Mapping[str, Mapping[str, np.ndarra
     the views are the ones ``dsreplay report DIR`` draws from the files. The streams are the
     views' own (:func:`_streams` ``lean``): what they draw is widened to float64, the rest
     stays as stored."""
-    from dsreplay.outputs.results import results_json
+    from dsreplay.outputs.results import results_values
 
-    res = json.loads(results_json(fr.results, indent=None))  # the values results.json has
+    res = results_values(fr.results)  # the values results.json has
     meta = {str(k).encode(): str(v).encode() for k, v in metadata.items()}
     back = _rebuild_from(Path(folder), res, dict(tables["streams"]), meta,
                          dict(tables["theta"]), lean=True)
@@ -210,6 +209,14 @@ def _rows_of(columns: list[np.ndarray]) -> np.ndarray | None:
     return rows if same else None
 
 
+class _ModeIndex(dict[str, int]):
+    """A mode's index by its name; anything else, that of its ``str`` (0 if none): what
+    ``index.get(str(m), 0)`` gives for every m."""
+
+    def __missing__(self, key: Any) -> int:
+        return 0 if isinstance(key, str) else self.get(str(key), 0)
+
+
 def _replay(cols: dict[str, np.ndarray], res: dict[str, Any], task: Any,
             hyper: Hyperparameters) -> ReplayResult:
     names = tuple(res["param_names"])
@@ -219,8 +226,9 @@ def _replay(cols: dict[str, np.ndarray], res: dict[str, Any], task: Any,
              if u else np.zeros((0, len(names))))
     error = (np.column_stack([np.asarray(cols[f"e_{a}"], dtype=np.float64)
                               for a in task.axes]) if u else np.zeros((0, len(task.axes))))
-    index = {m.name: i for i, m in enumerate(task.modes)}
-    mode = np.array([index.get(str(m), 0) for m in cols.get("mode", [])], dtype=np.int64)
+    index = _ModeIndex({m.name: i for i, m in enumerate(task.modes)})
+    named: Any = cols.get("mode", [])  # the names, one per update: their indices (C loop)
+    mode = np.fromiter(map(index.__getitem__, named), dtype=np.int64, count=len(named))
     p, m = len(names), len(task.axes)
     scale = coordinate_scale(task.parameters, hyper)
     zeros = np.broadcast_to(0.0, (u, m, p))  # not kept by fit (no view draws them)
@@ -300,7 +308,7 @@ def load_folder(folder: str | Path, results: dict[str, Any] | None = None) -> Fi
     """The fit behind a result folder, read back from its files (no log, no re-fit);
     ``results``: its results dictionary if results.json is not written yet."""
     from dsreplay.outputs.contract import from_json
-    from dsreplay.outputs.results import load_results, results_json
+    from dsreplay.outputs.results import load_results, results_values
 
     d = Path(folder)
     missing = [f for f in FOLDER_FILES if not (d / f).is_file()
@@ -308,7 +316,7 @@ def load_folder(folder: str | Path, results: dict[str, Any] | None = None) -> Fi
     if missing:
         raise DataError(f"{d}: no {', '.join(missing)} (written by dsreplay fit)")
     if results is not None:
-        res = json.loads(results_json(results))
+        res = results_values(results)
     else:
         try:
             res = load_results(d)

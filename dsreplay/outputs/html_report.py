@@ -430,11 +430,15 @@ def num_array(a: Any, digits: int = 6) -> Raw:
 
 def to_json(obj: Any) -> str:
     """JSON with :class:`Raw` fragments and numpy values; safe inside a <script> element."""
+    from json.encoder import encode_basestring_ascii as text  # json.dumps of a str
+
     def enc(o: Any) -> str:
         if isinstance(o, Raw):
             return str(o)
+        if isinstance(o, str):
+            return text(o)
         if isinstance(o, dict):
-            return "{" + ",".join(json.dumps(str(k)) + ":" + enc(v) for k, v in o.items()) + "}"
+            return "{" + ",".join(text(str(k)) + ":" + enc(v) for k, v in o.items()) + "}"
         if isinstance(o, list | tuple):
             return "[" + ",".join(enc(v) for v in o) + "]"
         if isinstance(o, np.ndarray):

@@ -298,10 +298,18 @@ def arrow_without_pandas() -> bool:
 def results_json(results: dict[str, Any], *, indent: int | None = 2) -> str:
     """results.json's text: ``schema_version`` first (:mod:`dsreplay.outputs.contract`);
     ``indent=None``: the same values on one line (json's C encoder: for a read-back)."""
+    return json.dumps(results_values(results), indent=indent, sort_keys=False,
+                      allow_nan=False) + "\n"
+
+
+def results_values(results: dict[str, Any]) -> dict[str, Any]:
+    """What ``json.loads(results_json(results))`` gives, without the text: the values of
+    results.json (``schema_version`` first; numpy values as Python's, NaN and inf as None,
+    tuples as lists, keys as strings; new containers throughout)."""
     from dsreplay.outputs.version import SCHEMA_VERSION  # not the contract (import time)
 
-    stamped = {"schema_version": SCHEMA_VERSION, **results}
-    return json.dumps(_clean(stamped), indent=indent, sort_keys=False, allow_nan=False) + "\n"
+    cleaned: dict[str, Any] = _clean({"schema_version": SCHEMA_VERSION, **results})
+    return cleaned
 
 
 def streams_frame(fr: FitResult) -> pd.DataFrame:
@@ -575,9 +583,9 @@ def fleet_job(log: str, out_dir: str, options: Any) -> dict[str, Any]:
         finish_results(fr, dest.stage, t_out)
         dest.commit()
         fr.results["timing_s"]["total"] = time.perf_counter() - t0
-        res = json.loads(results_json({k: fr.results[k] for k in (
+        res = results_values({k: fr.results[k] for k in (
             "input", "task", "param_names", "segments", "theta_final", "timing_s",
-            "warnings") if k in fr.results}))
+            "warnings") if k in fr.results})
         return {"log": log, "out": out_dir, "status": "ok", "error": "", "results": res}
     except DsreplayError as err:
         msg = str(err)
