@@ -3,10 +3,10 @@ recording and the HTML report of a synthetic hour alone; a sweep.
 
 Targets: all outputs of the 1 h fit (results.json, streams.parquet, theta.parquet,
 recording.rrd, report.html: what ``write_results``, ``write_views`` and ``finish_results``
-do for ``dsreplay fit``) <= 0.8 s wall (issue 10 item 3, its third round; 5.1 s before the
-issue, quiet machine), the recording <= 100 MB per hour; recording.rrd of a synthetic hour
-<= 3 s and report.html a few MB (issue 5); a 100-configuration sweep of a 10-minute log
-<= 60 s.
+do for ``dsreplay fit``) <= 0.6 s wall (issue 10 item 3, its fifth round; 0.8 in its third,
+5.1 s before the issue, quiet machine), the recording <= 100 MB per hour; recording.rrd of
+a synthetic hour <= 3 s and report.html a few MB (issue 5); a 100-configuration sweep of a
+10-minute log <= 60 s.
 
 ``outputs`` fits the cached log of ``bench_fit.py`` (/tmp/dsreplay-bench/fit_hour_500Hz_mcap
 .mcap, written there if missing; ``--set adaptation.epsilon=0.1`` as bench_fit runs it) once,
@@ -21,8 +21,9 @@ the wall time is the CPU time the others leave), then each step alone, one after
 ``--sink stream``: the recording through rerun's in-memory binary stream, as before the
 pipe sink (``dsreplay.outputs.rerun_rec.SINK``), to time both in the same minute.
 ``--paths reference``: the outputs' reference paths, which their fast paths are tested equal
-to: rerun's own column constructors (``rerun_rec.COLUMNS = "rerun"``) and the desired
-velocity by ``Task.velocity`` at every sample (``html_report.DESIRED = "task"``).
+to: rerun's own column constructors (``rerun_rec.COLUMNS = "rerun"``), the desired
+velocity by ``Task.velocity`` at every sample (``html_report.DESIRED = "task"``) and the
+page's numbers by Python's ``%g`` (``html_report.NUMBERS = "python"``).
 """
 
 from __future__ import annotations
@@ -43,9 +44,9 @@ from dsreplay.streams import Streams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-#: Issue 10 item 3 (its third round: the fit's ``outputs`` stage <= 0.8 s): all outputs of
+#: Issue 10 item 3 (its fifth round: the fit's ``outputs`` stage <= 0.6 s): all outputs of
 #: the 1 h fit, wall [s]; and what they took before the issue.
-OUTPUTS_TARGET_S = 0.8
+OUTPUTS_TARGET_S = 0.6
 OUTPUTS_BEFORE_S = 5.12
 #: Recording size per hour of log [MB].
 RECORDING_MB_PER_HOUR = 100.0
@@ -243,6 +244,7 @@ def main(argv: list[str]) -> None:
 
             rerun_rec.COLUMNS = "rerun"
             html_report.DESIRED = "task"
+            html_report.NUMBERS = "python"
         argv = argv[:i] + argv[i + 2:]
     which = argv or ["outputs", "recording", "html", "sweep"]
     if "outputs" in which:
