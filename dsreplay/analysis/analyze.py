@@ -396,9 +396,10 @@ def _noise_floor(task: Task, x: FloatArray, xdot: FloatArray, modes: NDArray[np.
     residual of Eq. 8, xdot - (1 - alpha) f(x; Theta_r) - alpha f(x; Theta*) (the per-sample
     cost the law would have there at Theta_r = Theta*). x, xdot, modes, theta_r: the
     samples of that last fifth (:func:`_noise_tail`)."""
-    th = np.broadcast_to(theta_star, (x.shape[0], theta_star.size))
+    # Theta* as one parameter set (velocity_modes broadcasts it where the modes differ): the
+    # DS's one-set path, not the formula over N copies of it; the same numbers
     e = ((1.0 - alpha) * task.velocity_modes(x, theta_r, modes)
-         + alpha * task.velocity_modes(x, th, modes) - xdot)
+         + alpha * task.velocity_modes(x, theta_star, modes) - xdot)
     v = float(0.5 * np.nanmean(np.sum(e * e, axis=1)))
     return v if np.isfinite(v) else None
 
