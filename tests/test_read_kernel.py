@@ -323,3 +323,23 @@ def test_a_leaf_the_compiled_parse_declines_is_numpys_to_refuse(tmp_path: Path) 
         with cells(on), pytest.raises(sqlitepages.PagesUnusableError, match="blob"):
             _batches(path)
         assert len(TOOK) == int(on) and not any(TOOK)  # declined, then numpy refused
+
+
+def test_the_compiled_varint_is_sqlitepages_varint() -> None:
+    """Every length 1-9 (the ninth byte whole), also at the very end of the buffer, against
+    numpy's :func:`dsreplay.readers.sqlitepages.varint` (the format's own reading)."""
+    from dsreplay.streams._kernels import _varint as one  # numba's dispatcher here
+    rng = np.random.default_rng(5)
+    raw = bytearray()
+    for n in [*range(1, 10), *rng.integers(1, 10, 200).tolist()]:
+        raw += bytes(int(x) | 0x80 for x in rng.integers(0, 256, n - 1))
+        raw.append(int(rng.integers(0, 256)) & (0xFF if n == 9 else 0x7F))
+    buf = np.frombuffer(bytes(raw), dtype=np.uint8)
+    pos = np.arange(buf.shape[0] - 9, dtype=np.int64)
+    val, ln = sqlitepages.varint(np.concatenate([buf, np.zeros(16, np.uint8)]), pos)
+    for p in range(buf.shape[0]):
+        got = one(buf, p)
+        if p < pos.shape[0]:
+            assert got == (int(val[p]), int(ln[p]))
+        elif got[1]:  # near the end: read wholly inside the buffer, or not at all
+            assert p + got[1] <= buf.shape[0]

@@ -430,6 +430,17 @@ def fixed_records(buf: Any, start: Any, size: Any, expect: int, lo: int, hi: int
 def _varint(buf: Any, p: int) -> tuple[int, int]:
     """The SQLite varint at ``p`` of ``buf``: (value, length); length 0 past the end."""
     m = buf.shape[0]
+    if p + 9 <= m:  # the usual case: no bound to check byte by byte
+        b = int(buf[p])
+        if b < 0x80:
+            return b, 1
+        v = b & 0x7F
+        for j in range(1, 8):
+            b = int(buf[p + j])
+            v = (v << 7) | (b & 0x7F)
+            if b < 0x80:
+                return v, j + 1
+        return (v << 8) | int(buf[p + 8]), 9
     v = 0
     for j in range(9):
         if p + j >= m:
