@@ -317,13 +317,13 @@ def test_compiled_page_numbers_are_pythons_g(p: int) -> None:
     taken = ~np.isfinite(v) | (a == 0.0) | ((a < 10.0 ** p) & (a >= 1.01 * 10.0 ** (p - 23)))
     beyond = v[np.isfinite(v) & ((a >= 10.0 ** p) | ((a > 0.0) & (a < 0.99 * 10.0 ** (p - 23))))]
     assert taken.sum() > 15_000 and beyond.size > 100  # (not a vacuous pass)
-    buf, size, ok = format_g(v[taken], p)
+    text, ok = format_g(v[taken], p)
     assert ok
     want = ",".join("null" if not np.isfinite(x) else format(float(x), f".{p}g") for x in v[taken])
-    assert buf[:size].tobytes().decode("ascii") == want
+    assert text.tobytes().decode("ascii") == want
     for x in beyond:
-        assert not format_g(np.array([1.0, x]), p)[2], x
-    assert not format_g(np.ones(3), 16)[2] and not format_g(np.ones(3), 0)[2]
+        assert not format_g(np.array([1.0, x]), p)[1], x
+    assert not format_g(np.ones(3), 16)[1] and not format_g(np.ones(3), 0)[1]
 
 
 def test_plane_extremes_are_nanmin_nanmax() -> None:

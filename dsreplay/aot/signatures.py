@@ -76,8 +76,8 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
         ('f8:2Cr i8', '(f4:2C,f8:1C,f8:1C,b1:1C,f8:2C)'),
     ],
     'dsreplay.outputs._kernels.format_g': [
-        ('f8:1A i8', '(u1:1C,i8,b1)'),
-        ('f8:1Cr i8', '(u1:1C,i8,b1)'),
+        ('f8:1A i8', '(u1:1C,b1)'),
+        ('f8:1Cr i8', '(u1:1C,b1)'),
     ],
     'dsreplay.outputs._kernels.held_velocity': [
         ('i8 f8:1A f4:2A f8:2A f8:1A f8:1A i8:1A i8:2A i8 i8 f8:2A', 'none'),

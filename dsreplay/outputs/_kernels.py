@@ -249,10 +249,10 @@ _LOG10_2 = 0.30102999566398120
 
 
 @njit(cache=True, nogil=True)  # type: ignore[misc]
-def format_g(v: Any, p: int) -> tuple[Any, int, bool]:
+def format_g(v: Any, p: int) -> tuple[Any, bool]:
     """``",".join("%.{p}g" % x for x in v)`` as ASCII bytes, NaN and inf as ``null`` (the
-    page's number arrays, :func:`dsreplay.outputs.html_report.num_array`): the bytes, their
-    count, and False where some value is beyond this pass (then the caller formats the
+    page's number arrays, :func:`dsreplay.outputs.html_report.num_array`): the bytes, and
+    False where some value is beyond this pass (then no bytes: the caller formats the
     array in Python).
 
     Each value is rounded as printf's ``%g`` (Python's float formatting: correctly rounded,
@@ -261,7 +261,7 @@ def format_g(v: Any, p: int) -> tuple[Any, int, bool]:
     the digits are exact; a value that needs another k (|x| >= 10^p or below 10^(p - 23)), or
     a ``p`` outside 1..15, is left to Python (False)."""
     if p < 1 or p > 15:
-        return np.empty(1, dtype=np.uint8), 0, False
+        return np.empty(0, dtype=np.uint8), False
     n = v.shape[0]
     out = np.empty(max(1, n * (p + 8)), dtype=np.uint8)  # p + 7 at most, and the comma
     digits = np.empty(16, dtype=np.int64)
@@ -319,7 +319,7 @@ def format_g(v: Any, p: int) -> tuple[Any, int, bool]:
                 ok = True
                 break
         if not ok:
-            return out, 0, False
+            return out[:0], False
         f = np.floor(hi)
         d = hi - f  # exact: hi < 2^53
         m = np.uint64(f)
@@ -377,7 +377,7 @@ def format_g(v: Any, p: int) -> tuple[Any, int, bool]:
             out[w] = 48 + (ae // 10) % 10
             out[w + 1] = 48 + ae % 10
             w += 2
-    return out, w, True
+    return out[:w], True
 
 
 def warm() -> None:

@@ -418,9 +418,9 @@ def num_array(a: Any, digits: int = 6) -> Raw:
     if NUMBERS == "compiled":
         from dsreplay.outputs._kernels import format_g
 
-        buf, size, ok = format_g(arr, int(digits))
+        text, ok = format_g(arr, int(digits))
         if ok:
-            return Raw("[" + buf[:size].tobytes().decode("ascii") + "]")
+            return Raw("[" + text.tobytes().decode("ascii") + "]")
     # one format string for the whole array: the %-operator's C loop, ~4x np.char.mod
     txt = (f"%.{digits}g," * arr.size % tuple(arr.tolist()))[:-1]
     if not bool(np.isfinite(arr).all()):  # %g writes nan, inf, -inf: nothing else has n
