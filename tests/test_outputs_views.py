@@ -199,3 +199,24 @@ def test_modes_read_back_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
     got = _replay(cols, {"param_names": ["p"], "theta0": [0.0]}, task,
                   SimpleNamespace())  # type: ignore[arg-type]
     assert got.mode.tolist() == want == [0, 2, 1, 1, 2, 0, 0, 0]
+
+
+def test_the_hook_before_the_recording_runs_once_the_views_are_made(
+        fitted: tuple[FitResult, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``write_views(before_recording=...)`` (``dsreplay fit``: the warm-up joined there) is
+    called once, after the views' arrays and before rerun is used."""
+    from dsreplay.outputs import html_report, rerun_rec
+
+    fr, _ = fitted
+    calls: list[str] = []
+    real_desired, real_start = html_report.desired_velocity, rerun_rec.start_recording
+    monkeypatch.setattr(html_report, "desired_velocity",
+                        lambda *a: calls.append("views") or real_desired(*a))
+    monkeypatch.setattr(rerun_rec, "start_recording",
+                        lambda *a, **k: calls.append("recording") or real_start(*a, **k))
+    t0 = time.perf_counter()
+    write_results(fr, tmp_path, json_file=False)
+    write_views(fr, tmp_path, before_recording=lambda: calls.append("hook"))
+    finish_results(fr, tmp_path, t0)
+    assert calls[:3] == ["views", "hook", "recording"] and calls.count("hook") == 1
+    assert (tmp_path / "recording.rrd").stat().st_size > 0

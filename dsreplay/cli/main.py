@@ -531,9 +531,12 @@ def _fit_fleet(logs: list[Path], out: Path | None, layers: list[dict[str, Any]],
 def _write_views(fr: Any, out_dir: Path, progress: Progress) -> None:
     from dsreplay.outputs.results import write_views
 
-    if getattr(fr, "warmup", None) is not None:  # rerun imported by the warm-up, not here too
-        fr.warmup.join()  # (the tables may be written after ready("tables") alone)
-    write_views(fr, out_dir, progress)  # drawn from the tables written: as report DIR does
+    # rerun imported by the warm-up, not here too: joined once the views' arrays are made
+    # (they import nothing new), before rerun is used; the tables may be written after
+    # ready("tables") alone
+    warmup = getattr(fr, "warmup", None)
+    write_views(fr, out_dir, progress,  # drawn from the tables written: as report DIR does
+                before_recording=None if warmup is None else warmup.join)
 
 
 @app.command()

@@ -526,18 +526,17 @@ def views_source(fr: FitResult, out_dir: str | Path) -> FitResult:
 
 
 def write_views(fr: FitResult, out_dir: str | Path,
-                progress: Callable[[str, float], None] | None = None) -> None:
+                progress: Callable[[str, float], None] | None = None, *,
+                before_recording: Callable[[], object] | None = None) -> None:
     """recording.rrd and report.html of a fit (each skipped if its library is missing),
     drawn from the tables written to ``out_dir`` (:func:`views_source`: the same page as
     ``dsreplay report DIR`` gives later). ``progress(stage, fraction)``: told as each begins.
+    ``before_recording()``: called once the views' arrays are made, before rerun is used
+    (``dsreplay fit``: the warm-up joined there, its rerun import overlapping them).
 
     The desired velocity is computed once for both; rerun encodes the recording and writes
     it in a thread while the page is built; returns when every file of ``out_dir`` is
     written (:func:`wait_written`)."""
-    try:
-        from dsreplay.outputs.rerun_rec import start_recording
-    except ImportError:
-        start_recording = None  # type: ignore[assignment]
     from dsreplay.outputs.html_report import desired_velocity, write_html_report
 
     out = Path(out_dir)
@@ -545,6 +544,12 @@ def write_views(fr: FitResult, out_dir: str | Path,
         src = views_source(fr, out)
         args = (src.task, src.streams, src.replay, src.analysis, src.results)
         xd = desired_velocity(src.task, src.streams, src.replay)
+        if before_recording is not None:
+            before_recording()
+        try:  # imported now (after before_recording: no import beside the warm-up's)
+            from dsreplay.outputs.rerun_rec import start_recording
+        except ImportError:
+            start_recording = None  # type: ignore[assignment]
         pending = None
         if start_recording is not None:
             if progress is not None:
