@@ -475,6 +475,43 @@ def test_float32_series_give_what_their_widened_float64_gives() -> None:
         assert out[0].tobytes() == out[1].tobytes() and np.abs(out[1]).max() > 0.01, kind
 
 
+@pytest.mark.parametrize("desired", ["held", "task"])
+def test_desired_velocity_of_lean_streams_is_the_widened_ones(
+        desired: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """f(x_r; Theta(t)) of a lean Streams (x: a float32 view as stored) is, bit for bit, that of
+    the Streams widened to float64, on the compiled hold and on Task.velocity (a DS of one's
+    own takes that path)."""
+    from types import SimpleNamespace
+
+    from dsreplay.ds import make_task
+    from dsreplay.outputs import html_report
+    from dsreplay.outputs.folder import _lean_drawn
+    from dsreplay.streams import Streams
+
+    monkeypatch.setattr(html_report, "DESIRED", desired)
+    rng = np.random.default_rng(9)
+    for kind in ("polishing", "pickplace"):
+        task = make_task(kind)
+        n, u = 30_001, 400
+        t = np.arange(n) / 500.0
+        pos = _stored_float32(rng, n, 3)
+        pos = (np.nan_to_num(pos.T, posinf=0.0, neginf=0.0) * np.float32(0.2)).T
+        pos.flags.writeable = False
+        lean = Streams(t, pos, _stored_float32(rng, n, 6), _stored_float32(rng, n, 3),
+                       task.axes)
+        _lean_drawn(lean)
+        wide = Streams(t, np.ascontiguousarray(pos, dtype=np.float64), lean.wrench,
+                       lean.velocity, task.axes)
+        lo, hi = task.parameters.lower, task.parameters.upper
+        theta = lo + (hi - lo) * rng.uniform(0.05, 0.95, (u, task.p))
+        result = SimpleNamespace(t=np.sort(rng.uniform(0.0, t[-1], u)), theta=theta,
+                                 theta0=theta[0], mode=rng.integers(0, len(task.modes), u))
+        assert lean.x.dtype == np.float32 and wide.x.dtype == np.float64
+        got = html_report.desired_velocity(task, lean, result)  # type: ignore[arg-type]
+        want = html_report.desired_velocity(task, wide, result)  # type: ignore[arg-type]
+        assert got.tobytes() == want.tobytes() and np.abs(want).max() > 0.01, kind
+
+
 def test_lean_streams_are_views_and_the_widened_streams_values() -> None:
     """A lean Streams (float32 blocks as stored): x and xdot are read-only float32 views of
     the DS axes (a run of columns, or not: x and z), force_norm the float64 streams' own."""
