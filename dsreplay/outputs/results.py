@@ -204,6 +204,8 @@ def stored_columns(frame: pd.DataFrame | Mapping[str, Any]) -> dict[str, np.ndar
     jobs: list[tuple[np.ndarray, list[tuple[str, int]]]] = [
         *blocks, *((v.reshape(-1, 1), [(n, 0)]) for n in alone
                    for v in [values[n]] if v.ndim == 1 and v.size)]
+    # the largest first (a block's columns are its work): the threads end together
+    jobs.sort(key=lambda job: job[0].shape[0] * len(job[1]), reverse=True)
     checked: dict[str, np.ndarray | None] = {}
     for (_, cols), verdicts in zip(jobs, map_threads(
             lambda job: _as_float32_block(job[0], [j for _, j in job[1]]), jobs), strict=True):
