@@ -393,8 +393,7 @@ def test_replay_split_at_gate_off_stretches_is_the_sequential_replay(monkeypatch
                                                                      keep_info: bool) -> None:
     """The long gate-off stretches replayed in a second thread from the Theta they start with
     give the sequential kernel's replay bit for bit (polishing, both cost forms; pick-and-place
-    with its modes logged); a replay whose mode follows its own course, or one run by a pool's
-    thread, is not split."""
+    with its modes logged); a replay whose mode follows its own course is not split."""
     from dsreplay.adaptation import replay as replay_module
 
     rp = __import__("sys").modules["dsreplay.adaptation.replay"]
@@ -431,11 +430,6 @@ def test_replay_split_at_gate_off_stretches_is_the_sequential_replay(monkeypatch
             assert (a is None and b is None) or np.array_equal(a, b), name
     calls.clear()
     replay_module(pick, pp, hyper_pp)  # the modes follow the replay: one sequential pass
-    assert calls == []
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(1) as pool:  # a pool's thread (replay_many, a sweep): no split
-        pool.submit(replay_module, make_task("polishing"), log, Hyperparameters()).result()
     assert calls == []
 
 

@@ -249,17 +249,6 @@ SPLIT_UPDATES = 20_000
 SPLIT_RUN = 256
 
 
-def _cores_free() -> bool:
-    """Whether a replay may take a second core: two cores or more, and called by the main
-    thread of the main process (a single fit); a replay in a pool's thread or process (a
-    sweep, a fleet, :func:`replay_many`) finds the cores in use already."""
-    import multiprocessing
-    import threading
-
-    return ((os.cpu_count() or 1) >= 2 and multiprocessing.parent_process() is None
-            and threading.current_thread() is threading.main_thread())
-
-
 def gate_off_runs(gate: NDArray[np.bool_], shortest: int) -> list[tuple[int, int]]:
     """The maximal stretches ``[u0, u1)`` of ``gate`` False at least ``shortest`` long."""
     edges = np.flatnonzero(np.diff(np.concatenate(([True], gate, [True])).astype(np.int8)))
@@ -272,8 +261,8 @@ def _replay_fast(kind: int, task: Task, w: Windows, params: Parameters,
                  hyper: Hyperparameters, scale: FloatArray, keep_info: bool,
                  modes: NDArray[np.int64] | None, initial_step: int,
                  split: bool | None = None) -> _Out:
-    """The compiled replay. ``split`` (None: on a long log, where the mode does not follow the
-    replay's own course and :func:`_cores_free`): Theta stays put where the gate is off, so
+    """The compiled replay. ``split`` (None: on a long log with two cores or more, where the
+    mode does not follow the replay's own course): Theta stays put where the gate is off, so
     each long gate-off stretch is replayed by the same kernel from the Theta it starts with,
     in a second thread, while this one replays the rest in order (the same numbers: each
     update is computed from the same Theta and mode; tests/test_replay.py)."""
@@ -305,7 +294,7 @@ def _replay_fast(kind: int, task: Task, w: Windows, params: Parameters,
 
     theta0 = params.init.astype(np.float64)
     if split is None:
-        split = fixed_mode and w.n >= SPLIT_UPDATES and _cores_free()
+        split = fixed_mode and w.n >= SPLIT_UPDATES and (os.cpu_count() or 1) >= 2
     runs = gate_off_runs(gate, SPLIT_RUN) if split and fixed_mode else []
     if not runs:
         run(0, w.n, theta0)
