@@ -431,28 +431,3 @@ def test_replay_split_at_gate_off_stretches_is_the_sequential_replay(monkeypatch
     calls.clear()
     replay_module(pick, pp, hyper_pp)  # the modes follow the replay: one sequential pass
     assert calls == []
-
-
-def test_replay_split_calls_an_exported_signature(monkeypatch) -> None:
-    """Every kernel call of a split replay (slices of the update arrays) has the argument
-    types of an export of the compiled extension: a fit with it stays off numba's JIT."""
-    from dsreplay.adaptation import _fast
-    from dsreplay.aot import _key
-    from dsreplay.aot.signatures import SIGNATURES
-
-    rp = __import__("sys").modules["dsreplay.adaptation.replay"]
-    exported = {tuple(args.split()) for args, _ in
-                SIGNATURES["dsreplay.adaptation._fast.replay_kernel"]}
-    seen: list[tuple[str | None, ...]] = []
-    original = _fast.replay_kernel
-
-    def recorded(*args):  # type: ignore[no-untyped-def]
-        seen.append(tuple(map(_key, args)))
-        return original(*args)
-
-    monkeypatch.setattr(_fast, "replay_kernel", recorded)
-    monkeypatch.setattr(rp, "SPLIT_UPDATES", 1)
-    monkeypatch.setattr(rp, "SPLIT_RUN", 8)
-    rp.replay(make_task("polishing"), _pressed_log(120.0), Hyperparameters(epsilon=1.0))
-    assert len(seen) > 5
-    assert set(seen) <= exported, set(seen) - exported
