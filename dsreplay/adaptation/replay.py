@@ -241,31 +241,9 @@ def _replay_reference(task: Task, w: Windows, params: Parameters, hyper: Hyperpa
     return theta_o, err_o, cost_o, mode_o, grad_o, S_o, info_o
 
 
-#: Updates from which a replay whose mode does not depend on its own course (one DS, or the
-#: modes logged) runs its long gate-off stretches beside the rest, in a second thread.
-SPLIT_UPDATES = 20_000
-#: Shortest gate-off stretch handed to the second thread [updates] (shorter ones stay in the
-#: sequential pass: a kernel call and a hand-over cost more than they save).
-SPLIT_RUN = 256
-
-
-def gate_off_runs(gate: NDArray[np.bool_], shortest: int) -> list[tuple[int, int]]:
-    """The maximal stretches ``[u0, u1)`` of ``gate`` False at least ``shortest`` long."""
-    edges = np.flatnonzero(np.diff(np.concatenate(([True], gate, [True])).astype(np.int8)))
-    starts, stops = edges[0::2], edges[1::2]  # off from starts[i] to stops[i]
-    keep = stops - starts >= shortest
-    return list(zip(starts[keep].tolist(), stops[keep].tolist(), strict=True))
-
-
 def _replay_fast(kind: int, task: Task, w: Windows, params: Parameters,
                  hyper: Hyperparameters, scale: FloatArray, keep_info: bool,
-                 modes: NDArray[np.int64] | None, initial_step: int,
-                 split: bool | None = None) -> _Out:
-    """The compiled replay. ``split`` (None: on a long log with two cores or more, where the
-    mode does not follow the replay's own course): Theta stays put where the gate is off, so
-    each long gate-off stretch is replayed by the same kernel from the Theta it starts with,
-    in a second thread, while this one replays the rest in order (the same numbers: each
-    update is computed from the same Theta and mode; tests/test_replay.py)."""
+                 modes: NDArray[np.int64] | None, initial_step: int) -> _Out:
     out = _allocate(w.n, task.dim, params.p, keep_info)
     theta_o, err_o, cost_o, mode_o, grad_o, S_o, info_o = out
     from dsreplay.adaptation._fast import kernel_constants, replay_kernel  # numba
@@ -274,44 +252,14 @@ def _replay_fast(kind: int, task: Task, w: Windows, params: Parameters,
     mode_index = np.array([m.index for m in task.modes], dtype=np.int64)
     logged = (np.asarray(modes, dtype=np.int64) if modes is not None
               else np.zeros(0, dtype=np.int64))
-    switching = 1 if task.switching == "attractor" else 0
-    X, V = np.ascontiguousarray(w.x), np.ascontiguousarray(w.v)
-    gate = w.force > hyper.force_threshold
-    lower, upper = params.lower, params.upper
-    sc, adapt, cycle = scale.astype(np.float64), params.adapt, np.array(task.cycle,
-                                                                          dtype=np.int64)
-    fixed_mode = modes is not None or switching == 0 or len(task.cycle) == 1
-
-    def run(u0: int, u1: int, theta0: FloatArray) -> None:
-        replay_kernel(
-            kind, consts, X[u0:u1], V[u0:u1], gate[u0:u1], w.force[u0:u1], theta0, lower,
-            upper, sc, adapt, mode_index, cycle, switching, float(task.switch_radius),
-            float(hyper.force_threshold), float(hyper.epsilon), float(hyper.h),
-            float(hyper.step_factor), hyper.cost == "per-sample", int(initial_step),
-            logged[u0:u1] if logged.shape[0] else logged, keep_info, theta_o[u0:u1],
-            err_o[u0:u1], cost_o[u0:u1], mode_o[u0:u1], grad_o[u0:u1], S_o[u0:u1],
-            info_o[u0:u1] if keep_info else info_o)
-
-    theta0 = params.init.astype(np.float64)
-    if split is None:
-        split = fixed_mode and w.n >= SPLIT_UPDATES and (os.cpu_count() or 1) >= 2
-    runs = gate_off_runs(gate, SPLIT_RUN) if split and fixed_mode else []
-    if not runs:
-        run(0, w.n, theta0)
-        return out
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="dsreplay-replay") as pool:
-        done = []
-        u, theta = 0, theta0
-        for u0, u1 in runs:
-            if u0 > u:  # the updates before the stretch, in order
-                run(u, u0, theta)
-                theta = theta_o[u0 - 1].copy()
-            done.append(pool.submit(run, u0, u1, theta))  # Theta unchanged through it
-            u = u1
-        if u < w.n:
-            run(u, w.n, theta)
-        for f in done:
-            f.result()
+    replay_kernel(
+        kind, consts, np.ascontiguousarray(w.x), np.ascontiguousarray(w.v),
+        w.force > hyper.force_threshold, w.force, params.init.astype(np.float64),
+        params.lower, params.upper, scale.astype(np.float64), params.adapt, mode_index,
+        np.array(task.cycle, dtype=np.int64), 1 if task.switching == "attractor" else 0,
+        float(task.switch_radius), float(hyper.force_threshold), float(hyper.epsilon),
+        float(hyper.h), float(hyper.step_factor), hyper.cost == "per-sample", int(initial_step),
+        logged, keep_info, theta_o, err_o, cost_o, mode_o, grad_o, S_o, info_o)
     return out
 
 
