@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import sys
 import time
 
 import numpy as np
@@ -48,22 +47,6 @@ def main() -> None:
         best = min(best, time.perf_counter() - t0)
         best_cpu = min(best_cpu, time.process_time() - c0)
     updates = r.t.size
-    # the same replay without its gate-off stretches in a second thread (one kernel pass),
-    # interleaved with it
-    module = sys.modules["dsreplay.adaptation.replay"]
-    split_at = module.SPLIT_UPDATES
-    seq, seq_cpu, both = np.inf, np.inf, np.inf
-    for _ in range(3):
-        module.SPLIT_UPDATES = 10**12
-        t0, c0 = time.perf_counter(), time.process_time()
-        replay(task, log, hyper, keep_info=True)
-        seq = min(seq, time.perf_counter() - t0)
-        seq_cpu = min(seq_cpu, time.process_time() - c0)
-        module.SPLIT_UPDATES = split_at
-        t0 = time.perf_counter()
-        replay(task, log, hyper, keep_info=True)
-        both = min(both, time.perf_counter() - t0)
-    best = min(best, both)
     # plain per-update numpy loop, on the first 2% of the updates, extrapolated
     n = 60_000
     short = Streams(log.t[:n], log.position[:n], log.wrench[:n], log.velocity[:n],  # type: ignore[index]
@@ -76,8 +59,6 @@ def main() -> None:
     print(f"replay (fast engine, incl. windows and PE information): {best:.3f} s wall, "
           f"{best_cpu:.3f} s CPU (target <= 0.5 s: {'OK' if best <= 0.5 else 'MISSED'}; load "
           f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
-    print(f"  in one kernel pass (no gate-off stretches beside it): {seq:.3f} s wall, "
-          f"{seq_cpu:.3f} s CPU -> the split {seq / best:.2f}x")
     print(f"plain per-update numpy loop (reference engine, extrapolated from "
           f"{rr.t.size:,} updates): {ref:.1f} s  -> speed-up {ref / best:.0f}x")
     # 100 configurations: epsilon x h x cost x force threshold, sharing the windows
