@@ -536,3 +536,21 @@ print("ok")
                           env={**os.environ, "DSREPLAY_AOT": "1", "XDG_CACHE_HOME": str(cache)},
                           timeout=120, check=False)
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]
+
+
+def test_a_build_after_a_load_that_found_none_is_loaded(extension: ModuleType) -> None:
+    """A process that looked for the extension before it was built (load() found none) finds
+    it once build() has made it: the missing one is not remembered."""
+    with aot._LOCK:
+        saved = aot._STATE.get("module")
+        aot._STATE["module"] = None  # as a load() before the build leaves it
+    try:
+        assert aot.load(respect_env=False) is None
+        on_disk = next(p for p in aot.candidates() if p.is_file())
+        before = on_disk.stat().st_mtime_ns
+        assert build(quiet=True) == on_disk
+        assert on_disk.stat().st_mtime_ns == before  # found, not compiled again
+        assert aot.load(respect_env=False) is not None
+    finally:
+        with aot._LOCK:
+            aot._STATE["module"] = saved

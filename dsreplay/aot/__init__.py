@@ -153,6 +153,14 @@ def _import(path: Path, st: str) -> ModuleType | None:
     return module
 
 
+def forget_missing() -> None:
+    """A :func:`load` that found no extension is forgotten (one was just built: the next
+    :func:`load` of this process imports it)."""
+    with _LOCK:
+        if "module" in _STATE and _STATE["module"] is None:
+            del _STATE["module"]
+
+
 def load(*, respect_env: bool = True) -> ModuleType | None:
     """The current compiled extension, imported (once), or None: none built for the current
     sources, or ``DSREPLAY_AOT=0`` (unless ``respect_env`` is False), or it does not import."""

@@ -32,6 +32,7 @@ from dsreplay.aot import (
     PREFIX,
     cache_dir,
     candidates,
+    forget_missing,
     load,
     module_name,
     stamp,
@@ -73,7 +74,9 @@ def target_dir() -> Path:
 
 
 def current() -> Path | None:
-    """The current extension's file, if it exists and imports."""
+    """The current extension's file, if it exists and imports (looked for afresh: one another
+    process built since this one's last :func:`load` counts)."""
+    forget_missing()
     if load(respect_env=False) is None:
         return None
     return next((p for p in candidates() if p.is_file()), None)
@@ -105,6 +108,7 @@ def build(*, force: bool = False, quiet: bool = False) -> Path | None:
             return None
         dest = out / built.name
         os.replace(built, dest)
+    forget_missing()
     for old in out.glob(PREFIX + "*"):
         if old != dest and old.is_file():
             old.unlink(missing_ok=True)
