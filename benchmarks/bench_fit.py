@@ -5,18 +5,19 @@ Issue 10's targets (quiet machine): the command with all outputs (results.json, 
 tables, recording.rrd, report.html) <= 3 s in MCAP / ROS 2 mcap and <= 4 s in ROS 1 /
 sqlite3, >= 50x the hand-written pipeline, peak RSS < 1.5 GB, recording <= 100 MB.
 
-Each fit is a subprocess (``python -m dsreplay fit LOG --out DIR``) timed from outside
-(wall clock, peak RSS of the child from ``wait4``); the stage breakdown comes from the
-``timing_s`` of the results.json it writes (startup = the interpreter and the command's
-imports until the fit begins, read = the log opened and its streams loaded, prepare = the
-streams validated, velocity, replay, analysis with the diagnostics, outputs; total = the
+Each fit is a subprocess (``python -m dsreplay fit LOG --out DIR``) timed from outside (wall
+clock, CPU, and the peak RSS of the child's own memory, ``_child.run_child``: not ``wait4``'s
+ru_maxrss, which carries this process's high-water mark into its children); the stage breakdown
+comes from the ``timing_s`` of the results.json it writes (startup = the interpreter and the
+command's imports until the fit begins, read = the log opened and its streams loaded, prepare =
+the streams validated, velocity, replay, analysis with the diagnostics, outputs; total = the
 process's age when results.json is written; "untimed" is total minus the stages). One warm-up
-fit on the 1-minute sample fills numba's cache first; ``dsreplay --help`` is timed too (best
-of three, issue 10's target 0.3 s). The hand-written pipeline (rosbags deserialising each message,
+fit on the 1-minute sample fills numba's cache first; ``dsreplay --help`` is timed too (best of
+three, issue 10's target 0.3 s). The hand-written pipeline (rosbags deserialising each message,
 filterpy's per-sample Kalman filter + RTS smoother, the law stepped in numpy) is timed on
-slices of the same log in this run and extrapolated to the hour; the ratio compares CPU
-seconds (the child's user + system time against the baseline's), which a loaded machine
-disturbs far less than wall time; the wall times are printed too.
+slices of the same log in this run and extrapolated to the hour; the ratio compares CPU seconds
+(the child's user + system time against the baseline's), which a loaded machine disturbs far
+less than wall time; the wall times are printed too.
 
     .venv/bin/python benchmarks/bench_fit.py [--format mcap --format ros1 ...]
         [--cache /tmp/dsreplay-bench] [--no-baseline] [--json out.json]
@@ -39,6 +40,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _child import run_child  # noqa: E402
 
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
 FORMATS = ("mcap", "ros2-mcap", "ros2-sqlite3", "ros1")
@@ -79,18 +82,13 @@ def run_fit(log: Path, out: Path, extra: list[str] | None = None) -> dict[str, A
     """``dsreplay fit`` in a subprocess: wall, peak RSS [MB], timing_s, output sizes [MB]."""
     cmd = [sys.executable, "-m", "dsreplay", "fit", str(log), "--out", str(out), "-q",
            *SETS, *(extra or [])]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _pid, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    err = proc.stderr.read().decode() if proc.stderr else ""
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err[-600:]}")
+    child = run_child(cmd, cwd=ROOT)
+    if child.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed ({child.returncode}): {child.stderr[-600:]}")
     res = json.loads((out / "results.json").read_text())
     sizes = {p.name: p.stat().st_size / 1e6 for p in out.iterdir() if p.is_file()}
-    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime,
-            "peak_mb": usage.ru_maxrss / 1024, "timing": res["timing_s"],
+    return {"wall": child.wall, "cpu": child.cpu, "peak_mb": child.peak_mb,
+            "peak_source": child.peak_source, "timing": res["timing_s"],
             "segments": len(res["segments"]), "sizes_mb": sizes}
 
 

@@ -9,14 +9,15 @@ programs still fit beside it.
 The logs are bench_replay.hour_log's signal family (an ellipse at ~0.15 m/s with noise, the
 human pressing 30 s of every 60 s; the same as bench_fit's hour), continued in time, written
 once per length and format under ``--cache``/memory/ (never into the repository). They are
-written piecewise (:data:`PIECE_S` of signal at a time straight into one MCAP writer or one
-ROS 1 bag writer), so the writer's own memory does not grow with the log. Each fit is a
-subprocess ``python -m dsreplay fit LOG --out DIR -q`` timed from outside: wall, CPU (user +
-system of the child) and peak RSS (``wait4``'s ru_maxrss). "Decoded arrays" is the size of
-the streams the fit works on (t, position, orientation, wrench, velocity: float64 on the
-pose clock), measured on a one-minute piece loaded by ``load_streams`` and scaled to the
-length; the ratio peak / decoded must not grow with the length (linear growth), and the
-growth from the shortest to the longest log is printed as MB per hour.
+written piecewise (:data:`PIECE_S` of signal at a time straight into one MCAP writer or one ROS
+1 bag writer), so the writer's own memory does not grow with the log. Each fit is a subprocess
+``python -m dsreplay fit LOG --out DIR -q`` timed from outside: wall, CPU (user + system of the
+child) and peak RSS (the child's own VmHWM, ``_child.run_child``; ``wait4``'s ru_maxrss would
+carry this process's high-water mark, the logs it wrote, into the child). "Decoded arrays" is
+the size of the streams the fit works on (t, position, orientation, wrench, velocity: float64
+on the pose clock), measured on a one-minute piece loaded by ``load_streams`` and scaled to the
+length; the ratio peak / decoded must not grow with the length (linear growth), and the growth
+from the shortest to the longest log is printed as MB per hour.
 
     .venv/bin/python benchmarks/bench_memory.py [--hours 1 --hours 2 ...] [--long]
         [--format mcap --format ros1] [--cache /tmp/dsreplay-bench] [--timeline]
@@ -31,7 +32,6 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import threading
@@ -44,6 +44,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _child import run_child  # noqa: E402
 
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
 RATE = 500.0
@@ -192,50 +195,35 @@ def run_fit(log: Path, out: Path, timeline: bool = False) -> dict[str, Any]:
     its VmRSS sampled every 10 ms)."""
     cmd = [sys.executable, "-m", "dsreplay", "fit", str(log), "--out", str(out),
            *([] if timeline else ["-q"]), *SETS]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     stage = ["start-up"]
     by_stage: dict[str, float] = {}
-    lines: list[str] = []
-    threads = []
-    if timeline:
-        def read_stderr() -> None:
-            assert proc.stderr is not None
-            for raw in proc.stderr:
-                line = raw.decode(errors="replace").strip()
-                lines.append(line)
-                if line.startswith("[") and "]" in line:
-                    stage[0] = line.split("]", 1)[1].strip() or stage[0]
 
-        def sample() -> None:
-            status = Path(f"/proc/{proc.pid}/status")
-            while True:
-                try:
-                    text = status.read_text()
-                except OSError:
-                    return
-                rss = next((int(x.split()[1]) for x in text.splitlines()
-                            if x.startswith("VmRSS:")), None)
-                if rss is None:  # a zombie: the child has exited
-                    return
-                by_stage[stage[0]] = max(by_stage.get(stage[0], 0.0), rss / 1024)
-                time.sleep(0.01)
+    def on_line(line: str) -> None:
+        if line.startswith("[") and "]" in line:
+            stage[0] = line.split("]", 1)[1].strip() or stage[0]
 
-        threads = [threading.Thread(target=f, daemon=True) for f in (read_stderr, sample)]
-        for th in threads:
-            th.start()
-    _pid, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    for th in threads:
-        th.join(1.0)
-    err = "\n".join(lines) if timeline else (proc.stderr.read().decode()
-                                             if proc.stderr else "")
-    if os.waitstatus_to_exitcode(status):
-        raise SystemExit(f"{' '.join(cmd)} failed: {err[-600:]}")
+    def sample(pid: int, done: threading.Event) -> None:
+        status = Path(f"/proc/{pid}/status")
+        while not done.is_set():
+            try:
+                text = status.read_text()
+            except OSError:
+                return
+            rss = next((int(x.split()[1]) for x in text.splitlines()
+                        if x.startswith("VmRSS:")), None)
+            if rss is None:  # a zombie: the child has exited
+                return
+            by_stage[stage[0]] = max(by_stage.get(stage[0], 0.0), rss / 1024)
+            done.wait(0.01)
+
+    child = run_child(cmd, cwd=ROOT, on_stderr=on_line if timeline else None,
+                      on_start=sample if timeline else None)
+    if child.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed: {child.stderr[-600:]}")
     res = json.loads((out / "results.json").read_text())
     sizes = sum(p.stat().st_size for p in out.iterdir() if p.is_file()) / 1e6
-    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime,
-            "peak_mb": usage.ru_maxrss / 1024, "timing": res["timing_s"],
+    return {"wall": child.wall, "cpu": child.cpu, "peak_mb": child.peak_mb,
+            "peak_source": child.peak_source, "timing": res["timing_s"],
             "segments": len(res["segments"]), "outputs_mb": sizes, "peak_by_stage": by_stage}
 
 

@@ -35,7 +35,6 @@ import contextlib
 import json
 import os
 import resource
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -44,6 +43,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _child import run_child  # noqa: E402
 
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
 FORMATS = ("mcap", "ros2-mcap", "ros1", "ros2-sqlite3")
@@ -170,14 +171,11 @@ def run(path: Path, decoder: str = "auto", container: str = "bulk",
     if fit_stage:  # as the command line sets them (dsreplay/cli/__init__.py)
         env.setdefault("OPENBLAS_NUM_THREADS", "1")
         env.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    _pid, status, usage = os.wait4(proc.pid, 0)
-    out = proc.stdout.read().decode() if proc.stdout else ""
-    if os.waitstatus_to_exitcode(status):
-        err = proc.stderr.read().decode() if proc.stderr else ""
-        raise SystemExit(f"{path}: the read failed:\n{err[-2000:]}")
-    r: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
-    r["peak_mb"] = usage.ru_maxrss / 1024
+    child = run_child(cmd, capture_stdout=True, env=env)  # the child's own peak (_child.py)
+    if child.returncode:
+        raise SystemExit(f"{path}: the read failed:\n{child.stderr[-2000:]}")
+    r: dict[str, Any] = json.loads(child.stdout.strip().splitlines()[-1])
+    r["peak_mb"] = child.peak_mb
     return r
 
 
