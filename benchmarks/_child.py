@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -121,3 +122,23 @@ def run_child(cmd: list[str], *, capture_stdout: bool = False, on_stderr: Any = 
     return Child(proc.returncode, wall, usage.ru_utime + usage.ru_stime, peak_kb / 1024, source,
                  b"".join(out_chunks).decode(errors="replace"), "".join(err_lines),
                  usage.ru_minflt)
+
+
+#: The fresh memory :func:`first_touch_ms_per_mb` touches [MiB].
+PROBE_MB = 256
+
+
+def first_touch_ms_per_mb() -> float:
+    """Milliseconds per MiB a new process takes to write memory it has just allocated (numpy's
+    ``np.ones`` of :data:`PROBE_MB`), the cost of a page's first touch on this machine now.
+
+    On a virtual machine whose balloon reports free pages to the host (virtio_balloon's free
+    page reporting, as on this project's VM), a page the guest freed is given back to the host
+    and costs a host fault when touched again: here 1-3 ms per MiB against 0.2 when the memory
+    is warm, so a fit that touches 0.9 GB spends from 0.2 to over 2 s on it alone, run to run.
+    Printed beside the timings so that a slow run can be told from slow code."""
+    code = ("import time, numpy as np; t = time.perf_counter(); "
+            f"a = np.ones({PROBE_MB} * 2**20 // 8); print(time.perf_counter() - t)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    return float(proc.stdout.strip()) * 1000.0 / PROBE_MB

@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _child import run_child  # noqa: E402
+from _child import first_touch_ms_per_mb, run_child  # noqa: E402
 
 POSE, WRENCH = "/lwr/ee_pose", "/lwr/ft_sensor"
 FORMATS = ("mcap", "ros2-mcap", "ros2-sqlite3", "ros1")
@@ -189,7 +189,9 @@ def main() -> None:
     formats = args.format or list(FORMATS)
     args.cache.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()[0]
-    report: dict[str, Any] = {"cpus": os.cpu_count(), "load_start": load0}
+    touch0 = first_touch_ms_per_mb()
+    report: dict[str, Any] = {"cpus": os.cpu_count(), "load_start": load0,
+                              "first_touch_ms_per_mb_start": touch0}
     with tempfile.TemporaryDirectory(prefix="bench_fit_") as tmp:
         small = run_fit(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "warm")  # numba cache
         small = run_fits(ROOT / "datasets" / "polishing.mcap", Path(tmp) / "small",
@@ -231,8 +233,11 @@ def main() -> None:
                       f"single-threaded: its CPU is its wall) {base['total'] / r['wall']:.0f}x")
             sys.stdout.flush()
     report["load_end"] = os.getloadavg()[0]
+    report["first_touch_ms_per_mb_end"] = touch1 = first_touch_ms_per_mb()
     print(f"(load average {load0:.1f} at the start, {report['load_end']:.1f} at the end, on "
-          f"{report['cpus']} CPUs; the targets are for a quiet machine)")
+          f"{report['cpus']} CPUs; the targets are for a quiet machine; a fresh page's first "
+          f"touch {touch0:.2f} ms/MB at the start, {touch1:.2f} at the end, 0.2-0.3 when the "
+          "machine's memory is warm: _child.first_touch_ms_per_mb)")
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))
 

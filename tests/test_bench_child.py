@@ -65,3 +65,13 @@ def test_output_and_exit_code_come_back() -> None:
         print(c.returncode, c.stdout.strip(), "|".join(lines), c.stderr.split())
     """)
     assert out.split(None, 3)[:3] == ["3", "out", "e1|e2"], out
+
+
+def test_the_first_touch_probe_gives_a_cost_per_megabyte() -> None:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from _child import first_touch_ms_per_mb
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    cost = first_touch_ms_per_mb()
+    assert 0.0 < cost < 100.0  # 256 MiB touched in 0-25 s: a number, in ms per MiB
