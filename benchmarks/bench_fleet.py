@@ -119,6 +119,7 @@ def main() -> None:
                   flush=True)
         if not args.no_compare:
             _plugin_ab(logs[:30], Path(tmp), run_fleet, fleet_job, FleetOptions(report=False))
+            _sweep_ab(args.workers)
         if not args.no_cli:
             print("as a user runs it (dsreplay fit FOLDER --no-report -q ...):")
             base = [sys.executable, "-m", "dsreplay", "fit", str(logs[0].parent),
@@ -194,6 +195,45 @@ def _plugin_ab(logs: list[Path], tmp: Path, run_fleet: Any, job: Any, opts: Any,
                       f"{u1 - u0 + s1 - s0:5.2f} s CPU (user {u1 - u0:.2f}, system "
                       f"{s1 - s0:.2f}; {(u1 - u0 + s1 - s0) / len(logs) * 1e3:.0f} ms a log), "
                       f"{f1 - f0:,} page faults", flush=True)
+
+
+def _sweep_ab(workers: int, repeat: int = 3) -> None:
+    """A sweep on a ``LocalCluster`` of ``workers``, the worker plugin off and on in turn
+    (``run_sweep(tune=...)``): wall and the workers' CPU (user + system) and page faults."""
+    from bench_outputs import synthetic_log
+    from dask.distributed import Client, LocalCluster
+
+    from dsreplay.adaptation import Hyperparameters
+    from dsreplay.ds import make_task
+    from dsreplay.outputs.sweep import run_sweep
+
+    def usage() -> tuple[float, int]:
+        me = resource.getrusage(resource.RUSAGE_SELF)
+        return me.ru_utime + me.ru_stime, me.ru_minflt
+
+    task, log = make_task("polishing"), synthetic_log(600.0)
+    grid = {"adaptation.epsilon": [0.1, 0.5, 1.0, 2.0], "adaptation.samples": [10, 40],
+            "adaptation.window": [2.5, 5.0]}
+    print(f"a sweep of a 10-minute log, 16 configurations, on a LocalCluster of {workers} "
+          "workers, the worker plugin off / on in turn:")
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        run_sweep(task, log, Hyperparameters(), {"adaptation.epsilon": [1.0]},
+                  executor="dask", scheduler=client)  # the workers' imports, untimed
+        for _ in range(repeat):
+            for tune in (False, True):
+                before = client.run(usage)
+                t0 = time.perf_counter()
+                df = run_sweep(task, log, Hyperparameters(), grid, executor="dask",
+                               scheduler=client, tune=tune)
+                wall = time.perf_counter() - t0
+                after = client.run(usage)
+                cpu = sum(after[w][0] - before[w][0] for w in after)
+                faults = sum(after[w][1] - before[w][1] for w in after)
+                ok = int((df["status"] == "ok").sum())
+                print(f"{'plugin ' + ('on' if tune else 'off'):>40}: {wall:6.1f} s wall, "
+                      f"{cpu:5.2f} s CPU of the workers, {faults:,} page faults "
+                      f"({ok} of {len(df)} ok)", flush=True)
 
 
 def _own_cpu() -> float:

@@ -122,6 +122,37 @@ def test_dask_cluster_matches_local(polishing_log: KinematicLog,
     assert df["pareto"].tolist() == local_sweep["pareto"].tolist()
 
 
+def _profiler(dask_worker: Any) -> list[bool]:
+    return [pc.is_running() for name, pc in dask_worker.periodic_callbacks.items()
+            if name in ("profile", "profile-cycle")]
+
+
+def test_dask_sweep_tunes_the_workers_while_it_runs(polishing_log: KinematicLog) -> None:
+    """A sweep on a cluster has the fleet's worker plugin for its runs (each worker's
+    profiler paused, as for a fleet), and leaves the cluster as it found it; ``tune=False``
+    leaves the workers alone."""
+    distributed = pytest.importorskip("dask.distributed")
+    task = make_task("polishing")
+    grid = {"adaptation.epsilon": [1.0, 3.0], "adaptation.samples": [10]}
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as watcher:
+        assert all(v == [True, True] for v in watcher.run(_profiler).values())
+        for tune, running in ((True, False), (False, True)):
+            seen: list[list[bool]] = []
+
+            def progress(_d: int, _n: int) -> None:
+                if not seen:  # the first chunk back: the sweep still holds the workers
+                    seen.extend(watcher.run(_profiler).values())
+
+            df = run_sweep(task, polishing_log.streams, Hyperparameters(), grid,
+                           executor="dask", scheduler=cluster.scheduler_address,
+                           progress=progress, ground_truth=polishing_log.truth, tune=tune)
+            assert (df["status"] == "ok").all()
+            assert len(seen) == 2 and all(v == [running, running] for v in seen), (tune, seen)
+            assert all(v == [True, True] for v in watcher.run(_profiler).values())
+
+
 browser = pytest.fixture(scope="module")(browser_context)  # shared with test_html
 
 

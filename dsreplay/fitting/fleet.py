@@ -21,7 +21,7 @@ import tempfile
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -178,28 +178,19 @@ def run_fleet(paths: Sequence[Path], out_root: str | Path, job: Job,
         from dask.distributed import as_completed as dask_completed
 
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler)  # type: ignore[no-untyped-call]
-        plugin = None
         try:
-            if tune:  # every worker (and any that joins later), before the first log
-                name = f"{PLUGIN_NAME}-{uuid.uuid4().hex[:12]}"  # one per run: see tune_worker
-                with contextlib.suppress(Exception):  # best effort: the logs run without it
-                    client.register_plugin(  # type: ignore[no-untyped-call]
-                        worker_plugin(job, opts, warm=warm), name=name)
-                    plugin = name
-            futures = [client.submit(json_job, job, log, out, opts,
-                                     key=f"dsreplay-fit-{i}-{out}", pure=False)
-                       for i, (log, out) in enumerate(todo)]
-            index = {f.key: i for i, f in enumerate(futures)}
-            for fut in dask_completed(futures):  # type: ignore[no-untyped-call]
-                i = index[fut.key]
-                try:
-                    collect(i, json.loads(fut.result()))
-                except Exception as err:  # a worker died: the log is reported, not fatal
-                    collect(i, _failure(todo[i], err))
+            with tuned_workers(client, job, opts, warm=warm, tune=tune):
+                futures = [client.submit(json_job, job, log, out, opts,
+                                         key=f"dsreplay-fit-{i}-{out}", pure=False)
+                           for i, (log, out) in enumerate(todo)]
+                index = {f.key: i for i, f in enumerate(futures)}
+                for fut in dask_completed(futures):  # type: ignore[no-untyped-call]
+                    i = index[fut.key]
+                    try:
+                        collect(i, json.loads(fut.result()))
+                    except Exception as err:  # a worker died: the log is reported, not fatal
+                        collect(i, _failure(todo[i], err))
         finally:
-            if plugin is not None:  # the workers' profiler back on (a shared cluster's)
-                with contextlib.suppress(Exception):
-                    client.unregister_worker_plugin(plugin)  # type: ignore[no-untyped-call]
             if not isinstance(scheduler, Client):
                 client.close()  # type: ignore[no-untyped-call]
     elif executor == "local":
@@ -314,9 +305,33 @@ def malloc_thresholds(mmap_threshold: int, trim_threshold: int, *, arenas: int =
     return ok and (arenas <= 0 or bool(mallopt(M_ARENA_MAX, arenas)))
 
 
-def worker_plugin(job: Job, options: FleetOptions | None = None, *, warm: bool = False
-                  ) -> Any:
-    """A Dask ``WorkerPlugin`` for a fleet run, on each worker (and any that joins later):
+@contextlib.contextmanager
+def tuned_workers(client: Any, job: Job | None = None, options: FleetOptions | None = None,
+                  *, warm: bool = False, tune: bool = True) -> Iterator[str | None]:
+    """:func:`worker_plugin` registered on ``client``'s cluster for the ``with`` block (every
+    worker, and any that joins meanwhile) under a name of its own (:data:`PLUGIN_NAME` and a
+    random suffix: two runs on one cluster do not remove each other's), then unregistered:
+    the workers' profilers run again and their thresholds are Dask's (a shared cluster is
+    left as found). Yields the name, or None when ``tune`` is False or the registration failed
+    (best effort: the work runs without it)."""
+    name: str | None = None
+    if tune:
+        candidate = f"{PLUGIN_NAME}-{uuid.uuid4().hex[:12]}"
+        with contextlib.suppress(Exception):
+            client.register_plugin(worker_plugin(job, options, warm=warm), name=candidate)
+            name = candidate
+    try:
+        yield name
+    finally:
+        if name is not None:
+            with contextlib.suppress(Exception):
+                client.unregister_worker_plugin(name)
+
+
+def worker_plugin(job: Job | None = None, options: FleetOptions | None = None, *,
+                  warm: bool = False) -> Any:
+    """A Dask ``WorkerPlugin`` for a fleet run or a sweep (``job`` None: nothing to warm), on
+    each worker (and any that joins later):
 
     - its statistical profiler paused (``distributed.worker.profile``: it samples the running
       task's stack every 10 ms);
@@ -330,6 +345,9 @@ def worker_plugin(job: Job, options: FleetOptions | None = None, *, warm: bool =
 
     On removal the profiler runs again and the thresholds are Dask's again."""
     from distributed.diagnostics.plugin import WorkerPlugin
+
+    if warm and job is None:
+        raise ValueError("worker_plugin(warm=True) needs the job to warm the workers with")
 
     class FleetPlugin(WorkerPlugin):  # type: ignore[misc]
         idempotent = False
@@ -345,7 +363,7 @@ def worker_plugin(job: Job, options: FleetOptions | None = None, *, warm: bool =
             import asyncio
 
             tune_worker(worker)
-            if self.warm:
+            if self.warm and self.job is not None:
                 loop = asyncio.get_running_loop()
                 self.seconds = await loop.run_in_executor(None, warm_worker, self.job,
                                                           self.options)
@@ -466,5 +484,5 @@ def dataset_rows(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 __all__ = ["PLUGIN_NAME", "FleetOptions", "FleetResult", "dataset_rows", "expand_logs",
-           "folder_names", "is_fleet", "json_job", "run_fleet", "warm_log", "warm_worker",
-           "worker_plugin"]
+           "folder_names", "is_fleet", "json_job", "run_fleet", "tuned_workers", "warm_log",
+           "warm_worker", "worker_plugin"]

@@ -300,7 +300,7 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
               analysis_config: AnalysisConfig | None = None, executor: Executor = "local",
               scheduler: Any = None, workers: int = 2, progress: Progress | None = None, *,
               ground_truth: Mapping[str, Any] | None = None, seed: int = 0,
-              baseline: bool = False) -> pd.DataFrame:
+              baseline: bool = False, tune: bool = True) -> pd.DataFrame:
     """Replay and analyse ``streams`` for every configuration of the sweep.
 
     Args:
@@ -317,6 +317,9 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
             ``ground_truth``) for the final error; without it the batch estimates are used.
         baseline: also run ``base_hyper`` itself (the log's own hyper-parameters), as the last
             row with ``source = "baseline"``: the reference the comparison page colours by.
+        tune: (Dask) the fleet's worker plugin on the cluster for the sweep
+            (:func:`dsreplay.fitting.fleet.tuned_workers`: each worker's profiler paused and
+            its malloc thresholds set while the sweep runs, then restored).
 
     Returns:
         One row per configuration: ``config_id``, ``source`` ("grid" or "random"), the swept
@@ -354,14 +357,17 @@ def run_sweep(task: Task, streams: Streams, base_hyper: Hyperparameters,
         client = (scheduler if isinstance(scheduler, Client) else Client(scheduler)  # type: ignore[no-untyped-call]
                   if scheduler else  # H6: a cluster dsreplay starts is local, no dashboard
                   Client(host="127.0.0.1", dashboard_address=None))  # type: ignore[no-untyped-call]
+        from dsreplay.fitting.fleet import tuned_workers
+
         try:
             reference, source = ref()  # first: the runs judge convergence against it
-            data = client.scatter([task, streams, base_hyper, run_cfg],  # type: ignore[no-untyped-call]
-                                  broadcast=True)
-            futures = [client.submit(_run_chunk, *data, ch, reference, pure=False)
-                       for ch in chunks]
-            for fut in dask_completed(futures):  # type: ignore[no-untyped-call]
-                collect(fut.result())
+            with tuned_workers(client, tune=tune):
+                data = client.scatter([task, streams, base_hyper, run_cfg],  # type: ignore[no-untyped-call]
+                                      broadcast=True)
+                futures = [client.submit(_run_chunk, *data, ch, reference, pure=False)
+                           for ch in chunks]
+                for fut in dask_completed(futures):  # type: ignore[no-untyped-call]
+                    collect(fut.result())
         finally:
             if client is not scheduler:
                 client.close()  # type: ignore[no-untyped-call]
