@@ -141,7 +141,7 @@ def test_dask_sweep_tunes_the_workers_while_it_runs(polishing_log: KinematicLog)
         for tune, running in ((True, False), (False, True)):
             seen: list[list[bool]] = []
 
-            def progress(_d: int, _n: int) -> None:
+            def progress(_d: int, _n: int, seen: list[list[bool]] = seen) -> None:
                 if not seen:  # the first chunk back: the sweep still holds the workers
                     seen.extend(watcher.run(_profiler).values())
 
