@@ -34,6 +34,7 @@ def test_a_resolved_decay_gives_its_rate(seed: int) -> None:
     for i, r in enumerate(out):
         assert r["observed_rate"] == pytest.approx(rates[i], rel=0.05)
         assert r["ratio"] == pytest.approx(rates[i] / (0.1 * (i + 1)), rel=0.05)
+        assert r["observed_note"] is None  # both numbers there: nothing to explain
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -44,6 +45,7 @@ def test_a_deviation_within_theta_stars_uncertainty_is_not_identified(seed: int)
     G, t, dev = _deviation(np.full(q, 0.5 * RESOLVED * 1e-3), np.full(q, 0.2), 2e-4, seed)
     out = direction_rates(G, ["p0", "p1", "p2"], t, dev, 0.1, half)
     assert all(r["observed_rate"] is None and r["ratio"] is None for r in out)
+    assert all(r["observed_note"].startswith("not identified") for r in out)
     assert [r["predicted_rate"] for r in out] == pytest.approx([0.1, 0.2, 0.3])
     # without the half-widths (as before): numbers, whatever the noise made of them
     plain = direction_rates(G, ["p0", "p1", "p2"], t, dev, 0.1)
@@ -56,3 +58,20 @@ def test_only_the_unresolved_direction_is_dropped() -> None:
     out = direction_rates(G, ["p0", "p1"], t, dev, 0.1, np.full(2, 1e-3))
     assert out[0]["observed_rate"] is None and out[0]["ratio"] is None
     assert out[1]["observed_rate"] == pytest.approx(0.15, rel=0.05)
+
+
+def test_each_missing_rate_says_why() -> None:
+    """The note names the cause: no updates, a deviation that does not decay (nothing between
+    80 % and 5 % of its start), a direction with no predicted rate."""
+    G, t, dev = _deviation(np.array([0.2, 0.2]), np.array([0.15, 0.15]), 1e-6, 3)
+    none = direction_rates(G, ["p0", "p1"], t[:0], dev[:0], 0.1, np.full(2, 1e-3))
+    assert [r["observed_note"] for r in none] == ["no updates in the segment"] * 2
+    flat = direction_rates(G, ["p0", "p1"], t, np.tile(dev[:1], (t.size, 1)), 0.1,
+                           np.full(2, 1e-3))
+    assert all(r["observed_rate"] is None for r in flat)
+    assert all(r["observed_note"].startswith("no decay to fit") for r in flat)
+    flat_g = np.diag([0.0, 1.0])  # one direction not excited at all
+    zero = direction_rates(flat_g, ["p0", "p1"], t, dev, 0.1, np.full(2, 1e-3))
+    assert zero[0]["predicted_rate"] == 0.0 and zero[0]["ratio"] is None
+    assert zero[0]["observed_note"].startswith("no predicted rate")
+    assert zero[1]["observed_note"] is None

@@ -276,7 +276,8 @@ def direction_rates(G: FloatArray, names: list[str], t: FloatArray, dev: FloatAr
     """Eq. 12 per eigen-direction of ``G``: the predicted rate ``rate_scale * lambda_i`` and
     the observed decay rate of the deviation ``dev`` (U, q) = u(t) - u* projected on it.
 
-    ``ratio`` = observed / predicted (None where either is missing). ``half_width`` (q,):
+    ``ratio`` = observed / predicted (None where either is missing; ``observed_note`` says
+    why, and is None where both are there). ``half_width`` (q,):
     Theta*'s 95 % half-widths in u; the observed rate (and the ratio) is None, not
     identified, in a direction whose deviation at the start is within :data:`RESOLVED`
     times Theta*'s half-width along it (sqrt(sum_j V_ji^2 h_j^2)): the deviation then decays
@@ -297,5 +298,24 @@ def direction_rates(G: FloatArray, names: list[str], t: FloatArray, dev: FloatAr
                else None)
         ratio = obs / pred if obs is not None and pred > 0 else None
         out.append({"label": direction_label(V[:, i], names), "eigenvalue": float(w[i]),
-                    "predicted_rate": pred, "observed_rate": obs, "ratio": ratio})
+                    "predicted_rate": pred, "observed_rate": obs, "ratio": ratio,
+                    "observed_note": _unobserved_note(proj, i, resolved[i], obs, pred)})
     return out
+
+
+def _unobserved_note(proj: FloatArray, i: int, resolved: bool, obs: float | None,
+                     pred: float) -> str | None:
+    """Why a direction of :func:`direction_rates` has no observed rate or no ratio (None:
+    both are there)."""
+    if not proj.shape[0]:
+        return "no updates in the segment"
+    if not resolved:
+        return (f"not identified: the deviation from Theta* at the start "
+                f"({float(proj[0, i]):.3g}) is within {RESOLVED:g}x Theta*'s 95 % half-width "
+                "along this direction; its decay is the estimate's noise")
+    if obs is None:
+        return ("no decay to fit: fewer than 5 updates with the deviation between 80 % and "
+                "5 % of its value at the start")
+    if pred <= 0.0:
+        return "no predicted rate: the direction is not excited (eigenvalue <= 0), no ratio"
+    return None

@@ -164,6 +164,8 @@ class Rate(Record):
     predicted_rate: Num = opt("[1/s]")
     observed_rate: Num = opt("[1/s]")
     ratio: Num = opt()
+    observed_note: str | None = opt("why observed_rate or ratio is null (null when both are "
+                                    "given)")
 
 
 @dataclass(frozen=True, kw_only=True)
