@@ -91,9 +91,8 @@ def test_kill_9_leaves_the_old_or_the_new_set(small_log: Path, tmp_path: Path) -
     assert seen  # the loop ran
     again = _run("fit", str(small_log), "--out", str(out), "-q", "--no-report")
     assert again.returncode == 0, again.stderr
-    leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".res.")
-                 and not p.name.endswith(".lock")]
-    assert leftovers == []  # a killed run's staging folder is gone after the next run
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".res.")]
+    assert leftovers == []  # a killed run's staging folder and lock are gone after the next
 
 
 def test_two_fits_into_one_out_the_second_is_refused(small_log: Path, long_log: Path,

@@ -120,20 +120,8 @@ class OutputFolder:
         if not create_parent and not parent.is_dir():
             raise OutputError(f"{option} {raw}: its folder {parent} does not exist; create it "
                               "first (mkdir -p) or give another path")
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            self._lock_fd = os.open(parent / f".{self.path.name}.lock",
-                                    os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as err:
-            raise OutputError(f"{option} {raw}: cannot write there ({err.strerror})") from None
-        import fcntl
-
-        try:
-            fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(self._lock_fd)
-            raise OutputError(f"{option} {raw}: another dsreplay is writing there now; wait "
-                              "for it or give another folder") from None
+        self._lock_path = parent / f".{self.path.name}.lock"
+        self._lock_fd = self._lock(raw)
         self._cleanup_leftovers()
         tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
         self.stage = parent / f".{self.path.name}.new-{tag}"
@@ -147,7 +135,40 @@ class OutputFolder:
             self.release()
             raise OutputError(f"{option} {raw}: cannot write there ({err.strerror})") from None
         self.committed = False
-        self._finalizer = weakref.finalize(self, _abandon, self.stage, self._lock_fd)
+        self._finalizer = weakref.finalize(self, _abandon, self.stage, self._lock_fd,
+                                           self._lock_path)
+
+    def _lock(self, raw: str) -> int:
+        """The folder's lock (``.NAME.lock`` beside it, flock'ed; the file is removed when the
+        lock is let go, :func:`_unlock`): its descriptor. A file another run removed between
+        this one's open and its lock is no lock: opened again."""
+        import fcntl
+
+        parent = self.path.parent
+        for _ in range(100):
+            try:
+                parent.mkdir(parents=True, exist_ok=True)
+                fd = os.open(self._lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as err:
+                raise OutputError(f"{self.option} {raw}: cannot write there "
+                                  f"({err.strerror})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                raise OutputError(f"{self.option} {raw}: another dsreplay is writing there "
+                                  "now; wait for it or give another folder") from None
+            held = os.fstat(fd)
+            try:
+                named = os.stat(self._lock_path)
+            except OSError:
+                named = None
+            if named is not None and (named.st_ino, named.st_dev) == (held.st_ino,
+                                                                        held.st_dev):
+                return fd
+            os.close(fd)  # the run before removed it as this one opened it: again
+        raise OutputError(f"{self.option} {raw}: its lock file {self._lock_path} keeps "
+                          "changing; is another program removing it?")
 
     def _cleanup_leftovers(self) -> None:
         parent, name = self.path.parent, self.path.name
@@ -190,8 +211,7 @@ class OutputFolder:
         if fin is not None:
             fin()
         else:
-            with contextlib.suppress(OSError):
-                os.close(self._lock_fd)
+            _unlock(self._lock_fd, self._lock_path)
 
     def __enter__(self) -> Path:
         return self.stage
@@ -203,8 +223,18 @@ class OutputFolder:
             self.release()
 
 
-def _abandon(stage: Path, lock_fd: int) -> None:
+def _abandon(stage: Path, lock_fd: int, lock_path: Path | None = None) -> None:
     if stage.exists():
         shutil.rmtree(stage, ignore_errors=True)
+    _unlock(lock_fd, lock_path)
+
+
+def _unlock(lock_fd: int, lock_path: Path | None) -> None:
+    """Let the folder's lock go: its file removed while still held (a run that opened it
+    meanwhile finds it gone once it holds it, and opens a new one: OutputFolder._lock), then
+    closed."""
+    if lock_path is not None:
+        with contextlib.suppress(OSError):
+            os.unlink(lock_path)
     with contextlib.suppress(OSError):
         os.close(lock_fd)
