@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest_readers import FORMATS, log_path, robot_topics
-from test_read_sqlite import SCHEMA
+from test_read_sqlite import SCHEMA, messages_table
 from test_read_sqlite import T0 as SQL_T0
 
 from dsreplay.readers import ReadRequest, layouts, open_log, sqlitepages
@@ -281,22 +281,8 @@ def test_the_compiled_leaf_parse_is_numpys(tmp_path: Path, page_size: int,
     and the rows SQLite itself returns."""
     monkeypatch.setattr(sqlitepages, "BATCH_PAGES", 3)
     path = tmp_path / "t.db3"
-    db = sqlite3.connect(path)
-    db.execute(f"PRAGMA page_size={page_size}")
-    db.execute(SCHEMA)
-    rng = np.random.default_rng(page_size)
-    sizes = [0, 1, 84, 200, page_size - 40, page_size, 3 * page_size + 7, 20_000]
-    for i in range(1500):
-        n = sizes[i % len(sizes)] if i % 7 == 0 else int(rng.integers(0, 300))
-        tid = [0, 1, 2, 200, 40_000, -3, 2**40, -(2**50)][i % 8]
-        ts = int([i, -i, 2**40 + i, 2**62 + i, SQL_T0 * 1e9 + i, 70_000 + i, -(2**62)][i % 7])
-        db.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (?, ?, ?)",
-                   (tid, ts, rng.bytes(n)))
-    db.execute("DELETE FROM messages WHERE id % 11 = 0")
-    db.commit()
-    want = [(t, ts, bytes(d)) for t, ts, d in
-            db.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY rowid")]
-    db.close()
+    want = messages_table(path, page_size, [0, 1, 2, 200, 40_000, -3, 2**40, -(2**50)],
+                          [0, 0, 2**40, 2**62, int(SQL_T0 * 1e9), 70_000, -(2**62)])
     with cells(True):
         fast = _batches(path)
         assert TOOK and all(x == 1 for x in TOOK)  # every batch parsed by the kernel

@@ -78,13 +78,12 @@ def _rows_by_pages(path: Path) -> list[tuple[int, int, bytes]]:
         os.close(fd)
 
 
-@pytest.mark.parametrize("page_size", [512, 4096, 65536])
-def test_pages_return_what_sqlite_returns(tmp_path: Path, page_size: int,
-                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    """Payloads from empty to several pages long (overflow chains), topic ids and times of
-    every integer width, rows deleted and re-inserted: the rows SQLite itself returns."""
-    monkeypatch.setattr(sqlitepages, "BATCH_PAGES", 3)  # many batches, the worker thread
-    path = tmp_path / "t.db3"
+def messages_table(path: Path, page_size: int, topics: list[int], times: list[int]
+                   ) -> list[tuple[int, int, bytes]]:
+    """A rosbag2 messages table at ``path`` (pages of ``page_size``): 1500 rows, payloads from
+    empty to several pages long (overflow chains), topic ids from ``topics`` and times
+    ``times[k] +- i`` in turn (every integer width, as given), every 11th row deleted; the
+    rows SQLite itself returns, in rowid order."""
     db = sqlite3.connect(path)
     db.execute(f"PRAGMA page_size={page_size}")
     db.execute(SCHEMA)
@@ -92,15 +91,27 @@ def test_pages_return_what_sqlite_returns(tmp_path: Path, page_size: int,
     sizes = [0, 1, 84, 200, page_size - 40, page_size, 3 * page_size + 7, 20_000]
     for i in range(1500):
         n = sizes[i % len(sizes)] if i % 7 == 0 else int(rng.integers(0, 300))
-        tid = [0, 1, 2, 200, 40_000, -3][i % 6]
-        ts = int([i, -i, 2**40 + i, 2**62 + i, T0 * 1e9 + i, 70_000 + i][i % 6])
+        k = i % len(times)
+        ts = times[k] - i if k == 1 else times[k] + i  # the second: counting down (negative)
         db.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (?, ?, ?)",
-                   (tid, ts, rng.bytes(n)))
+                   (topics[i % len(topics)], ts, rng.bytes(n)))
     db.execute("DELETE FROM messages WHERE id % 11 = 0")
     db.commit()
     want = [(t, ts, bytes(d)) for t, ts, d in
             db.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY rowid")]
     db.close()
+    return want
+
+
+@pytest.mark.parametrize("page_size", [512, 4096, 65536])
+def test_pages_return_what_sqlite_returns(tmp_path: Path, page_size: int,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """Payloads from empty to several pages long (overflow chains), topic ids and times of
+    every integer width, rows deleted and re-inserted: the rows SQLite itself returns."""
+    monkeypatch.setattr(sqlitepages, "BATCH_PAGES", 3)  # many batches, the worker thread
+    path = tmp_path / "t.db3"
+    want = messages_table(path, page_size, [0, 1, 2, 200, 40_000, -3],
+                          [0, 0, 2**40, 2**62, int(T0 * 1e9), 70_000])
     assert _rows_by_pages(path) == want
 
 

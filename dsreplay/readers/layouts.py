@@ -219,6 +219,17 @@ _LITTLE = sys.byteorder == "little"
 """The kernel copies the float fields as bytes: little-endian hosts only."""
 
 
+def _frame_text(raw: bytes, frame_len: int, cdr: bool) -> str | None:
+    """The header's frame_id from its ``frame_len`` bytes (CDR: followed by its NUL, which
+    ``raw`` holds), or None where they are no UTF-8 string so terminated."""
+    if cdr and raw[-1:] != b"\x00":
+        return None
+    try:
+        return raw[:frame_len].decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+
+
 def _decode_compiled(piece: RawPiece, ft: FixedType, cdr: bool, frame_len: int, size: int,
                      values_out: FloatArray | None, stamp_out: I64Array | None
                      ) -> Bulk | None:
@@ -226,13 +237,11 @@ def _decode_compiled(piece: RawPiece, ft: FixedType, cdr: bool, frame_len: int, 
     first = piece.payload(0)
     frame_id = ""
     if ft.stamped and (frame_len or cdr):
-        raw = first[16 : 16 + frame_len + (1 if cdr else 0)]
-        if cdr and raw[-1:] != b"\x00":
+        found = _frame_text(bytes(first[16 : 16 + frame_len + (1 if cdr else 0)]),
+                            frame_len, cdr)
+        if found is None:
             return None
-        try:
-            frame_id = raw[:frame_len].decode("utf-8")
-        except UnicodeDecodeError:
-            return None
+        frame_id = found
     n = piece.n
     values = np.empty((n, ft.nfloat)) if values_out is None else values_out
     stamps = (np.empty(n, dtype=np.int64) if stamp_out is None else stamp_out) if ft.stamped \
@@ -305,13 +314,10 @@ def _decode_numpy(piece: RawPiece, ft: FixedType, encoding: str, cdr: bool, fram
         if int(rec["strlen"][0]) != n0:
             return None
         if frame_len or cdr:
-            raw = rec["frame"][0].tobytes()
-            if cdr and raw[-1:] != b"\x00":
+            found = _frame_text(rec["frame"][0].tobytes(), frame_len, cdr)
+            if found is None:
                 return None
-            try:
-                frame_id = raw[:frame_len].decode("utf-8")
-            except UnicodeDecodeError:
-                return None
+            frame_id = found
         if stamp_out is None:
             stamp_out = np.empty(piece.n, dtype=np.int64)
         np.multiply(rec["sec"], np.int64(1_000_000_000), out=stamp_out)
