@@ -17,7 +17,13 @@ from dsreplay.adaptation import Hyperparameters
 from dsreplay.fitting.config import resolve
 from dsreplay.fitting.pipeline import FitResult, fit_streams
 from dsreplay.outputs.folder import load_folder, views_from_tables
-from dsreplay.outputs.results import finish_results, stored_tables, write_results, write_views
+from dsreplay.outputs.results import (
+    finish_results,
+    staged_views,
+    stored_tables,
+    write_results,
+    write_views,
+)
 from dsreplay.sim.kinematic import KinematicLog
 
 rr = pytest.importorskip("rerun")
@@ -220,3 +226,35 @@ def test_the_hook_before_the_recording_runs_once_the_views_are_made(
     finish_results(fr, tmp_path, t0)
     assert calls[:3] == ["views", "hook", "recording"] and calls.count("hook") == 1
     assert (tmp_path / "recording.rrd").stat().st_size > 0
+
+
+def test_staged_views_let_the_fits_streams_go_and_draw_the_same(
+        fitted: tuple[FitResult, Path], request: pytest.FixtureRequest, tmp_path: Path) -> None:
+    """``dsreplay fit``'s order: the tables staged, the fit replaced by its staged views
+    (``staged_views``), which the views and results.json are drawn from; the fit's own
+    streams object is then free (its arrays too, but for the float64 columns the tables store
+    as they are), and the folder is the one the fit itself gives."""
+    import gc
+    import weakref
+
+    case = fitted[1].name.rstrip("0123456789")
+    log = request.getfixturevalue(f"{case}_log")
+    fr = _fit(log, *CASES[case])
+    t0 = time.perf_counter()
+    write_results(fr, tmp_path, json_file=False)
+    src = staged_views(fr, tmp_path)
+    assert src is not fr and src.results is fr.results
+    assert src.streams is not fr.streams  # rounded as stored (float32 where precise)
+    assert staged_views(src, tmp_path) is src  # staged once: its own source
+    streams = weakref.ref(fr.streams)
+    del fr
+    gc.collect()
+    assert streams() is None  # nothing holds the fit's float64 streams any more
+    write_views(src, tmp_path)
+    finish_results(src, tmp_path, t0)
+    out = fitted[1]
+    assert (tmp_path / "report.html").read_bytes() == (out / "report.html").read_bytes()
+    a, b = _content(out / "recording.rrd"), _content(tmp_path / "recording.rrd")
+    assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
+    for name in ("streams.parquet", "theta.parquet"):
+        assert (tmp_path / name).read_bytes() == (out / name).read_bytes()

@@ -479,7 +479,10 @@ def fit(logs: Annotated[list[Path], typer.Argument(help="ROS1 bag, ROS2 bag fold
         fr.warmup.ready("tables")  # importing while the tables are written (_write_views joins)
     write_results(fr, dest.stage, json_file=False)
     if not no_report:
-        _write_views(fr, dest.stage, progress)
+        from dsreplay.outputs.results import staged_views
+
+        fr = staged_views(fr, dest.stage)  # the float64 streams freed: the views and
+        _write_views(fr, dest.stage, progress)  # results.json draw from the staged tables
     finish_results(fr, dest.stage, t_out, startup)  # results.json last, with timing_s
     dest.commit()
     progress.finish()

@@ -420,8 +420,8 @@ def stored_tables(fr: FitResult) -> dict[str, tuple[dict[str, np.ndarray], dict[
 
 #: Tables written by :func:`write_results` and not yet drawn by :func:`write_views`, by
 #: folder: the views draw them from memory, as stored, instead of reading the files back.
-_STAGED: dict[str, tuple[FitResult, dict[str, tuple[dict[str, np.ndarray], dict[str, str]]]]] \
-    = {}
+_STAGED: dict[str, tuple[FitResult,
+                         dict[str, tuple[dict[str, np.ndarray], dict[str, str]]] | None]] = {}
 #: Files of a folder still being written in a thread (:func:`wait_written`).
 _PENDING: dict[str, list[Future[Path]]] = {}
 
@@ -521,10 +521,29 @@ def views_source(fr: FitResult, out_dir: str | Path) -> FitResult:
     staged = _STAGED.pop(_key(out_dir), None)
     if staged is not None and staged[0] is fr:
         tables = staged[1]
+        if tables is None:  # fr is the source already (staged_views)
+            return fr
         return views_from_tables(fr, {k: cols for k, (cols, _) in tables.items()},
                                  tables["streams"][1], out_dir)
     wait_written(out_dir)
     return read_back(fr, out_dir)
+
+
+def staged_views(fr: FitResult, out_dir: str | Path) -> FitResult:
+    """The fit as :func:`write_results` staged its tables in ``out_dir``
+    (:func:`views_source`: streams rounded as stored, views of the float32 tables), to go on
+    with in place of ``fr``: :func:`write_views` draws from it as it is and
+    :func:`finish_results` writes its ``results`` (``fr``'s own dict). A caller that lets go
+    of ``fr`` then frees its float64 streams before the views are drawn (``dsreplay fit`` on
+    1 h of 500 Hz: a peak of 0.80 -> 0.64 GB). Without staged tables, ``fr`` itself."""
+    from dataclasses import replace
+
+    staged = _STAGED.get(_key(out_dir))
+    if staged is None or staged[0] is not fr or staged[1] is None:
+        return fr
+    src = replace(views_source(fr, out_dir), warmup=fr.warmup)
+    _STAGED[_key(out_dir)] = (src, None)
+    return src
 
 
 def write_views(fr: FitResult, out_dir: str | Path,
