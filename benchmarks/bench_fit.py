@@ -230,7 +230,9 @@ def main() -> None:
                       f"time of dsreplay fit (target >= 50x: {_ok(ratio >= 50)}); the same "
                       f"job (read + velocity + replay, wall) {job:.2f} s -> "
                       f"{base['total'] / job:.0f}x; wall against wall (the baseline is "
-                      f"single-threaded: its CPU is its wall) {base['total'] / r['wall']:.0f}x")
+                      f"single-threaded: its CPU is its wall; the issue's own 6.4x was this) "
+                      f"{base['total'] / r['wall']:.0f}x (target >= 50x: "
+                      f"{_ok(base['total'] / r['wall'] >= 50)})")
             sys.stdout.flush()
     report["load_end"] = os.getloadavg()[0]
     report["first_touch_ms_per_mb_end"] = touch1 = first_touch_ms_per_mb()
