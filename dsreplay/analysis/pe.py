@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsreplay.analysis.convergence import observed_decay_rate
+from dsreplay.ds.base import compiled_ready
 
 FloatArray = NDArray[np.float64]
 
@@ -151,15 +152,9 @@ EIGEN = {"compiled": True}
 
 
 def _compiled_eigen() -> bool:
-    """The compiled kernel where it costs no start-up: the kernels compiled ahead of time are
-    loaded, or numba is in the process (the stages' JIT path)."""
-    if not EIGEN["compiled"]:
-        return False
-    import sys
-
-    from dsreplay import aot
-
-    return aot.enabled() or "numba" in sys.modules
+    """The compiled kernel where it costs no start-up (:func:`~dsreplay.ds.base.
+    compiled_ready`), unless :data:`EIGEN` says numpy."""
+    return EIGEN["compiled"] and compiled_ready()
 
 
 def window_eigvalsh(c: FloatArray, lo: NDArray[np.int64], hi: NDArray[np.int64],
